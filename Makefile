@@ -1,0 +1,68 @@
+# flexbridge developer tasks. Needs only Python >= 3.11 on the PATH; everything else is
+# installed into .venv on first use.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+OUT    ?= out
+
+# The package is installed in strict editable mode (a link tree that mypy can read),
+# which sees edits to existing files but not new files: the install is redone whenever
+# pyproject.toml or the set of package files changes.
+PKG_LIST   := $(VENV)/.package-files
+STAMP      := $(VENV)/.installed
+
+.PHONY: help venv test lint format bench demo clean
+
+help:
+	@echo "make demo    the end-to-end demo on this machine"
+	@echo "make test    the test suite"
+	@echo "make lint    ruff and mypy"
+	@echo "make bench   benchmarks, printed as tables"
+	@echo "make format  ruff format"
+
+$(BIN)/python:
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "flexbridge needs Python >= 3.11; set PYTHON=python3.11")'
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+venv: $(BIN)/python
+	@find common master slave -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
+	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ]; then \
+		echo "installing flexbridge[dev,plot] into $(VENV)"; \
+		$(BIN)/python -m pip install --quiet -e '.[dev,plot]' --config-settings editable_mode=strict \
+		&& mv $(PKG_LIST).new $(PKG_LIST) && touch $(STAMP); \
+	else rm -f $(PKG_LIST).new; fi
+
+test: venv
+	$(BIN)/python -m pytest
+
+lint: venv
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy -p flexbridge.common -p flexbridge.master -p flexbridge.slave
+	$(BIN)/mypy tests bench
+
+format: venv
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench: venv
+	$(BIN)/python -m bench
+
+demo: venv
+	@mkdir -p $(OUT)
+	@echo "== The scissor-linkage gripper model (paper Table I) =="
+	$(BIN)/flexbridge kinematics table --from 0 --to 10.5 --step 0.5 --format md
+	@echo
+	@echo "== Round trip: 60 deg opening -> dL -> model =="
+	$(BIN)/flexbridge kinematics at $$($(BIN)/flexbridge kinematics inverse 60)
+	@echo
+	$(BIN)/flexbridge kinematics plot -o $(OUT)/gripper_model.png
+	@echo
+	@echo "== The paper's validation method, on the shipped synthetic marker data =="
+	$(BIN)/flexbridge kinematics validate docs/examples/validation_markers_synthetic.csv --plot $(OUT)/validation_markers.png
+	$(BIN)/flexbridge kinematics validate docs/examples/validation_pairs_synthetic.csv --plot $(OUT)/validation_pairs.png
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache $(OUT)

@@ -1,0 +1,24 @@
+"""Timing helpers: best-of-N wall time per call, so that a noisy shared machine costs least.
+
+Every figure is reported beside a baseline measured in the same run, and the ratio is the
+number to compare between runs and machines.
+"""
+
+from __future__ import annotations
+
+import timeit
+from collections.abc import Callable
+
+
+def per_call_s(fn: Callable[[], object], *, repeat: int = 3) -> float:
+    """Best-of-``repeat`` seconds per call of ``fn``, each repeat about 0.2 s long."""
+    timer = timeit.Timer(fn)
+    number, _ = timer.autorange()
+    return min(timer.repeat(repeat=repeat, number=number)) / number
+
+
+def table(headers: list[str], rows: list[list[str]]) -> str:
+    """A markdown table."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---:" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)

@@ -1,0 +1,79 @@
+"""The ``flexbridge`` command: one console script, one subcommand per job.
+
+Each subcommand is named here as a ``"module:function"`` string and imported only when
+it is called, so ``flexbridge.common`` never imports master or slave code and a broken
+optional dependency of one subcommand cannot break another. Every function takes the
+remaining arguments and its program name and returns the exit status.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from flexbridge.common import __version__
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "kinematics": (
+        "flexbridge.common.kinematics.cli:main",
+        "the gripper model: evaluate, invert, tabulate, plot, validate",
+    ),
+    "config": ("flexbridge.common.configcli:main", "show the effective master or slave config"),
+    "router": ("flexbridge.common.router:main", "run an embedded Zenoh router"),
+}
+"""name -> ("module:function", one-line help)."""
+
+EXIT_USAGE = 2
+
+
+def resolve_object(target: str) -> Any:
+    """Import ``"module:name"`` and return the named object."""
+    module_name, _, name = target.partition(":")
+    return getattr(importlib.import_module(module_name), name)
+
+
+def resolve(target: str) -> Callable[[Sequence[str], str], int]:
+    """The subcommand function named by ``"module:function"``."""
+    function: Callable[[Sequence[str], str], int] = resolve_object(target)
+    return function
+
+
+def usage() -> str:
+    """The top-level help text."""
+    width = max(map(len, SUBCOMMANDS))
+    lines = [
+        "usage: flexbridge [--version] <command> [<args>]",
+        "",
+        "Teleoperation of a 4-DOF flexible laparoscopic instrument over Zenoh.",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
+    lines += ["", "Run 'flexbridge <command> --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Dispatch to a subcommand."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(usage())
+        return 0 if args else EXIT_USAGE
+    if args[0] == "--version":
+        print(f"flexbridge {__version__}")
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in SUBCOMMANDS:
+        print(f"flexbridge: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return EXIT_USAGE
+    function = resolve(SUBCOMMANDS[name][0])
+    try:
+        return function(rest, f"flexbridge {name}")
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,25 @@
+"""The one error hierarchy of flexbridge.
+
+Every class also subclasses the builtin it refines, so callers may catch either.
+"""
+
+from __future__ import annotations
+
+
+class FlexbridgeError(Exception):
+    """Base class of every error flexbridge raises on purpose."""
+
+
+class ProtocolError(FlexbridgeError, ValueError):
+    """A payload that is not a valid message of the wire contract.
+
+    Receivers drop such a payload and count it; it never causes motion.
+    """
+
+
+class ConfigError(FlexbridgeError, ValueError):
+    """A configuration file, key or value that cannot be used."""
+
+
+class ModelRangeError(FlexbridgeError, ValueError):
+    """An input outside the range where a kinematic model is defined."""

@@ -1,0 +1,673 @@
+"""The wire contract: one frozen dataclass per payload, encoded as a msgpack map.
+
+Every map carries the schema version under ``v``. Construction validates every field,
+so a message that exists is a valid message, whether it was built in code or decoded
+from the wire; :meth:`Message.decode` raises :class:`ProtocolError` for anything else:
+bytes that are not msgpack, a payload that is not a map, a wrong or missing version,
+missing or unknown fields, wrong types, wrong vector lengths, NaN or infinity, and
+values outside the physical bounds in ``JOINTS`` and in each field's check.
+
+Units on the wire are SI: rad, rad/s, m, m/s, N, s, V. The field-by-field reference is
+``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, ClassVar, Self, TypeVar
+
+import msgpack
+
+from flexbridge.common.errors import ProtocolError
+
+SCHEMA_VERSION = 1
+"""The ``v`` every payload carries; a receiver rejects any other."""
+
+
+@dataclass(frozen=True, slots=True)
+class JointSpec:
+    """Name, unit and physical bounds of one joint on the wire.
+
+    These bounds are sanity limits, well outside anything the instrument can do; a value
+    beyond them is a corrupted or hostile payload. The operating limits, which are
+    tighter, are the slave's configuration.
+    """
+
+    name: str
+    unit: str
+    position_min: float
+    position_max: float
+    velocity_max: float
+    effort_max: float
+
+
+JOINTS: tuple[JointSpec, ...] = (
+    JointSpec("q1_bend", "rad", -math.pi, math.pi, 2 * math.pi, 100.0),
+    JointSpec("q2_head", "rad", -4 * math.pi, 4 * math.pi, 4 * math.pi, 100.0),
+    JointSpec("q3_slider", "m", -0.05, 0.05, 0.05, 1000.0),
+    JointSpec("q4_rod", "rad", -4 * math.pi, 4 * math.pi, 4 * math.pi, 100.0),
+)
+JOINT_NAMES: tuple[str, ...] = tuple(j.name for j in JOINTS)
+N_JOINTS = len(JOINTS)
+
+ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+"""Master and instrument ids: they become key-expression chunks, so no ``/ * $ ? #``."""
+
+_UINT64_MAX = 2**64 - 1
+_STAMP_MAX_S = 1e11  # year 5138; a larger stamp is garbage
+_TEXT_MAX = 256
+
+
+class FsmState(StrEnum):
+    """The slave's state machine (paper Sec. IV-C)."""
+
+    INIT = "INIT"
+    IDLE = "IDLE"
+    TELEOP = "TELEOP"
+    FAULT = "FAULT"
+
+
+class CrtkState(StrEnum):
+    """The CRTK operating state, as CRTK clients and the dVRK know it."""
+
+    DISABLED = "DISABLED"
+    ENABLED = "ENABLED"
+    PAUSED = "PAUSED"
+    FAULT = "FAULT"
+
+
+CRTK_VIEW: Mapping[FsmState, frozenset[CrtkState]] = {
+    FsmState.INIT: frozenset({CrtkState.DISABLED}),
+    FsmState.IDLE: frozenset({CrtkState.DISABLED}),
+    # PAUSED: in TELEOP but not moving because the deadman is released.
+    FsmState.TELEOP: frozenset({CrtkState.ENABLED, CrtkState.PAUSED}),
+    FsmState.FAULT: frozenset({CrtkState.FAULT}),
+}
+"""Which CRTK states each FSM state may be reported as; INIT is also ``is_busy``."""
+
+
+class Command(StrEnum):
+    """Requests the ``state_command`` queryable takes."""
+
+    ENABLE = "enable"
+    DISABLE = "disable"
+    RESET = "reset"
+    ESTOP = "estop"
+
+
+class FaultCause(StrEnum):
+    """Every named reason the slave can be in FAULT for."""
+
+    INIT_FAILED = "init_failed"
+    BOARD_MISSING = "board_missing"
+    LOW_VIN = "low_vin"
+    COMMAND_TIMEOUT = "command_timeout"
+    MASTER_LOST = "master_lost"
+    I2C_ERROR = "i2c_error"
+    BOARD_RESET = "board_reset"
+    MOTOR_FAULT = "motor_fault"
+    NO_POWER = "no_power"
+    LATCHED_ERROR = "latched_error"
+    ENCODER_STUCK = "encoder_stuck"
+    ENCODER_JUMP = "encoder_jump"
+    LOOP_OVERRUN = "loop_overrun"
+    ESTOP = "estop"
+    INTERNAL_ERROR = "internal_error"
+
+
+# --- field checks: each takes (field name, raw value) and returns the normalized value ---
+
+Check = Callable[[str, Any], Any]
+E = TypeVar("E", bound=StrEnum)
+
+
+def _fail(name: str, value: Any, why: str) -> ProtocolError:
+    shown = repr(value)
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    return ProtocolError(f"{name} = {shown}: {why}")
+
+
+def _int(lo: int, hi: int) -> Check:
+    def check(name: str, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _fail(name, value, "must be an integer")
+        if not lo <= value <= hi:
+            raise _fail(name, value, f"must be between {lo} and {hi}")
+        return value
+
+    return check
+
+
+def _float(lo: float, hi: float) -> Check:
+    def check(name: str, value: Any) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise _fail(name, value, "must be a number")
+        out = float(value)
+        if not math.isfinite(out):
+            raise _fail(name, out, "must be finite")
+        if not lo <= out <= hi:
+            raise _fail(name, out, f"must be between {lo:g} and {hi:g}")
+        return out
+
+    return check
+
+
+def _bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise _fail(name, value, "must be true or false")
+    return value
+
+
+def _text(max_len: int = _TEXT_MAX) -> Check:
+    def check(name: str, value: Any) -> str:
+        if not isinstance(value, str):
+            raise _fail(name, value, "must be a string")
+        if len(value) > max_len:
+            raise _fail(name, value, f"must be at most {max_len} characters")
+        return value
+
+    return check
+
+
+def _ident(name: str, value: Any) -> str:
+    if not isinstance(value, str) or ID_PATTERN.fullmatch(value) is None:
+        raise _fail(name, value, "must be an id of 1-64 letters, digits, '_', '.' or '-'")
+    return value
+
+
+def _enum(enum: type[E]) -> Check:
+    allowed = ", ".join(e.value for e in enum)
+
+    def check(name: str, value: Any) -> E:
+        if isinstance(value, enum):
+            return value
+        try:
+            return enum(value)
+        except ValueError:
+            raise _fail(name, value, f"must be one of {allowed}") from None
+
+    return check
+
+
+def _optional(inner: Check) -> Check:
+    def check(name: str, value: Any) -> Any:
+        return None if value is None else inner(name, value)
+
+    return check
+
+
+def _seq(name: str, value: Any, max_len: int) -> tuple[Any, ...]:
+    if not isinstance(value, list | tuple):
+        raise _fail(name, value, "must be an array")
+    if len(value) > max_len:
+        raise _fail(name, value, f"must have at most {max_len} items")
+    return tuple(value)
+
+
+def _joint_vector(attr: str, *, allow_empty: bool) -> Check:
+    """N_JOINTS numbers, each within its joint's ``attr`` bound (or empty: unavailable)."""
+
+    def bounds(j: JointSpec) -> tuple[float, float]:
+        if attr == "position":
+            return j.position_min, j.position_max
+        limit: float = getattr(j, f"{attr}_max")
+        return -limit, limit
+
+    checks = [_float(*bounds(j)) for j in JOINTS]
+
+    def check(name: str, value: Any) -> tuple[float, ...]:
+        items = _seq(name, value, N_JOINTS)
+        if not items and allow_empty:
+            return ()
+        if len(items) != N_JOINTS:
+            raise _fail(name, value, f"must have {N_JOINTS} items" + (" or none" * allow_empty))
+        return tuple(
+            c(f"{name}[{i}]", x) for i, (c, x) in enumerate(zip(checks, items, strict=True))
+        )
+
+    return check
+
+
+def _bool_vector(name: str, value: Any) -> tuple[bool, ...]:
+    items = _seq(name, value, N_JOINTS)
+    if len(items) != N_JOINTS:
+        raise _fail(name, value, f"must have {N_JOINTS} items")
+    return tuple(_bool(f"{name}[{i}]", x) for i, x in enumerate(items))
+
+
+def _joint_names(name: str, value: Any) -> tuple[str, ...]:
+    items = _seq(name, value, N_JOINTS)
+    if items != JOINT_NAMES:
+        raise _fail(name, value, f"must be {list(JOINT_NAMES)}")
+    return JOINT_NAMES
+
+
+def _counters(name: str, value: Any) -> dict[str, int]:
+    if not isinstance(value, Mapping):
+        raise _fail(name, value, "must be a map of counter names to counts")
+    if len(value) > 128:
+        raise _fail(name, value, "must have at most 128 counters")
+    count = _int(0, _UINT64_MAX)
+    key = _text(64)
+    return {key(f"{name} key", k): count(f"{name}[{k!r}]", v) for k, v in value.items()}
+
+
+_TREE_MAX_DEPTH = 8
+_TREE_MAX_NODES = 20_000
+
+
+def _tree(name: str, value: Any) -> dict[str, Any]:
+    """A nested map of plain values (configuration, model parameters, versions)."""
+    budget = [_TREE_MAX_NODES]
+    finite = _float(-math.inf, math.inf)
+    text = _text(4096)
+
+    def walk(path: str, node: Any, depth: int) -> Any:
+        budget[0] -= 1
+        if budget[0] < 0:
+            raise _fail(name, "...", f"must have at most {_TREE_MAX_NODES} values")
+        if depth > _TREE_MAX_DEPTH:
+            raise _fail(path, "...", f"nests deeper than {_TREE_MAX_DEPTH} levels")
+        if node is None or isinstance(node, bool | int):
+            return node
+        if isinstance(node, float):
+            return finite(path, node)
+        if isinstance(node, str):
+            return text(path, node)
+        if isinstance(node, list | tuple):
+            return [walk(f"{path}[{i}]", x, depth + 1) for i, x in enumerate(node)]
+        if isinstance(node, Mapping):
+            out: dict[str, Any] = {}
+            for k, v in node.items():
+                if not isinstance(k, str) or len(k) > 128:
+                    raise _fail(f"{path} key", k, "must be a string of at most 128 characters")
+                out[k] = walk(f"{path}.{k}", v, depth + 1)
+            return out
+        raise _fail(path, node, "must be nil, a boolean, a number, a string, an array or a map")
+
+    if not isinstance(value, Mapping):
+        raise _fail(name, value, "must be a map")
+    result: dict[str, Any] = walk(name, value, 0)
+    return result
+
+
+_stamp = _float(0.0, _STAMP_MAX_S)
+_uint64 = _int(0, _UINT64_MAX)
+
+
+def spec(check: Check, **kwargs: Any) -> Any:
+    """A dataclass field validated by ``check``."""
+    return field(metadata={"check": check}, **kwargs)
+
+
+# --- the messages ---
+
+M = TypeVar("M", bound="Message")
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """Base of every payload: validation, msgpack encoding and strict decoding."""
+
+    KEY: ClassVar[str] = ""
+    """The key expression suffix (after ``flexbridge/<instrument>/``) it travels on."""
+    MAX_BYTES: ClassVar[int] = 4096
+    """Payloads larger than this are rejected before they are unpacked."""
+
+    def __post_init__(self) -> None:
+        """Validate and normalize every field, or raise :class:`ProtocolError`."""
+        for f in dataclasses.fields(self):
+            check: Check = f.metadata["check"]
+            object.__setattr__(self, f.name, check(f.name, getattr(self, f.name)))
+        self._check_consistency()
+
+    def _check_consistency(self) -> None:
+        """Relations between fields; overridden where a message has any."""
+
+    def to_wire(self) -> dict[str, Any]:
+        """The msgpack map: ``v`` and every field, enums as their strings."""
+        out: dict[str, Any] = {"v": SCHEMA_VERSION}
+        for f in dataclasses.fields(self):
+            out[f.name] = _plain(getattr(self, f.name))
+        return out
+
+    def encode(self) -> bytes:
+        """The payload bytes."""
+        data: bytes = msgpack.packb(self.to_wire(), use_bin_type=True)
+        return data
+
+    @classmethod
+    def from_wire(cls, data: Any) -> Self:
+        """Build from an unpacked map, checking version and the exact field set."""
+        if not isinstance(data, Mapping):
+            raise ProtocolError(
+                f"{cls.KEY}: payload must be a msgpack map, got {type(data).__name__}"
+            )
+        version = data.get("v")
+        if isinstance(version, bool) or version != SCHEMA_VERSION:
+            raise ProtocolError(
+                f"{cls.KEY}: schema version v = {version!r}: this build speaks v = {SCHEMA_VERSION}"
+            )
+        names = {f.name for f in dataclasses.fields(cls)}
+        given = set(data) - {"v"}
+        if given != names:
+            missing = sorted(names - given)
+            unknown = sorted(map(repr, given - names))
+            parts = ([f"missing {', '.join(missing)}"] if missing else []) + (
+                [f"unknown {', '.join(unknown)}"] if unknown else []
+            )
+            raise ProtocolError(f"{cls.KEY}: fields {'; '.join(parts)}")
+        try:
+            return cls(**{k: data[k] for k in names})
+        except ProtocolError as e:
+            raise ProtocolError(f"{cls.KEY}: {e}") from None
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> Self:
+        """Decode and validate a payload.
+
+        Raises:
+            ProtocolError: for anything that is not a valid message of this type.
+        """
+        if len(payload) > cls.MAX_BYTES:
+            raise ProtocolError(
+                f"{cls.KEY}: payload of {len(payload)} bytes exceeds {cls.MAX_BYTES}"
+            )
+        try:
+            data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        except Exception as e:  # msgpack raises many types for garbage; all mean the same
+            raise ProtocolError(
+                f"{cls.KEY}: not a msgpack payload ({type(e).__name__}: {e})"
+            ) from None
+        return cls.from_wire(data)
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, StrEnum):
+        return value.value
+    if isinstance(value, Message):
+        wire = value.to_wire()
+        del wire["v"]
+        return wire
+    if isinstance(value, tuple | list):
+        return [_plain(x) for x in value]
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class ServoJv(Message):
+    """Joint-velocity command, master -> slave (key ``servo_jv``).
+
+    Attributes:
+        seq: the master's message counter, strictly increasing within one master run.
+        stamp: seconds on the master's clock when the input was read (echoed back).
+        master: id of the sending master.
+        velocity: q1..q4 velocities: rad/s, rad/s, m/s, rad/s.
+        deadman: the operator's enable/deadman flag; the slave moves only while True.
+    """
+
+    KEY: ClassVar[str] = "servo_jv"
+    seq: int = spec(_uint64)
+    stamp: float = spec(_stamp)
+    master: str = spec(_ident)
+    velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=False))
+    deadman: bool = spec(_bool)
+
+    @property
+    def is_neutral(self) -> bool:
+        """True when every commanded velocity is exactly zero."""
+        return not any(self.velocity)
+
+
+@dataclass(frozen=True, slots=True)
+class StateCommand(Message):
+    """Request to the ``state_command`` queryable.
+
+    Attributes:
+        command: enable, disable, reset or estop.
+        sender: id of the requester (a master, or a monitor for estop).
+        stamp: seconds on the sender's clock.
+    """
+
+    KEY: ClassVar[str] = "state_command"
+    command: Command = spec(_enum(Command))
+    sender: str = spec(_ident)
+    stamp: float = spec(_stamp)
+
+
+@dataclass(frozen=True, slots=True)
+class StateCommandReply(Message):
+    """The slave's answer to a :class:`StateCommand`.
+
+    Attributes:
+        command: the command answered.
+        accepted: whether it was carried out.
+        state: the FSM state after handling it.
+        reason: why not, when not accepted (empty when accepted).
+    """
+
+    KEY: ClassVar[str] = "state_command"
+    command: Command = spec(_enum(Command))
+    accepted: bool = spec(_bool)
+    state: FsmState = spec(_enum(FsmState))
+    reason: str = spec(_text())
+
+    def _check_consistency(self) -> None:
+        if not self.accepted and not self.reason:
+            raise ProtocolError("reason = '': a refused command must say why")
+
+
+@dataclass(frozen=True, slots=True)
+class OperatingState(Message):
+    """The slave's state, on every change and periodically (key ``operating_state``).
+
+    Attributes:
+        stamp: seconds on the slave's clock.
+        seq: publication counter.
+        state: INIT, IDLE, TELEOP or FAULT.
+        crtk_state: the CRTK view, consistent with ``state`` (see ``CRTK_VIEW``).
+        is_homed: whether the joint estimates have a known zero.
+        is_busy: True while initializing.
+        fault: the named cause while in FAULT, else nil.
+        fault_detail: free text about the fault (board, value), empty otherwise.
+        owner: id of the master that owns the instrument, else nil.
+    """
+
+    KEY: ClassVar[str] = "operating_state"
+    stamp: float = spec(_stamp)
+    seq: int = spec(_uint64)
+    state: FsmState = spec(_enum(FsmState))
+    crtk_state: CrtkState = spec(_enum(CrtkState))
+    is_homed: bool = spec(_bool)
+    is_busy: bool = spec(_bool)
+    fault: FaultCause | None = spec(_optional(_enum(FaultCause)))
+    fault_detail: str = spec(_text())
+    owner: str | None = spec(_optional(_ident))
+
+    def _check_consistency(self) -> None:
+        if self.crtk_state not in CRTK_VIEW[self.state]:
+            raise ProtocolError(f"crtk_state = {self.crtk_state} contradicts state = {self.state}")
+        if self.is_busy != (self.state is FsmState.INIT):
+            raise ProtocolError(f"is_busy = {self.is_busy}: true in INIT and only there")
+        if (self.fault is None) == (self.state is FsmState.FAULT):
+            raise ProtocolError(f"fault = {self.fault}: set in FAULT and only there")
+        if self.state is FsmState.TELEOP and self.owner is None:
+            raise ProtocolError("owner = None: TELEOP always has an owning master")
+
+
+@dataclass(frozen=True, slots=True)
+class MeasuredJs(Message):
+    """Joint state from the encoders (key ``measured_js``); CRTK's rules for vectors.
+
+    Attributes:
+        stamp: seconds on the slave's clock; 0 means the data is invalid.
+        name: the joint names, always ``JOINT_NAMES``.
+        position: q1..q4 (rad, rad, m, rad), or empty when unavailable.
+        velocity: their rates, or empty.
+        effort: torques or force (N m, N m, N, N m) where current is sensed, or empty.
+    """
+
+    KEY: ClassVar[str] = "measured_js"
+    stamp: float = spec(_stamp)
+    name: tuple[str, ...] = spec(_joint_names)
+    position: tuple[float, ...] = spec(_joint_vector("position", allow_empty=True))
+    velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=True))
+    effort: tuple[float, ...] = spec(_joint_vector("effort", allow_empty=True))
+
+
+@dataclass(frozen=True, slots=True)
+class JawMeasuredJs(Message):
+    """The jaw estimate from the gripper encoder and the linkage model (key ``jaw/measured_js``).
+
+    Attributes:
+        stamp: seconds on the slave's clock; 0 means the data is invalid.
+        delta_l: slider displacement dL (m).
+        theta_total: angle between the jaws (rad).
+        theta_jaw: angle of each jaw (rad).
+        width: tip-to-tip opening (m).
+        grasp_force: estimated total grasp force (N), nil where current is not sensed.
+    """
+
+    KEY: ClassVar[str] = "jaw/measured_js"
+    stamp: float = spec(_stamp)
+    delta_l: float = spec(_float(-0.05, 0.05))
+    theta_total: float = spec(_float(-math.pi, 2 * math.pi))
+    theta_jaw: float = spec(_float(-math.pi / 2, math.pi))
+    width: float = spec(_float(-0.1, 0.1))
+    grasp_force: float | None = spec(_optional(_float(-1000.0, 1000.0)))
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointJs(Message):
+    """The velocities actually applied after limits (key ``setpoint_js``).
+
+    Attributes:
+        stamp: seconds on the slave's clock.
+        name: the joint names, always ``JOINT_NAMES``.
+        velocity: applied q1..q4 velocities (rad/s, rad/s, m/s, rad/s).
+        limited: per joint, True where a limit zeroed or cut the command.
+        seq: the ``seq`` of the command applied, nil before the first.
+        cmd_stamp: that command's ``stamp``, echoed for the master's latency figure.
+        master: that command's master.
+    """
+
+    KEY: ClassVar[str] = "setpoint_js"
+    stamp: float = spec(_stamp)
+    name: tuple[str, ...] = spec(_joint_names)
+    velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=False))
+    limited: tuple[bool, ...] = spec(_bool_vector)
+    seq: int | None = spec(_optional(_uint64))
+    cmd_stamp: float | None = spec(_optional(_stamp))
+    master: str | None = spec(_optional(_ident))
+
+    def _check_consistency(self) -> None:
+        echoed = (self.seq is None, self.cmd_stamp is None, self.master is None)
+        if len(set(echoed)) != 1:
+            raise ProtocolError("seq, cmd_stamp and master are echoed together or not at all")
+
+
+@dataclass(frozen=True, slots=True)
+class BoardStatus(Message):
+    """One Motoron board inside :class:`Diagnostics` (not a payload of its own).
+
+    Attributes:
+        address: 7-bit I2C address.
+        status_flags: the board's status-flags register.
+        vin: supply voltage (V), nil when it could not be read.
+        errors: I2C errors seen on this board.
+    """
+
+    KEY: ClassVar[str] = "board"
+    address: int = spec(_int(0, 127))
+    status_flags: int = spec(_int(0, 0xFFFF))
+    vin: float | None = spec(_optional(_float(0.0, 100.0)))
+    errors: int = spec(_uint64)
+
+
+def _boards(name: str, value: Any) -> tuple[BoardStatus, ...]:
+    items = _seq(name, value, 16)
+    out = []
+    for i, item in enumerate(items):
+        if isinstance(item, BoardStatus):
+            out.append(item)
+            continue
+        if not isinstance(item, Mapping):
+            raise _fail(f"{name}[{i}]", item, "must be a map")
+        try:
+            out.append(BoardStatus.from_wire({"v": SCHEMA_VERSION, **item}))
+        except ProtocolError as e:
+            raise ProtocolError(f"{name}[{i}].{e}") from None
+    return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics(Message):
+    """Health of the slave (key ``diagnostics``).
+
+    Attributes:
+        stamp: seconds on the slave's clock.
+        loop_rate_hz: the control loop's configured rate.
+        loop_period_mean_ms: mean measured period since the last report.
+        loop_period_max_ms: longest measured period since the last report.
+        loop_overruns: ticks that overran their period, since start.
+        counters: named event counts since start (rejected payloads by reason, watchdog
+            timeouts, I2C errors, ...), listed in ``docs/protocol.md``.
+        boards: one entry per Motoron board.
+    """
+
+    KEY: ClassVar[str] = "diagnostics"
+    MAX_BYTES: ClassVar[int] = 16384
+    stamp: float = spec(_stamp)
+    loop_rate_hz: float = spec(_float(0.0, 100_000.0))
+    loop_period_mean_ms: float = spec(_float(0.0, 60_000.0))
+    loop_period_max_ms: float = spec(_float(0.0, 60_000.0))
+    loop_overruns: int = spec(_uint64)
+    counters: dict[str, int] = spec(_counters)
+    boards: tuple[BoardStatus, ...] = spec(_boards)
+
+
+@dataclass(frozen=True, slots=True)
+class Info(Message):
+    """Reply of the ``info`` queryable: versions, configuration and model parameters.
+
+    Attributes:
+        instrument: the instrument id.
+        software: component name -> version string.
+        config: the slave's effective configuration.
+        model: the kinematic model's parameters.
+    """
+
+    KEY: ClassVar[str] = "info"
+    MAX_BYTES: ClassVar[int] = 262_144
+    instrument: str = spec(_ident)
+    software: dict[str, Any] = spec(_tree)
+    config: dict[str, Any] = spec(_tree)
+    model: dict[str, Any] = spec(_tree)
+
+
+PAYLOADS: tuple[type[Message], ...] = (
+    ServoJv,
+    StateCommand,
+    StateCommandReply,
+    OperatingState,
+    MeasuredJs,
+    JawMeasuredJs,
+    SetpointJs,
+    Diagnostics,
+    Info,
+)
+"""Every message type that travels as a payload of its own."""
+
+
+def crtk_view(state: FsmState, *, paused: bool = False) -> tuple[CrtkState, bool]:
+    """The CRTK state and ``is_busy`` reported for an FSM state."""
+    if state is FsmState.TELEOP:
+        return (CrtkState.PAUSED if paused else CrtkState.ENABLED), False
+    (only,) = CRTK_VIEW[state]
+    return only, state is FsmState.INIT

@@ -1,0 +1,1 @@
+"""flexbridge.master: the surgeon's side (SpaceMouse in, joint-velocity commands out)."""

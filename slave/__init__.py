@@ -1,0 +1,1 @@
+"""flexbridge.slave: the instrument's side (state machine, watchdog, Motoron drivers)."""

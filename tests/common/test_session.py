@@ -1,0 +1,196 @@
+"""Real Zenoh sessions on 127.0.0.1: config building, QoS, latest-only, and the router."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.errors import ConfigError
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import JOINT_NAMES, MeasuredJs, ServoJv
+from flexbridge.common.session import (
+    add_zenoh_arguments,
+    build_config,
+    command_qos,
+    latest_only,
+    open_session,
+    settings_from_args,
+)
+from tests.conftest import connector, free_port, has_subscribers, listener
+
+KEYS = Keys("test")
+
+
+def servo(seq: int) -> ServoJv:
+    return ServoJv(
+        seq=seq, stamp=float(seq), master="m1", velocity=(0.0, 0.0, 0.0, 0.1), deadman=True
+    )
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not met in time")
+        time.sleep(0.01)
+
+
+def test_config_turns_multicast_off_and_sets_endpoints(loopback_endpoint: str) -> None:
+    conf = build_config(ZenohSettings(mode="client", connect=(loopback_endpoint,), lease_ms=500))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("mode")) == "client"
+    assert json.loads(conf.get_json("connect/endpoints")) == [loopback_endpoint]
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 500
+
+
+def test_multicast_only_when_asked() -> None:
+    conf = build_config(ZenohSettings(multicast_scouting=True))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is True
+
+
+def test_json5_file_is_applied_first_and_its_multicast_choice_kept(tmp_path: Path) -> None:
+    path = tmp_path / "z.json5"
+    path.write_text('{ scouting: { multicast: { enabled: true } }, mode: "client" }')
+    conf = build_config(ZenohSettings(mode="peer", config_file=str(path)))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is True
+    assert json.loads(conf.get_json("mode")) == "peer"  # flags and TOML win over the file
+
+
+def test_bad_json5_file_and_bad_endpoint_are_config_errors(tmp_path: Path) -> None:
+    path = tmp_path / "z.json5"
+    path.write_text("{ this is not json5 ")
+    with pytest.raises(ConfigError, match="not a valid Zenoh JSON5"):
+        build_config(ZenohSettings(config_file=str(path)))
+    with pytest.raises(ConfigError, match="no such file"):
+        build_config(ZenohSettings(config_file=str(tmp_path / "absent.json5")))
+    with pytest.raises(ConfigError, match="rejected by Zenoh"):
+        build_config(ZenohSettings(listen=("bogus",)))
+
+
+def test_command_line_flags_override_the_file() -> None:
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    base = ZenohSettings(listen=("tcp/127.0.0.1:1",))
+    args = parser.parse_args(
+        ["--mode", "client", "-e", "tcp/10.1.1.1:7447", "-e", "tcp/10.1.1.2:7447"]
+    )
+    s = settings_from_args(args, base)
+    assert s.mode == "client"
+    assert s.connect == ("tcp/10.1.1.1:7447", "tcp/10.1.1.2:7447")
+    assert s.listen == base.listen
+    assert settings_from_args(parser.parse_args([]), base) == base
+    with pytest.raises(ConfigError, match=r"--connect 10\.0\.0\.1: must be a Zenoh endpoint"):
+        settings_from_args(parser.parse_args(["--connect", "10.0.0.1"]), base)
+
+
+def test_two_peers_pass_a_message(loopback_endpoint: str) -> None:
+    with (
+        open_session(listener(loopback_endpoint)) as a,
+        open_session(connector(loopback_endpoint)) as b,
+    ):
+        sub = b.declare_subscriber(KEYS.measured_js)
+        msg = MeasuredJs(
+            stamp=1.0, name=JOINT_NAMES, position=(0.1, 0.2, 0.001, 0.3), velocity=(), effort=()
+        )
+        received: list[MeasuredJs] = []
+
+        def try_once() -> bool:
+            a.put(KEYS.measured_js, msg.encode())
+            sample = sub.try_recv()
+            if sample is not None:
+                received.append(MeasuredJs.decode(sample.payload.to_bytes()))
+            return bool(received)
+
+        wait_for(try_once)
+        assert received[0] == msg
+
+
+def test_command_subscriber_keeps_only_the_latest(loopback_endpoint: str) -> None:
+    with (
+        open_session(listener(loopback_endpoint)) as a,
+        open_session(connector(loopback_endpoint)) as b,
+    ):
+        sub = b.declare_subscriber(KEYS.servo_jv, latest_only())
+        pub = a.declare_publisher(KEYS.servo_jv, **command_qos())
+        wait_for(lambda: has_subscribers(pub))
+        for seq in range(1, 51):
+            pub.put(servo(seq).encode())
+        last: list[int] = []
+
+        def drained() -> bool:
+            sample = sub.try_recv()
+            if sample is not None:
+                last.append(ServoJv.decode(sample.payload.to_bytes()).seq)
+            return bool(last) and last[-1] == 50
+
+        wait_for(drained)
+        assert len(last) <= 2  # the ring held at most the newest (plus one in flight)
+
+
+def test_session_is_closed_after_the_block(loopback_endpoint: str) -> None:
+    with open_session(listener(loopback_endpoint)) as s:
+        assert not s.is_closed()
+    assert s.is_closed()
+
+
+def _start_router(endpoint: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flexbridge.common", "router", "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "RUST_LOG": "error"},
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if "listening on " + endpoint not in line:
+        proc.kill()
+        _, err = proc.communicate()
+        raise AssertionError(f"router did not start: {line!r} {err}")
+    return proc
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_router_process_forwards_between_clients_and_stops_cleanly(sig: signal.Signals) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = _start_router(endpoint)
+    try:
+        with (
+            open_session(connector(endpoint, "client")) as a,
+            open_session(connector(endpoint, "client")) as b,
+        ):
+            sub = b.declare_subscriber(KEYS.servo_jv)
+            pub = a.declare_publisher(KEYS.servo_jv, **command_qos())
+            wait_for(lambda: has_subscribers(pub))
+            pub.put(servo(1).encode())
+            sample = sub.recv()
+            assert ServoJv.decode(sample.payload.to_bytes()) == servo(1)
+        router.send_signal(sig)
+        out, err = router.communicate(timeout=20)
+        assert router.returncode == 0, err
+        assert "router closed" in out
+    finally:
+        if router.poll() is None:
+            router.kill()
+            router.wait()
+
+
+def test_router_rejects_a_bad_endpoint() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexbridge.common", "router", "--listen", "nonsense"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode == 2
+    assert "--listen nonsense: must be a Zenoh endpoint" in proc.stderr

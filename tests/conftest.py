@@ -1,0 +1,44 @@
+"""Shared test helpers: free loopback ports and Zenoh settings that reach only them."""
+
+from __future__ import annotations
+
+import socket
+from typing import Any
+
+import pytest
+
+from flexbridge.common.config import ZenohSettings
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@pytest.fixture
+def loopback_endpoint() -> str:
+    """A fresh ``tcp/127.0.0.1:<port>`` endpoint, so parallel tests never collide."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def listener(endpoint: str, mode: str = "peer") -> ZenohSettings:
+    """Settings for a session that listens on ``endpoint`` only, multicast off."""
+    return ZenohSettings(mode=mode, listen=(endpoint,), lease_ms=1000)
+
+
+def connector(endpoint: str, mode: str = "peer") -> ZenohSettings:
+    """Settings for a session that connects to ``endpoint`` only, multicast off."""
+    return ZenohSettings(mode=mode, connect=(endpoint,), lease_ms=1000)
+
+
+def has_subscribers(publisher: Any) -> bool:
+    """Whether any subscriber matches ``publisher``.
+
+    The zenoh 1.10 stub types ``matching_status`` as a bool; at run time it is a
+    ``MatchingStatus`` with a ``matching`` attribute. This reads either.
+    """
+    status = publisher.matching_status
+    return bool(getattr(status, "matching", status))

@@ -1,0 +1,78 @@
+"""The README and the shipped example files say what the code does."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flexbridge.common.config import loads, to_toml
+from flexbridge.master.config import MasterConfig
+from flexbridge.slave.config import SlaveConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+
+
+def test_readme_opens_with_the_two_commands() -> None:
+    first_block = re.search(r"```sh\n(.*?)```", README, re.S)
+    assert first_block is not None
+    assert README.index("```sh") < README.index("\n## ")
+    assert first_block.group(1).split("\n")[:2] == ["make demo", "make test"]
+
+
+def console_examples() -> list[tuple[str, str]]:
+    """(command, expected output) for every ``$ flexbridge ...`` line of a console block."""
+    examples = []
+    for block in re.findall(r"```console\n(.*?)```", README, re.S):
+        lines = block.rstrip("\n").split("\n")
+        for i, line in enumerate(lines):
+            if line.startswith("$ flexbridge "):
+                out = []
+                for following in lines[i + 1 :]:
+                    if following.startswith("$ "):
+                        break
+                    out.append(following)
+                examples.append((line[2:], "\n".join(out)))
+    return examples
+
+
+@pytest.mark.parametrize(("command", "expected"), console_examples(), ids=lambda x: x[:50])
+def test_readme_console_examples_are_true(command: str, expected: str, tmp_path: Path) -> None:
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    (tmp_path / "slave.toml").write_text("[watchdog]\ncommand_timeout_ms = -5\n")
+    argv = shlex.split(command)
+    exe = shutil.which("flexbridge", path=str(Path(sys.executable).parent))
+    assert exe is not None
+    proc = subprocess.run(
+        [exe, *argv[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert (proc.stdout + proc.stderr).strip() == expected.strip()
+
+
+@pytest.mark.parametrize(("schema", "name"), [(SlaveConfig, "slave"), (MasterConfig, "master")])
+def test_deploy_examples_list_every_default(schema: type, name: str) -> None:
+    text = (ROOT / "deploy" / f"{name}.example.toml").read_text()
+    assert loads(schema, text) == schema()
+    generated = to_toml(schema(), "x")
+    assert text.split("\n", 1)[1] == generated.split("\n", 1)[1], (
+        f"regenerate: flexbridge config show {name} > deploy/{name}.example.toml"
+    )
+
+
+def test_docs_name_every_fault_cause_and_payload() -> None:
+    from flexbridge.common.messages import PAYLOADS, FaultCause
+
+    protocol = (ROOT / "docs" / "protocol.md").read_text()
+    for cause in FaultCause:
+        assert f"`{cause.value}`" in protocol, cause
+    for cls in PAYLOADS:
+        assert f"`{cls.KEY}`" in protocol, cls.KEY
+        for field in (f.name for f in dataclasses.fields(cls)):
+            assert f"`{field}`" in protocol, f"{cls.KEY}.{field}"
