@@ -23,3 +23,7 @@ class ConfigError(FlexbridgeError, ValueError):
 
 class ModelRangeError(FlexbridgeError, ValueError):
     """An input outside the range where a kinematic model is defined."""
+
+
+class SessionError(FlexbridgeError, OSError):
+    """A Zenoh session that could not be opened (an endpoint in use, unreachable, ...)."""

@@ -14,6 +14,7 @@ Units on the wire are SI: rad, rad/s, m, m/s, N, s, V. The field-by-field refere
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -322,9 +323,8 @@ class Message:
 
     def __post_init__(self) -> None:
         """Validate and normalize every field, or raise :class:`ProtocolError`."""
-        for f in dataclasses.fields(self):
-            check: Check = f.metadata["check"]
-            object.__setattr__(self, f.name, check(f.name, getattr(self, f.name)))
+        for name, check in _checks(type(self)):
+            object.__setattr__(self, name, check(name, getattr(self, name)))
         self._check_consistency()
 
     def _check_consistency(self) -> None:
@@ -333,8 +333,8 @@ class Message:
     def to_wire(self) -> dict[str, Any]:
         """The msgpack map: ``v`` and every field, enums as their strings."""
         out: dict[str, Any] = {"v": SCHEMA_VERSION}
-        for f in dataclasses.fields(self):
-            out[f.name] = _plain(getattr(self, f.name))
+        for name, _ in _checks(type(self)):
+            out[name] = _plain(getattr(self, name))
         return out
 
     def encode(self) -> bytes:
@@ -354,7 +354,7 @@ class Message:
             raise ProtocolError(
                 f"{cls.KEY}: schema version v = {version!r}: this build speaks v = {SCHEMA_VERSION}"
             )
-        names = {f.name for f in dataclasses.fields(cls)}
+        names = _field_names(cls)
         given = set(data) - {"v"}
         if given != names:
             missing = sorted(names - given)
@@ -386,6 +386,17 @@ class Message:
                 f"{cls.KEY}: not a msgpack payload ({type(e).__name__}: {e})"
             ) from None
         return cls.from_wire(data)
+
+
+@functools.cache
+def _checks(cls: type[Message]) -> tuple[tuple[str, Check], ...]:
+    """Each field's name and check, in declaration order, worked out once per class."""
+    return tuple((f.name, f.metadata["check"]) for f in dataclasses.fields(cls))
+
+
+@functools.cache
+def _field_names(cls: type[Message]) -> frozenset[str]:
+    return frozenset(name for name, _ in _checks(cls))
 
 
 def _plain(value: Any) -> Any:

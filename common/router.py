@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from types import FrameType
 
 from flexbridge.common.config import ZenohSettings
-from flexbridge.common.errors import ConfigError
+from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
@@ -67,4 +67,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
+    except SessionError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
     return 0

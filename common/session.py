@@ -25,7 +25,7 @@ from typing import Any
 import zenoh
 
 from flexbridge.common.config import ZENOH_MODES, ZenohSettings, endpoint_problem
-from flexbridge.common.errors import ConfigError
+from flexbridge.common.errors import ConfigError, SessionError
 
 __all__ = [
     "ZenohSettings",
@@ -85,6 +85,10 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
 def open_session(settings: ZenohSettings) -> Iterator[zenoh.Session]:
     """Open a Zenoh session and close it on the way out, whatever happens.
 
+    Raises:
+        ConfigError: ``settings`` do not make a valid Zenoh configuration.
+        SessionError: Zenoh could not open the session (a listen endpoint in use, ...).
+
     A session left open keeps non-daemon threads alive and hangs the interpreter at exit,
     so every session in flexbridge is opened here, inside a ``with``.
     """
@@ -92,7 +96,7 @@ def open_session(settings: ZenohSettings) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
-        raise ConfigError(f"cannot open a Zenoh session: {e}") from None
+        raise SessionError(f"cannot open a Zenoh session: {e}") from None
     try:
         yield session
     finally:

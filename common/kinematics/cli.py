@@ -144,6 +144,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
+    d0 = args.flange_zero_mm
+    if d0 is not None and not (math.isfinite(d0) and d0 > 0):
+        raise ModelRangeError(f"--flange-zero-mm {d0:g}: must be a distance > 0 mm")
     geometry = _geometry(args)
     samples = validate.load(args.file, flange_zero_mm=args.flange_zero_mm)
     report = validate.evaluate(samples, geometry)
@@ -178,6 +181,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_synthesize(args: argparse.Namespace) -> int:
+    if args.seed < 0:
+        raise ModelRangeError(f"--seed {args.seed}: must be >= 0")
     if not 2 <= args.points <= MAX_TABLE_ROWS:
         raise ModelRangeError(f"--points {args.points}: must be between 2 and {MAX_TABLE_ROWS}")
     if args.noise is not None and not (math.isfinite(args.noise) and args.noise >= 0):

@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from flexbridge.common.config import ZenohSettings
-from flexbridge.common.errors import ConfigError
+from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import JOINT_NAMES, MeasuredJs, ServoJv
 from flexbridge.common.session import (
@@ -194,3 +195,34 @@ def test_router_rejects_a_bad_endpoint() -> None:
     )
     assert proc.returncode == 2
     assert "--listen nonsense: must be a Zenoh endpoint" in proc.stderr
+
+
+def test_router_reports_a_listen_endpoint_in_use() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "flexbridge.common",
+                "router",
+                "--listen",
+                f"tcp/127.0.0.1:{port}",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    assert proc.returncode == 1
+    assert "cannot open a Zenoh session" in proc.stderr and "in use" in proc.stderr
+
+
+def test_open_session_failure_is_a_session_error() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        with pytest.raises(SessionError, match="in use"), open_session(listener(endpoint)):
+            pass

@@ -169,3 +169,12 @@ def test_synthesize_cli(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> N
     )
     assert v.parse(out.read_text()).kind == "markers"
     assert main(["synthesize", str(out), "--points", "1"]) == 2
+    assert main(["synthesize", str(out), "--seed", "-1"]) == 2
+    assert main(["synthesize", str(out), "--noise", "nan"]) == 2
+    assert "must be >= 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("d0", ["0", "-3", "nan"])
+def test_flange_zero_must_be_a_distance(capsys: pytest.CaptureFixture[str], d0: str) -> None:
+    assert main(["validate", str(MARKERS), "--flange-zero-mm", d0]) == 2
+    assert "--flange-zero-mm" in capsys.readouterr().err
