@@ -14,7 +14,6 @@ Units on the wire are SI: rad, rad/s, m, m/s, N, s, V. The field-by-field refere
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -388,15 +387,23 @@ class Message:
         return cls.from_wire(data)
 
 
-@functools.cache
+_CHECKS: dict[type[Message], tuple[tuple[str, Check], ...]] = {}
+_NAMES: dict[type[Message], frozenset[str]] = {}
+
+
 def _checks(cls: type[Message]) -> tuple[tuple[str, Check], ...]:
     """Each field's name and check, in declaration order, worked out once per class."""
-    return tuple((f.name, f.metadata["check"]) for f in dataclasses.fields(cls))
+    found = _CHECKS.get(cls)
+    if found is None:
+        found = _CHECKS[cls] = tuple((f.name, f.metadata["check"]) for f in dataclasses.fields(cls))
+    return found
 
 
-@functools.cache
 def _field_names(cls: type[Message]) -> frozenset[str]:
-    return frozenset(name for name, _ in _checks(cls))
+    found = _NAMES.get(cls)
+    if found is None:
+        found = _NAMES[cls] = frozenset(name for name, _ in _checks(cls))
+    return found
 
 
 def _plain(value: Any) -> Any:
