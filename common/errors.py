@@ -27,3 +27,29 @@ class ModelRangeError(FlexbridgeError, ValueError):
 
 class SessionError(FlexbridgeError, OSError):
     """A Zenoh session that could not be opened (an endpoint in use, unreachable, ...)."""
+
+
+class MotorBusError(FlexbridgeError, OSError):
+    """An I2C transfer with a motor controller failed, or its reply failed its CRC.
+
+    The message names the board's address and the command.
+    """
+
+    def __init__(self, address: int, command: str, detail: str) -> None:
+        """Describe a failure of ``command`` on the board at ``address``."""
+        super().__init__(f"Motoron 0x{address:02X}: {command}: {detail}")
+        self.address = address
+        self.command = command
+
+
+class BoardCheckError(FlexbridgeError, RuntimeError):
+    """A motor controller that answers but fails a check (low VIN, a fault it reports).
+
+    ``cause`` is the :class:`~flexbridge.common.messages.FaultCause` value it maps to.
+    """
+
+    def __init__(self, address: int, cause: str, detail: str) -> None:
+        """Describe board ``address`` failing with fault cause ``cause``."""
+        super().__init__(f"Motoron 0x{address:02X}: {detail}")
+        self.address = address
+        self.cause = cause

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import socket
 from typing import Any
 
 import pytest
+from hypothesis import settings
 
 from flexbridge.common.config import ZenohSettings
 
@@ -42,3 +44,10 @@ def has_subscribers(publisher: Any) -> bool:
     """
     status = publisher.matching_status
     return bool(getattr(status, "matching", status))
+
+
+# Property tests never time themselves (a shared CI machine is noisy) and, under CI, draw
+# the same examples every run so that a failure reproduces.
+settings.register_profile("default", deadline=None)
+settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True)
+settings.load_profile("ci" if os.environ.get("CI") else "default")

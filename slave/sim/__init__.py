@@ -1,0 +1,1 @@
+"""The simulated bench: hardware emulators that speak the real byte protocols."""
