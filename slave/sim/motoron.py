@@ -172,6 +172,10 @@ class MotoronEmulator:
         """Motor 1 or 2's target speed."""
         return self.motors[motor - 1].vars[MotorVar.TARGET_SPEED]
 
+    def set_motor_current(self, motor: int, amps: float) -> None:
+        """The plant's motor current, which the board's current sense then reports."""
+        self.motors[motor - 1].current_a = amps
+
     # --- fault injection ---
 
     def inject_motor_fault(self, motor: int, active: bool = True) -> None:

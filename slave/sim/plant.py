@@ -1,0 +1,129 @@
+"""The plant behind the emulated boards: motors, encoders and the joints they move.
+
+For each motor channel, every :meth:`Plant.step`:
+
+1. duty = the board's current speed / 800, scaled by VIN over the nominal supply;
+2. the shaft speed follows ``duty * max_speed`` as a first-order lag with the motor's
+   time constant (exact for any step length);
+3. the shaft angle integrates the speed; the encoder reports ``floor(revs * 12)`` (a
+   Romi encoder, 4x decoded), or stays where it was while stuck;
+4. the output travel (through the channel's :class:`Transmission`) is held inside the
+   mechanism's hard stops: at a stop the shaft is held and its speed is zero;
+5. the motor current, for the board's current sense, is the DC-motor relation
+   ``I = I_stall (duty - speed / max_speed)`` plus the no-load current while driven:
+   zero at free-running steady state, the stall current against a hard stop.
+
+Every number is configuration of the simulation, not a claim about the prototype.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from flexbridge.common.kinematics.transmission import Transmission
+from flexbridge.slave.motoron.protocol import SPEED_MAX
+from flexbridge.slave.sim.motoron import MotoronEmulator
+
+
+@dataclass(frozen=True, slots=True)
+class MotorModel:
+    """A DC gear-motor, seen at the motor shaft.
+
+    Attributes:
+        max_speed_rps: free-running shaft speed at full duty and nominal VIN (rev/s).
+        time_constant_s: mechanical time constant of the speed response.
+        stall_current_a: current at full duty with the shaft held.
+        no_load_current_a: current while driven and free-running.
+        nominal_vin_v: the supply at which ``max_speed_rps`` holds.
+        counts_per_rev: encoder counts per shaft revolution, 4x decoded.
+    """
+
+    max_speed_rps: float = 150.0  # 9000 rpm at the motor shaft
+    time_constant_s: float = 0.02
+    stall_current_a: float = 1.6
+    no_load_current_a: float = 0.1
+    nominal_vin_v: float = 12.0
+    counts_per_rev: int = 12
+
+
+@dataclass
+class Channel:
+    """One motor on one board, with its drive train and the travel's hard stops."""
+
+    name: str
+    board: MotoronEmulator
+    motor: int
+    transmission: Transmission
+    travel_min: float
+    travel_max: float
+    model: MotorModel = field(default_factory=MotorModel)
+    speed_rps: float = 0.0
+    revs: float = 0.0
+    counts: int = 0
+    stuck: bool = False
+    current_a: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Start at zero travel, which must lie between the stops."""
+        if (
+            not self.travel_min
+            <= self.transmission.travel(self.transmission.zero_counts)
+            <= self.travel_max
+        ):
+            raise ValueError(f"{self.name}: zero travel lies outside its hard stops")
+        self.revs = self.transmission.zero_counts / self.model.counts_per_rev
+        self.counts = self.transmission.zero_counts
+
+    @property
+    def travel(self) -> float:
+        """Where the joint is now (mm or deg), from the true shaft angle."""
+        return self.transmission.travel(self.revs * self.model.counts_per_rev)
+
+    def _revs_at(self, travel: float) -> float:
+        return self.transmission.counts(travel) / self.model.counts_per_rev
+
+
+class Plant:
+    """Every simulated motor channel, stepped together."""
+
+    def __init__(self, channels: list[Channel]) -> None:
+        """A plant of ``channels`` (names must be unique)."""
+        self.channels = {c.name: c for c in channels}
+        if len(self.channels) != len(channels):
+            raise ValueError("two plant channels share a name")
+
+    def counts(self, name: str) -> int:
+        """The encoder reading of channel ``name`` (the simulated encoder source)."""
+        return self.channels[name].counts
+
+    def step(self, dt: float) -> None:
+        """Advance every channel by ``dt`` seconds (boards first, so duty is current)."""
+        if dt <= 0:
+            return
+        for board in {id(c.board): c.board for c in self.channels.values()}.values():
+            board.advance()
+        for c in self.channels.values():
+            self._step_channel(c, dt)
+
+    @staticmethod
+    def _step_channel(c: Channel, dt: float) -> None:
+        m = c.model
+        duty = c.board.current_speed(c.motor) / SPEED_MAX * (c.board.vin_volts / m.nominal_vin_v)
+        duty = max(-1.0, min(1.0, duty))
+        target = duty * m.max_speed_rps
+        c.speed_rps = target + (c.speed_rps - target) * math.exp(-dt / m.time_constant_s)
+        revs = c.revs + c.speed_rps * dt
+        lo, hi = sorted((c._revs_at(c.travel_min), c._revs_at(c.travel_max)))
+        if not lo <= revs <= hi:
+            revs = min(hi, max(lo, revs))
+            c.speed_rps = 0.0
+        c.revs = revs
+        if not c.stuck:
+            c.counts = math.floor(revs * m.counts_per_rev)
+        driven = duty != 0.0
+        current = m.stall_current_a * (duty - c.speed_rps / m.max_speed_rps)
+        if driven:
+            current += math.copysign(m.no_load_current_a, duty)
+        c.current_a = current
+        c.board.set_motor_current(c.motor, current)
