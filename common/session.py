@@ -18,7 +18,6 @@ import dataclasses
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
-from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -36,13 +35,7 @@ __all__ = [
     "open_session",
     "settings_from_args",
     "state_qos",
-    "zenoh_version",
 ]
-
-
-def zenoh_version() -> str:
-    """The version of the zenoh package in use."""
-    return version("eclipse-zenoh")
 
 
 def _insert(conf: zenoh.Config, key: str, value: Any, what: str) -> None:

@@ -101,6 +101,7 @@ class MotoronEmulator:
         self.corrupt_replies = False
         """When True, every response goes out with its CRC byte flipped."""
         self.commands_executed = 0
+        self.motors = [_Motor(), _Motor()]
         self._power_up()
 
     # --- state ---
@@ -113,8 +114,9 @@ class MotoronEmulator:
         self.error_response = p.ErrorResponse.COAST
         self.error_mask = p.DEFAULT_ERROR_MASK
         # a hardware fault outlives a reset: the driver faults again while its cause lasts
-        causes = [m.fault_cause for m in getattr(self, "motors", [_Motor(), _Motor()])]
-        self.motors = [_Motor(fault_cause=c, faulting=c) for c in causes]
+        self.motors = [
+            _Motor(fault_cause=m.fault_cause, faulting=m.fault_cause) for m in self.motors
+        ]
         self._last_valid = now
         self._last_update = now
         self._timed_out = False

@@ -80,7 +80,8 @@ class Channel:
         """Where the joint is now (mm or deg), from the true shaft angle."""
         return self.transmission.travel(self.revs * self.model.counts_per_rev)
 
-    def _revs_at(self, travel: float) -> float:
+    def revs_at(self, travel: float) -> float:
+        """The shaft angle (revolutions) at which the joint has moved ``travel``."""
         return self.transmission.counts(travel) / self.model.counts_per_rev
 
 
@@ -114,7 +115,7 @@ class Plant:
         target = duty * m.max_speed_rps
         c.speed_rps = target + (c.speed_rps - target) * math.exp(-dt / m.time_constant_s)
         revs = c.revs + c.speed_rps * dt
-        lo, hi = sorted((c._revs_at(c.travel_min), c._revs_at(c.travel_max)))
+        lo, hi = sorted((c.revs_at(c.travel_min), c.revs_at(c.travel_max)))
         if not lo <= revs <= hi:
             revs = min(hi, max(lo, revs))
             c.speed_rps = 0.0

@@ -26,6 +26,7 @@ from flexbridge.common.session import (
     latest_only,
     open_session,
     settings_from_args,
+    state_qos,
 )
 from tests.conftest import connector, free_port, has_subscribers, listener
 
@@ -105,8 +106,10 @@ def test_two_peers_pass_a_message(loopback_endpoint: str) -> None:
         )
         received: list[MeasuredJs] = []
 
+        pub = a.declare_publisher(KEYS.measured_js, **state_qos())
+
         def try_once() -> bool:
-            a.put(KEYS.measured_js, msg.encode())
+            pub.put(msg.encode())
             sample = sub.try_recv()
             if sample is not None:
                 received.append(MeasuredJs.decode(sample.payload.to_bytes()))
