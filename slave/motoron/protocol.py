@@ -257,23 +257,22 @@ def set_buffered_speed(motor: int, speed: int, *, crc: bool = True) -> bytes:
     return frame(Cmd.SET_BUFFERED_SPEED, (motor, *pack14(speed)), crc=crc)
 
 
-def set_all_speeds(speeds: Sequence[int], *, now: bool = False, crc: bool = True) -> bytes:
-    """Set both motors' target speeds in one command (motor 1 first)."""
+def _all_speeds(command: Cmd, speeds: Sequence[int], crc: bool) -> bytes:
     if len(speeds) != MOTORS_PER_BOARD:
         raise ValueError(f"speeds {list(speeds)}: an M2H takes exactly {MOTORS_PER_BOARD}")
     for s in speeds:
         _check_speed(s)
-    data = [b for s in speeds for b in pack14(s)]
-    return frame(Cmd.SET_ALL_SPEEDS_NOW if now else Cmd.SET_ALL_SPEEDS, data, crc=crc)
+    return frame(command, [b for s in speeds for b in pack14(s)], crc=crc)
+
+
+def set_all_speeds(speeds: Sequence[int], *, now: bool = False, crc: bool = True) -> bytes:
+    """Set both motors' target speeds in one command (motor 1 first)."""
+    return _all_speeds(Cmd.SET_ALL_SPEEDS_NOW if now else Cmd.SET_ALL_SPEEDS, speeds, crc)
 
 
 def set_all_buffered_speeds(speeds: Sequence[int], *, crc: bool = True) -> bytes:
     """Store both motors' buffered speeds."""
-    if len(speeds) != MOTORS_PER_BOARD:
-        raise ValueError(f"speeds {list(speeds)}: an M2H takes exactly {MOTORS_PER_BOARD}")
-    for s in speeds:
-        _check_speed(s)
-    return frame(Cmd.SET_ALL_BUFFERED_SPEEDS, [b for s in speeds for b in pack14(s)], crc=crc)
+    return _all_speeds(Cmd.SET_ALL_BUFFERED_SPEEDS, speeds, crc)
 
 
 def set_braking(motor: int, amount: int, *, now: bool = False, crc: bool = True) -> bytes:
