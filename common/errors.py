@@ -5,6 +5,11 @@ Every class also subclasses the builtin it refines, so callers may catch either.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # messages imports this module; the cause is only annotated here
+    from flexbridge.common.messages import FaultCause
+
 
 class FlexbridgeError(Exception):
     """Base class of every error flexbridge raises on purpose."""
@@ -45,10 +50,10 @@ class MotorBusError(FlexbridgeError, OSError):
 class BoardCheckError(FlexbridgeError, RuntimeError):
     """A motor controller that answers but fails a check (low VIN, a fault it reports).
 
-    ``cause`` is the :class:`~flexbridge.common.messages.FaultCause` value it maps to.
+    ``cause`` is the fault the slave reports for it.
     """
 
-    def __init__(self, address: int, cause: str, detail: str) -> None:
+    def __init__(self, address: int, cause: FaultCause, detail: str) -> None:
         """Describe board ``address`` failing with fault cause ``cause``."""
         super().__init__(f"Motoron 0x{address:02X}: {detail}")
         self.address = address

@@ -148,7 +148,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if d0 is not None and not (math.isfinite(d0) and d0 > 0):
         raise ModelRangeError(f"--flange-zero-mm {d0:g}: must be a distance > 0 mm")
     geometry = _geometry(args)
-    samples = validate.load(args.file, flange_zero_mm=args.flange_zero_mm)
+    samples = validate.load(args.file, flange_zero_mm=d0)
     report = validate.evaluate(samples, geometry)
     if args.json:
         metrics = [report.overall, *report.per_source]

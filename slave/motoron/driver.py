@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from smbus2 import i2c_msg
 
 from flexbridge.common.errors import BoardCheckError, MotorBusError
+from flexbridge.common.messages import FaultCause
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, MotorVar, Var
@@ -257,15 +258,19 @@ class Motoron:
         vin = self.vin_volts()
         flags = self.status_flags()
         if flags & p.Status.NO_POWER:
-            raise BoardCheckError(self.address, "no_power", f"no motor power (VIN {vin:.1f} V)")
+            raise BoardCheckError(
+                self.address, FaultCause.NO_POWER, f"no motor power (VIN {vin:.1f} V)"
+            )
         if vin < setup.min_vin_v:
             raise BoardCheckError(
                 self.address,
-                "low_vin",
+                FaultCause.LOW_VIN,
                 f"VIN {vin:.1f} V is under the minimum {setup.min_vin_v:g} V",
             )
         if flags & p.Status.MOTOR_FAULTING:
-            raise BoardCheckError(self.address, "motor_fault", "a motor driver reports a fault")
+            raise BoardCheckError(
+                self.address, FaultCause.MOTOR_FAULT, "a motor driver reports a fault"
+            )
         return vin
 
     def rearm(self) -> None:

@@ -27,7 +27,6 @@ class SimI2CBus:
         """A bus with ``boards`` on it (each at its own address)."""
         self.boards: dict[int, MotoronEmulator] = {}
         self._nacked: set[int] = set()
-        self.transactions = 0
         for board in boards or []:
             self.attach(board)
 
@@ -43,7 +42,6 @@ class SimI2CBus:
 
     def i2c_rdwr(self, *msgs: i2c_msg) -> None:
         """Run the messages in order, as the kernel would."""
-        self.transactions += 1
         for msg in msgs:
             if msg.addr == GENERAL_CALL and not is_read(msg):
                 for board in self.boards.values():

@@ -100,7 +100,6 @@ class MotoronEmulator:
         self.vin_volts = vin_volts
         self.corrupt_replies = False
         """When True, every response goes out with its CRC byte flipped."""
-        self.commands_executed = 0
         self.motors = [_Motor(), _Motor()]
         self._power_up()
 
@@ -122,7 +121,6 @@ class MotoronEmulator:
         self._timed_out = False
         self._command: int | None = None
         self._data: list[int] = []
-        self._skipping = False
         self._pending = b""
 
     @property
@@ -223,10 +221,10 @@ class MotoronEmulator:
             if self._command is not None:
                 self.latched |= Status.PROTOCOL_ERROR  # a command cut short by another
             self._data = []
-            self._skipping = byte not in p.DATA_LENGTH
-            self._command = None if self._skipping else byte
-            if self._skipping:
-                self.latched |= Status.PROTOCOL_ERROR
+            known = byte in p.DATA_LENGTH
+            self._command = byte if known else None
+            if not known:
+                self.latched |= Status.PROTOCOL_ERROR  # its data bytes are then ignored
                 return
         else:
             if self._command is None:
@@ -244,7 +242,6 @@ class MotoronEmulator:
                 return
             data = data[:-1]
         if self._execute(command, data):
-            self.commands_executed += 1
             self._last_valid = self._clock()
             self._timed_out = False
         else:

@@ -8,6 +8,7 @@ import pytest
 from smbus2 import i2c_msg
 
 from flexbridge.common.errors import BoardCheckError, MotorBusError
+from flexbridge.common.messages import FaultCause
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import BoardSetup, Motoron
 from flexbridge.slave.motoron.protocol import Status
@@ -158,15 +159,15 @@ def test_a_configured_board_stops_by_itself_when_commands_stop() -> None:
 @pytest.mark.parametrize(
     ("inject", "cause"),
     [
-        (lambda b: b.inject_brown_out(7.0), "low_vin"),
-        (lambda b: b.inject_brown_out(3.0), "no_power"),
-        (lambda b: b.inject_motor_fault(2), "motor_fault"),
+        (lambda b: b.inject_brown_out(7.0), FaultCause.LOW_VIN),
+        (lambda b: b.inject_brown_out(3.0), FaultCause.NO_POWER),
+        (lambda b: b.inject_motor_fault(2), FaultCause.MOTOR_FAULT),
     ],
 )
-def test_configure_refuses_a_board_that_fails_its_checks(inject: object, cause: str) -> None:
+def test_configure_refuses_a_board_that_fails_its_checks(inject: object, cause: FaultCause) -> None:
     t = [0.0]
     board = MotoronEmulator(0x11, lambda: t[0])
     inject(board)  # type: ignore[operator]
     with pytest.raises(BoardCheckError, match=r"Motoron 0x11: ") as e:
         Motoron(SimI2CBus([board]), 0x11).configure(BoardSetup(min_vin_v=9.0))
-    assert e.value.cause == cause
+    assert e.value.cause is cause
