@@ -22,6 +22,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "config": ("flexbridge.common.configcli:main", "show the effective master or slave config"),
     "router": ("flexbridge.common.router:main", "run an embedded Zenoh router"),
+    "slave": (
+        "flexbridge.slave.cli:slave_main",
+        "run the instrument (Motoron boards or the sim bench)",
+    ),
+    "motoron": ("flexbridge.slave.cli:motoron_main", "scan the I2C bus for Motoron boards"),
+    "sim": ("flexbridge.slave.cli:sim_main", "serve, inspect or inject faults into the sim bench"),
 }
 """name -> ("module:function", one-line help)."""
 

@@ -45,6 +45,7 @@ class MotorBusError(FlexbridgeError, OSError):
         super().__init__(f"Motoron 0x{address:02X}: {command}: {detail}")
         self.address = address
         self.command = command
+        self.detail = detail
 
 
 class BoardCheckError(FlexbridgeError, RuntimeError):

@@ -110,6 +110,11 @@ def state_qos() -> dict[str, Any]:
     return {"priority": zenoh.Priority.DATA, "congestion_control": zenoh.CongestionControl.DROP}
 
 
+def is_put(sample: zenoh.Sample) -> bool:
+    """True for a PUT sample (a liveliness token appearing), False for a DELETE."""
+    return bool(sample.kind == zenoh.SampleKind.PUT)
+
+
 def latest_only() -> zenoh.handlers.RingChannel[zenoh.Sample]:
     """A receive handler that keeps only the newest sample (a ring of one)."""
     return zenoh.handlers.RingChannel(1)

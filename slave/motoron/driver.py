@@ -167,6 +167,11 @@ class Motoron:
         """The status-flag word."""
         return int.from_bytes(self.get_variables(0, Var.STATUS_FLAGS, 2), "little")
 
+    def status_and_vin(self) -> tuple[int, float]:
+        """The status flags and VIN in volts, in one transfer (they are adjacent)."""
+        raw = self.get_variables(0, Var.STATUS_FLAGS, 4)
+        return int.from_bytes(raw[0:2], "little"), p.vin_volts(int.from_bytes(raw[2:4], "little"))
+
     def vin_volts(self) -> float:
         """The motor supply voltage."""
         return p.vin_volts(int.from_bytes(self.get_variables(0, Var.VIN_VOLTAGE, 2), "little"))

@@ -58,6 +58,8 @@ class Channel:
     travel_min: float
     travel_max: float
     model: MotorModel = field(default_factory=MotorModel)
+    wiring: int = 1
+    """+1 or -1: the sign from the board's speed to the shaft's count direction."""
     speed_rps: float = 0.0
     revs: float = 0.0
     counts: int = 0
@@ -110,7 +112,8 @@ class Plant:
     @staticmethod
     def _step_channel(c: Channel, dt: float) -> None:
         m = c.model
-        duty = c.board.current_speed(c.motor) / SPEED_MAX * (c.board.vin_volts / m.nominal_vin_v)
+        duty = c.wiring * c.board.current_speed(c.motor) / SPEED_MAX
+        duty *= c.board.vin_volts / m.nominal_vin_v
         duty = max(-1.0, min(1.0, duty))
         target = duty * m.max_speed_rps
         c.speed_rps = target + (c.speed_rps - target) * math.exp(-dt / m.time_constant_s)

@@ -36,9 +36,11 @@ def test_a_file_changes_only_what_it_names(tmp_path: Path) -> None:
     assert cfg.watchdog.command_timeout_ms == 250
     assert cfg.gripper.geometry.b_mm == 8.5
     assert cfg.gripper.geometry.a_mm == 6.5
-    assert cfg.gripper.transmission == SlaveConfig().gripper.transmission
+    assert cfg.motors.gripper == SlaveConfig().motors.gripper
     # sections that share a schema keep their own defaults
-    assert cfg.bending.flexion.units_per_output_rev == pytest.approx(18.8495559)
+    assert cfg.motors.flexion.transmission.units_per_output_rev == pytest.approx(18.8495559)
+    assert cfg.motors.head.transmission.units_per_output_rev == 360.0
+    assert (cfg.motors.rod.board, cfg.motors.rod.channel) == (0x12, 1)
 
 
 def test_error_names_file_key_value_and_range(tmp_path: Path) -> None:
@@ -81,7 +83,21 @@ def test_error_names_file_key_value_and_range(tmp_path: Path) -> None:
             "[gripper.geometry]\nb_mm = 6.0\n",
             "gripper.geometry: b_mm = 6.0 must be longer than a_mm",
         ),
-        ("[gripper.transmission]\ndirection = 0\n", "direction = 0: must be one of 1, -1"),
+        (
+            "[motors.gripper.transmission]\ndirection = 0\n",
+            "motors.gripper.transmission.direction = 0: must be one of 1, -1",
+        ),
+        (
+            "[motors.rod]\nboard = 0x10\nchannel = 2\n",
+            "motors: rod and extension both on board 0x10 channel 2",
+        ),
+        ("[motors.head]\nenabled = false\n", "head.enabled = false: only extension can be left out"),
+        ("[motors.rod]\nencoder_a = 5\n", "rod and flexion both use GPIO line 5"),
+        (
+            "[boards]\ncommand_timeout_ms = 30\n",
+            "boards.command_timeout_ms = 30 must be at least twice",
+        ),
+        ("[boards]\nerror_response = \"stop\"\n", "must be one of"),
         ("[watchdog\n", "not valid TOML"),
     ],
 )

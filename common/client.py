@@ -1,0 +1,54 @@
+"""Asking the slave: the ``state_command`` and ``info`` queryables, from any process.
+
+These take an open Zenoh session (from :func:`flexbridge.common.session.open_session`)
+and never import zenoh themselves.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from flexbridge.common.errors import FlexbridgeError, ProtocolError
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import Command, Info, StateCommand, StateCommandReply
+
+
+class NoReplyError(FlexbridgeError):
+    """The slave did not answer in time (not running, or not reachable)."""
+
+
+def _first_payload(replies: Any, what: str) -> bytes:
+    for reply in replies:
+        ok = reply.ok
+        if ok is not None:
+            return bytes(ok.payload.to_bytes())
+        err = reply.err
+        detail = err.payload.to_string() if err is not None else "an error"
+        raise ProtocolError(f"{what}: the slave answered with an error: {detail}")
+    raise NoReplyError(f"{what}: no reply from the slave")
+
+
+def request_state(
+    session: Any, keys: Keys, command: Command, sender: str, timeout_s: float = 2.0
+) -> StateCommandReply:
+    """Send ``command`` to the slave's state machine and return its answer.
+
+    Raises:
+        NoReplyError: no slave answered within ``timeout_s``.
+        ProtocolError: the answer is not a valid reply.
+    """
+    request = StateCommand(command=command, sender=sender, stamp=time.time())
+    replies = session.get(keys.state_command, payload=request.encode(), timeout=timeout_s)
+    return StateCommandReply.decode(_first_payload(replies, f"state_command {command}"))
+
+
+def request_info(session: Any, keys: Keys, timeout_s: float = 2.0) -> Info:
+    """The slave's versions, configuration and model parameters.
+
+    Raises:
+        NoReplyError: no slave answered within ``timeout_s``.
+        ProtocolError: the answer is not a valid Info.
+    """
+    replies = session.get(keys.info, timeout=timeout_s)
+    return Info.decode(_first_payload(replies, "info"))

@@ -1,0 +1,181 @@
+"""The control law, as small pure functions: limits, the antagonistic map, motor commands.
+
+Each cycle in TELEOP the loop runs, in order (design.md):
+
+1. :func:`limit_velocities`: the commanded joint velocities, capped at each joint's speed
+   limit and zeroed where they would push a joint past its position limit (the joint
+   position comes from the encoder estimate). Reported per joint, never a fault.
+2. :func:`antagonistic_rates`: the q1 velocity as flexion and extension tendon speeds.
+3. :func:`joint_travel_rates`: every joint velocity as a motor travel rate (mm/s for the
+   tendons and the slider, deg/s for the rotations).
+4. :func:`feedforward_duty` (+ :class:`VelocityPI` when enabled) and :func:`motor_speed`:
+   a travel rate as the signed Motoron speed, -800..800.
+
+The antagonistic map (``docs/model.md`` derives it): with the bending estimate ``theta``
+and the commanded ``theta_dot``,
+
+    v_flex = rho cos(beta - theta / 2n) theta_dot                   (pull in)
+    v_ext  = r rho cos(beta + theta / 2n) theta_dot + c             (pay out)
+    c      = clamp(k (s_ext*(theta) - s_ext), -c_max, c_max),  only while theta_dot != 0
+    s_ext*(theta) = s_ext(theta) - p
+
+``r`` is the configured extension ratio, ``p`` the pretension (the extension tendon is
+held that much shorter than the geometry needs, so it stays taut), ``k`` and ``c_max``
+the tension gain and cap. The correction moves a motor only while q1 is commanded: no
+motion the operator did not ask for.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flexbridge.common.kinematics.bending import BendingGeometry, extension_displacement_mm
+from flexbridge.slave.config import AntagonisticSettings, LimitSettings, MotorSettings
+
+Vector = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class JointLimits:
+    """Position and speed limits of q1..q4 in wire units (rad, rad, m, rad)."""
+
+    lower: Vector
+    upper: Vector
+    max_speed: Vector
+
+    @classmethod
+    def from_settings(cls, s: LimitSettings, slider_range_m: tuple[float, float]) -> JointLimits:
+        """The limits from configuration; ``slider_range_m`` is the gripper's dL range."""
+        return cls(
+            lower=(
+                0.0,
+                math.radians(s.head_min_deg),
+                slider_range_m[0],
+                math.radians(s.rod_min_deg),
+            ),
+            upper=(
+                math.radians(s.bend_max_deg),
+                math.radians(s.head_max_deg),
+                slider_range_m[1],
+                math.radians(s.rod_max_deg),
+            ),
+            max_speed=(s.bend_max_speed, s.head_max_speed, s.slider_max_speed, s.rod_max_speed),
+        )
+
+
+def limit_velocities(
+    position: Vector, velocity: Vector, limits: JointLimits
+) -> tuple[Vector, tuple[bool, bool, bool, bool]]:
+    """The velocities allowed at ``position`` and, per joint, whether a limit acted.
+
+    A velocity is capped at the joint's speed limit; it is zeroed when the joint is at or
+    beyond a position limit and the velocity points further out. Moving back inside is
+    always allowed.
+    """
+    out: list[float] = []
+    limited: list[bool] = []
+    for q, v, lo, hi, vmax in zip(
+        position, velocity, limits.lower, limits.upper, limits.max_speed, strict=True
+    ):
+        if (q >= hi and v > 0) or (q <= lo and v < 0):
+            out.append(0.0)
+            limited.append(True)
+        elif abs(v) > vmax:
+            out.append(math.copysign(vmax, v))
+            limited.append(True)
+        else:
+            out.append(v)
+            limited.append(False)
+    return (out[0], out[1], out[2], out[3]), (limited[0], limited[1], limited[2], limited[3])
+
+
+def tendon_slopes(theta_rad: float, g: BendingGeometry) -> tuple[float, float]:
+    """D s_flex / d theta and d s_ext / d theta (mm/rad) at bending ``theta_rad``."""
+    rho, beta, n = g.guide_radius_mm, g.half_angle_rad, g.notches_per_side
+    phi_half = theta_rad / (2 * n)
+    return rho * math.cos(beta - phi_half), rho * math.cos(beta + phi_half)
+
+
+def antagonistic_rates(
+    theta_rad: float,
+    theta_dot: float,
+    s_ext_mm: float,
+    g: BendingGeometry,
+    s: AntagonisticSettings,
+) -> tuple[float, float]:
+    """Flexion pull-in and extension pay-out speeds (mm/s) for a q1 velocity.
+
+    Args:
+        theta_rad: the current bending estimate (clamped to the flexure's range).
+        theta_dot: the commanded q1 velocity (rad/s), already limited.
+        s_ext_mm: the extension tendon's measured pay-out.
+        g: the flexure.
+        s: ratio, pretension and tension correction.
+    """
+    if theta_dot == 0.0:
+        return 0.0, 0.0
+    theta = min(max(theta_rad, 0.0), g.max_angle_rad)
+    slope_f, slope_e = tendon_slopes(theta, g)
+    target = extension_displacement_mm(theta, g) - s.pretension_mm
+    correction = s.tension_gain_per_s * (target - s_ext_mm)
+    correction = max(-s.tension_max_mm_s, min(s.tension_max_mm_s, correction))
+    return slope_f * theta_dot, s.extension_ratio * slope_e * theta_dot + correction
+
+
+def joint_travel_rates(velocity: Vector, tendons: tuple[float, float]) -> dict[str, float]:
+    """Travel rate of each motor role: tendons mm/s, slider mm/s, rotations deg/s."""
+    return {
+        "flexion": tendons[0],
+        "extension": tendons[1],
+        "head": math.degrees(velocity[1]),
+        "gripper": velocity[2] * 1000.0,
+        "rod": math.degrees(velocity[3]),
+    }
+
+
+def shaft_rps(travel_rate: float, m: MotorSettings) -> float:
+    """Motor-shaft speed (rev/s, sign: positive travel) for a travel rate."""
+    t = m.transmission
+    return travel_rate / t.units_per_output_rev * t.gear_ratio
+
+
+def feedforward_duty(travel_rate: float, m: MotorSettings, vin_v: float | None) -> float:
+    """Duty in [-1, 1] that drives ``travel_rate`` from the motor constants.
+
+    ``duty = rps / free_speed_rps * nominal_vin / vin`` plus ``static_duty`` in the
+    direction of motion; without a VIN reading the nominal supply is assumed.
+    """
+    if travel_rate == 0.0:
+        return 0.0
+    supply = vin_v if vin_v and vin_v > 1.0 else m.nominal_vin_v
+    duty = shaft_rps(travel_rate, m) / m.free_speed_rps * m.nominal_vin_v / supply
+    duty += math.copysign(m.static_duty, duty)
+    return max(-1.0, min(1.0, duty))
+
+
+def motor_speed(duty: float, m: MotorSettings) -> int:
+    """The Motoron speed for a duty: direction applied, capped at ``max_speed``."""
+    raw = round(duty * 800) * m.direction
+    return max(-m.max_speed, min(m.max_speed, raw))
+
+
+@dataclass(frozen=True, slots=True)
+class VelocityPI:
+    """A per-motor velocity PI's state; :meth:`step` returns the next state and its duty."""
+
+    integral: float = 0.0
+
+    def step(
+        self, ref_rps: float, measured_rps: float, dt: float, *, kp: float, ki: float, limit: float
+    ) -> tuple[VelocityPI, float]:
+        """One update: the correction duty and the new state (integral clamped to ``limit``).
+
+        With a zero reference the loop rests and its integral is cleared, so a motor the
+        operator is not moving is never pushed by a stale integral.
+        """
+        if ref_rps == 0.0:
+            return VelocityPI(), 0.0
+        error = ref_rps - measured_rps
+        integral = max(-limit, min(limit, self.integral + ki * error * dt))
+        return VelocityPI(integral), kp * error + integral

@@ -1,0 +1,202 @@
+"""Every Motoron the motor table names, as one bank the control loop drives.
+
+The I2C budget sets the shape. At 400 kHz a speed frame for one board takes about
+0.2 ms and a status read about 0.25 ms, so the loop cannot write and read every board
+every cycle at 1 kHz. Each cycle the bank:
+
+* writes a board's two speeds (one Set all speeds frame) when they changed, or when
+  ``keepalive_ms`` passed since its last frame, which keeps the board's own command
+  timeout fed;
+* reads one item of a round-robin schedule: a board's status flags and VIN (one
+  4-byte read), or one motor's current sense;
+* reads the gripper's current every cycle, for the grasp-force estimate.
+
+Status flags are turned into fault causes by :func:`fault_from_status` (pure).
+"""
+
+from __future__ import annotations
+
+import errno
+from dataclasses import dataclass, field
+
+from flexbridge.common.errors import MotorBusError
+from flexbridge.common.messages import BoardStatus, FaultCause
+from flexbridge.slave.config import MotorSettings, SlaveConfig
+from flexbridge.slave.i2c import I2CBus
+from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.motoron.driver import BoardSetup, FirmwareVersion, Motoron
+
+_NACK = (errno.EREMOTEIO, errno.EIO, errno.ENXIO)
+
+# latched bits that mean the board stopped by itself or saw garbage
+_LATCHED_ERRORS = int(
+    p.Status.PROTOCOL_ERROR
+    | p.Status.CRC_ERROR
+    | p.Status.COMMAND_TIMEOUT_LATCHED
+    | p.Status.MOTOR_FAULT_LATCHED
+    | p.Status.NO_POWER_LATCHED
+)
+
+
+def fault_from_status(
+    flags: int, vin: float | None, min_vin_v: float
+) -> tuple[FaultCause, str] | None:
+    """The fault a board's status word and VIN report, most specific first, or None."""
+    s = p.Status
+    if flags & s.RESET:
+        return FaultCause.BOARD_RESET, "the board reset (its reset flag is set)"
+    if flags & (s.MOTOR_FAULTING | s.MOTOR_FAULT_LATCHED):
+        return FaultCause.MOTOR_FAULT, "a motor driver reports a fault"
+    if flags & (s.NO_POWER | s.NO_POWER_LATCHED):
+        return FaultCause.NO_POWER, "no motor power"
+    if vin is not None and vin < min_vin_v:
+        return FaultCause.LOW_VIN, f"VIN {vin:.1f} V is under the minimum {min_vin_v:g} V"
+    if flags & _LATCHED_ERRORS:
+        names = [f.name or "" for f in s if f & _LATCHED_ERRORS and flags & f]
+        return FaultCause.LATCHED_ERROR, "latched " + ", ".join(n.lower() for n in names)
+    return None
+
+
+def is_nack(e: MotorBusError) -> bool:
+    """Whether the bus error was a missing acknowledge (no board there)."""
+    cause = e.__cause__
+    return isinstance(cause, OSError) and cause.errno in _NACK
+
+
+@dataclass
+class BoardState:
+    """What the bank knows of one board."""
+
+    driver: Motoron
+    speeds: list[int] = field(default_factory=lambda: [0, 0])
+    sent_at: float = -1e9
+    flags: int = 0
+    vin: float | None = None
+    errors: int = 0
+    firmware: FirmwareVersion | None = None
+
+    def status(self) -> BoardStatus:
+        """The board's entry in ``diagnostics``."""
+        vin = self.vin if self.vin is None else max(0.0, min(100.0, self.vin))
+        return BoardStatus(
+            address=self.driver.address, status_flags=self.flags, vin=vin, errors=self.errors
+        )
+
+
+class MotorBank:
+    """The boards of the motor table and the motors on them."""
+
+    def __init__(self, bus: I2CBus, cfg: SlaveConfig) -> None:
+        """Drivers for every board the enabled motors use (no bus traffic yet)."""
+        b = cfg.boards
+        self.setup = BoardSetup(
+            command_timeout_ms=b.command_timeout_ms,
+            accel=b.accel,
+            decel=b.decel,
+            min_vin_v=b.min_vin_v,
+            error_response=p.ErrorResponse[b.error_response.upper()],
+        )
+        self.keepalive_s = b.keepalive_ms / 1000.0
+        self.motors: dict[str, MotorSettings] = dict(cfg.motors.enabled())
+        self.boards = {
+            addr: BoardState(Motoron(bus, addr, read_delay_s=b.read_delay_ms / 1000.0))
+            for addr in cfg.motors.boards
+        }
+        self.current_a: dict[str, float] = {}
+        self._schedule: list[tuple[str, int | str]] = [("status", a) for a in self.boards]
+        self._schedule += [("current", r) for r in self.motors if r != "gripper"]
+        self._next = 0
+
+    def configure(self) -> None:
+        """INIT's checks on every board: firmware, the careful set-up, VIN and status.
+
+        Raises:
+            MotorBusError: a transfer failed (``is_nack`` tells a missing board).
+            BoardCheckError: low VIN, no power or a motor fault.
+        """
+        for board in self.boards.values():
+            board.firmware = board.driver.firmware_version()
+            board.vin = board.driver.configure(self.setup)
+            board.flags = board.driver.status_flags()
+            board.speeds = [0, 0]
+            board.sent_at = -1e9
+        self.current_a.clear()
+
+    def command(self, speeds: dict[str, int], now: float, *, force: bool = False) -> int:
+        """Send every board whose speeds changed or whose keep-alive is due; returns frames sent.
+
+        ``speeds`` maps motor roles to Motoron speeds; a role not named gets 0. ``force``
+        sends every board regardless.
+
+        Raises:
+            MotorBusError: a transfer failed (the board's error count is raised first).
+        """
+        wanted: dict[int, list[int]] = {a: [0, 0] for a in self.boards}
+        for role, m in self.motors.items():
+            wanted[m.board][m.channel - 1] = speeds.get(role, 0)
+        sent = 0
+        for addr, board in self.boards.items():
+            target = wanted[addr]
+            if not force and target == board.speeds and now - board.sent_at < self.keepalive_s:
+                continue
+            try:
+                board.driver.set_all_speeds(target)
+            except MotorBusError:
+                board.errors += 1
+                raise
+            board.speeds, board.sent_at = target, now
+            sent += 1
+        return sent
+
+    def stop(self) -> list[MotorBusError]:
+        """Coast every motor now, board by board; returns the boards that failed (best effort)."""
+        failed = []
+        for board in self.boards.values():
+            try:
+                board.driver.coast_now()
+                board.speeds = [0, 0]
+            except MotorBusError as e:
+                board.errors += 1
+                failed.append(e)
+        return failed
+
+    def _read_current(self, role: str) -> None:
+        m = self.motors[role]
+        board = self.boards[m.board]
+        try:
+            self.current_a[role] = board.driver.current_sense_amps(m.channel)
+        except MotorBusError:
+            board.errors += 1
+            raise
+
+    def poll(self) -> tuple[int, FaultCause, str] | None:
+        """One round-robin read, plus the gripper's current; a board fault it reveals, or None.
+
+        Raises:
+            MotorBusError: a transfer failed.
+        """
+        if "gripper" in self.motors:
+            self._read_current("gripper")
+        if not self._schedule:
+            return None
+        kind, what = self._schedule[self._next]
+        self._next = (self._next + 1) % len(self._schedule)
+        if kind == "current":
+            self._read_current(str(what))
+            return None
+        board = self.boards[int(what)]
+        try:
+            board.flags, board.vin = board.driver.status_and_vin()
+        except MotorBusError:
+            board.errors += 1
+            raise
+        found = fault_from_status(board.flags, board.vin, self.setup.min_vin_v)
+        return None if found is None else (board.driver.address, *found)
+
+    def statuses(self) -> tuple[BoardStatus, ...]:
+        """Every board's entry in ``diagnostics``."""
+        return tuple(b.status() for b in self.boards.values())
+
+    def errors(self) -> int:
+        """I2C errors on every board since start."""
+        return sum(b.errors for b in self.boards.values())
