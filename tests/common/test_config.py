@@ -91,13 +91,16 @@ def test_error_names_file_key_value_and_range(tmp_path: Path) -> None:
             "[motors.rod]\nboard = 0x10\nchannel = 2\n",
             "motors: rod and extension both on board 0x10 channel 2",
         ),
-        ("[motors.head]\nenabled = false\n", "head.enabled = false: only extension can be left out"),
+        (
+            "[motors.head]\nenabled = false\n",
+            "head.enabled = false: only extension can be left out",
+        ),
         ("[motors.rod]\nencoder_a = 5\n", "rod and flexion both use GPIO line 5"),
         (
             "[boards]\ncommand_timeout_ms = 30\n",
             "boards.command_timeout_ms = 30 must be at least twice",
         ),
-        ("[boards]\nerror_response = \"stop\"\n", "must be one of"),
+        ('[boards]\nerror_response = "stop"\n', "must be one of"),
         ("[watchdog\n", "not valid TOML"),
     ],
 )

@@ -75,7 +75,7 @@ def test_speeds_are_sent_on_change_and_on_keepalive_only() -> None:
 
 
 def test_poll_reads_round_robin_and_names_a_reset_board() -> None:
-    bank, bench, clock, _ = bank_on_bench()
+    bank, bench, _, _ = bank_on_bench()
     seen = []
     for _ in range(len(bank._schedule)):
         assert bank.poll() is None

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
+from typing import Any
 
 import pytest
 
@@ -81,7 +83,7 @@ def test_grasp_force_is_eq7_on_the_slider_force_and_only_while_closing() -> None
 
 
 def test_encoder_watch_stuck_jump_and_stall() -> None:
-    kw = {"max_counts_per_s": 5400.0, "stuck_s": 0.15, "stuck_min_duty": 0.15}
+    kw: dict[str, Any] = {"max_counts_per_s": 5400.0, "stuck_s": 0.15, "stuck_min_duty": 0.15}
     w = EncoderWatch()
     for _ in range(29):
         w, problem = check_encoder(w, 0, 0.5, 0.005, **kw)
@@ -100,7 +102,7 @@ def test_encoder_watch_stuck_jump_and_stall() -> None:
 
 def test_quadrature_steps() -> None:
     forward_cycle = [0b00, 0b01, 0b11, 0b10, 0b00]
-    for a, b in zip(forward_cycle, forward_cycle[1:], strict=False):
+    for a, b in itertools.pairwise(forward_cycle):
         assert quadrature_step(a, b) == 1
         assert quadrature_step(b, a) == -1
     assert quadrature_step(0b01, 0b01) == 0

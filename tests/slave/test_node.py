@@ -260,7 +260,9 @@ def _fault_then_reset(rig: Rig, inject: tuple[object, ...], cause: str) -> None:
         (("motor_fault", 0x10, 2), "motor_fault"),
     ],
 )
-def test_a_lasting_fault_blocks_reset_until_it_is_gone(inject: tuple[object, ...], cause: str) -> None:
+def test_a_lasting_fault_blocks_reset_until_it_is_gone(
+    inject: tuple[object, ...], cause: str
+) -> None:
     rig = Rig()
     _fault_then_reset(rig, inject, cause)
     reply = rig.command(Command.RESET)
@@ -347,7 +349,9 @@ def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
 
     def stream() -> None:
         while not stop.wait(0.01):
-            msg = ServoJv(seq=next(seq), stamp=0.0, master="m1", velocity=(0, 0, 0, 0), deadman=True)
+            msg = ServoJv(
+                seq=next(seq), stamp=0.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
+            )
             slave.inbox.on_servo_jv(msg.encode())
 
     streamer = threading.Thread(target=stream)
@@ -455,6 +459,8 @@ def test_grasp_force_appears_when_the_jaws_squeeze() -> None:
     rig.velocity = (0.0, 0.0, -0.001, 0.0)
     rig.run(0.5)
     assert rig.state == "TELEOP"  # a stalled gripper is a grasp, not a stuck encoder
-    jaw = JawMeasuredJs.decode(dict(rig.slave.telemetry(rig.clock.t))[rig.cfg.instrument.keys.jaw_measured_js])
+    jaw = JawMeasuredJs.decode(
+        dict(rig.slave.telemetry(rig.clock.t))[rig.cfg.instrument.keys.jaw_measured_js]
+    )
     assert jaw.grasp_force is not None
     assert jaw.grasp_force > 1.0

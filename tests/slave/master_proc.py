@@ -1,0 +1,58 @@
+"""A minimal test master, run as its own process by the cross-process tests.
+
+It holds a liveliness token, streams servo_jv at 100 Hz (zeros first), enables the
+slave, prints ``ENABLED`` (or ``REFUSED <reason>``) and then streams ``--velocity``
+until it is killed. It is not the product's master (that reads a SpaceMouse); it is the
+smallest honest one: real session, real token, real payloads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from flexbridge.common.client import request_state
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import Command, ServoJv
+from flexbridge.common.session import command_qos, open_session
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--connect", required=True)
+    parser.add_argument("--id", default="m1")
+    parser.add_argument("--velocity", type=float, nargs=4, default=[0.0, 0.0, 0.001, 0.0])
+    args = parser.parse_args()
+    keys = Keys()
+    settings = ZenohSettings(connect=(args.connect,), lease_ms=1000)
+    with open_session(settings) as session:
+        token = session.liveliness().declare_token(keys.alive_master(args.id))
+        pub = session.declare_publisher(keys.servo_jv, **command_qos())
+        seq = 0
+
+        def send(velocity: tuple[float, ...]) -> None:
+            nonlocal seq
+            seq += 1
+            msg = ServoJv(
+                seq=seq, stamp=time.time(), master=args.id, velocity=velocity, deadman=True
+            )
+            pub.put(msg.encode())
+
+        zero = (0.0, 0.0, 0.0, 0.0)
+        for _ in range(30):
+            send(zero)
+            time.sleep(0.01)
+        reply = request_state(session, keys, Command.ENABLE, args.id)
+        print("ENABLED" if reply.accepted else f"REFUSED {reply.reason}", flush=True)
+        velocity = tuple(args.velocity)
+        try:
+            while True:
+                send(velocity)
+                time.sleep(0.01)
+        finally:
+            token.undeclare()  # type: ignore[no-untyped-call]
+
+
+if __name__ == "__main__":
+    main()

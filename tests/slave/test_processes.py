@@ -1,0 +1,350 @@
+"""The slave as a real process, over real Zenoh on loopback, with masters that die.
+
+* A test master process enables and commands motion; the plant moves. SIGKILL the
+  master: the slave is in FAULT within command_timeout plus two periods, every emulated
+  motor at zero.
+* The bench in its own process, the slave reaching it over a socket: SIGKILL the slave
+  while it drives, and the emulated boards stop their motors by their own timeout.
+* Fuzzed servo_jv payloads through a real publisher never move a motor and are counted.
+* A fault injected from the command line ends in FAULT; reset works once it is cleared.
+
+Timestamps: the slave stamps its messages with ``time.monotonic()``, which on Linux is one
+clock for every process on the machine, so the test can compare them with its own.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+import zenoh
+
+from flexbridge.common.client import request_state
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import Command, Diagnostics, OperatingState, ServoJv
+from flexbridge.common.session import command_qos, open_session
+from flexbridge.slave.motoron.protocol import Status
+from flexbridge.slave.sim.remote import RemoteBench
+from tests.conftest import connector
+
+KEYS = Keys()
+MASTER = Path(__file__).with_name("master_proc.py")
+PERIOD = 1 / 200
+TIMEOUT = 0.100
+
+
+class Proc:
+    """A child process whose output lines can be awaited; killed at teardown."""
+
+    def __init__(self, args: list[str]) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.args = args
+        self.p = subprocess.Popen(
+            args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def expect(self, fragment: str, timeout: float = 15.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                if self.p.poll() is not None and self.lines.empty():
+                    break
+                continue
+            self.seen.append(line)
+            if fragment in line:
+                return line
+        raise AssertionError(f"no {fragment!r} from {self.args}; output:\n" + "\n".join(self.seen))
+
+    def kill(self, sig: int = signal.SIGKILL) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+
+
+@pytest.fixture
+def procs() -> Iterator[Callable[[list[str]], Proc]]:
+    started: list[Proc] = []
+
+    def start(args: list[str]) -> Proc:
+        proc = Proc(args)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.kill()
+        proc.p.wait(timeout=10)
+
+
+def flexbridge(*args: str) -> list[str]:
+    return [sys.executable, "-m", "flexbridge.common", *args]
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.002)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class StateWatch:
+    """Every operating_state the test's own session receives."""
+
+    def __init__(self, session: Any) -> None:
+        self.states: list[OperatingState] = []
+        self.diagnostics: list[Diagnostics] = []
+        self._subs = [
+            session.declare_subscriber(KEYS.operating_state, self._on_state),
+            session.declare_subscriber(KEYS.diagnostics, self._on_diag),
+        ]
+
+    def _on_state(self, sample: Any) -> None:
+        self.states.append(OperatingState.decode(sample.payload.to_bytes()))
+
+    def _on_diag(self, sample: Any) -> None:
+        self.diagnostics.append(Diagnostics.decode(sample.payload.to_bytes()))
+
+    def first(self, state: str, timeout: float = 15.0) -> OperatingState:
+        found: OperatingState = wait_for(
+            lambda: next((s for s in self.states if s.state == state), None), timeout, state
+        )
+        return found
+
+
+def speeds(bench: RemoteBench) -> list[int]:
+    snap = bench.snapshot()
+    return [s for b in snap["boards"].values() for s in b["speed"]]
+
+
+def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
+) -> None:
+    sock = str(tmp_path / "bench.sock")
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock))
+    with open_session(connector(loopback_endpoint)) as session:
+        watch = StateWatch(session)
+        watch.first("IDLE")
+        master = procs([sys.executable, str(MASTER), "--connect", loopback_endpoint])
+        master.expect("ENABLED")
+        bench = RemoteBench(sock)
+        wait_for(
+            lambda: bench.snapshot()["motors"]["gripper"]["travel"] > 0.2, 5, "gripper opening"
+        )
+        killed = time.monotonic()
+        master.kill()
+        fault = watch.first("FAULT")
+        assert fault.fault in ("command_timeout", "master_lost")
+        assert fault.stamp - killed <= TIMEOUT + 2 * PERIOD
+        assert speeds(bench) == [0] * 6
+        bench.close()
+    slave.kill(signal.SIGTERM)
+    assert slave.p.wait(timeout=10) == 0
+
+
+def test_slave_killed_boards_stop_by_their_own_timeout(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
+) -> None:
+    sock = str(tmp_path / "bench.sock")
+    procs(flexbridge("sim", "serve", "--socket", sock)).expect("serving on")
+    slave = procs(
+        flexbridge(
+            "slave", "--hardware", "sim-remote", "--sim-socket", sock, "--listen", loopback_endpoint
+        )
+    )
+    slave.expect("INIT -> IDLE")
+    master = procs(
+        [
+            sys.executable,
+            str(MASTER),
+            "--connect",
+            loopback_endpoint,
+            "--velocity",
+            "0",
+            "0",
+            "0",
+            "2",
+        ]
+    )
+    master.expect("ENABLED")
+    bench = RemoteBench(sock)
+    wait_for(lambda: any(speeds(bench)), 5, "the rod motor driven")
+    killed = time.monotonic()
+    slave.kill()
+    wait_for(lambda: speeds(bench) == [0] * 6, 2, "every motor stopped")
+    stopped = time.monotonic()
+    # the board's timeout (100 ms) runs from the slave's last frame, before the kill
+    assert stopped - killed <= TIMEOUT + 0.02
+    status = bench.snapshot()["boards"]["0x12"]["status"]
+    assert status & Status.COMMAND_TIMEOUT_LATCHED  # latched: it stays stopped
+    bench.close()
+
+
+WRONG: dict[str, list[Any]] = {
+    "seq": [-1, 1.5, "7", None, True, []],
+    "stamp": [math.nan, math.inf, "now", None, []],
+    "master": ["a/b*", "", 5, None, "x" * 65],
+    "deadman": [1, "yes", None, 0.0],
+}
+"""For each scalar field, values that are wrong for it."""
+
+
+def _fuzz_payloads(rng: random.Random, n: int) -> Iterator[bytes]:
+    """Payloads the slave must drop: each invalid in a different way, none at neutral."""
+    good = ServoJv(seq=1, stamp=1.0, master="m1", velocity=(0.5, 1, 0.001, 1), deadman=True)
+    base = good.to_wire()
+    bad_values: list[Any] = [
+        math.nan,
+        math.inf,
+        -math.inf,
+        1e308,
+        "1",
+        None,
+        [],
+        {},
+        True,
+        2**64 - 1,
+        -(2**63),
+    ]
+    for i in range(n):
+        kind = i % 8
+        if kind == 0:
+            yield rng.randbytes(rng.randint(0, 120))
+        elif kind == 1:
+            v = list(base["velocity"])
+            v[rng.randrange(4)] = rng.choice(bad_values)
+            yield msgpack.packb({**base, "velocity": v, "seq": 10**9 + i})
+        elif kind == 2:
+            yield msgpack.packb({**base, "velocity": base["velocity"][: rng.randint(0, 3)]})
+        elif kind == 3:
+            yield msgpack.packb({**base, "v": rng.choice([0, 2, 99, "1"])})
+        elif kind == 4:
+            field = rng.choice(list(WRONG))
+            yield msgpack.packb({**base, field: rng.choice(WRONG[field])})
+        elif kind == 5:
+            yield msgpack.packb({k: v for k, v in base.items() if k != rng.choice(list(base))})
+        elif kind == 6:  # a stranger's commands, well formed
+            yield ServoJv(
+                seq=i, stamp=1.0, master="intruder", velocity=good.velocity, deadman=True
+            ).encode()
+        else:  # the owner's own id, replayed with an old seq
+            yield ServoJv(
+                seq=1, stamp=1.0, master="m1", velocity=good.velocity, deadman=True
+            ).encode()
+
+
+def test_fuzzed_commands_never_move_a_motor_and_are_counted(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
+) -> None:
+    sock = str(tmp_path / "bench.sock")
+    procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock))
+    with open_session(connector(loopback_endpoint)) as session:
+        watch = StateWatch(session)
+        watch.first("IDLE")
+        token = session.liveliness().declare_token(KEYS.alive_master("m1"))
+        pub = session.declare_publisher(KEYS.servo_jv, **command_qos())
+        # the fuzzer must not lose its own payloads on a loaded machine: it blocks, not drops
+        fuzzer = session.declare_publisher(
+            KEYS.servo_jv, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        stop = threading.Event()
+        seq = iter(range(100, 10**6))
+
+        def stream_zeros() -> None:
+            while not stop.wait(0.01):
+                msg = ServoJv(
+                    seq=next(seq), stamp=1.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
+                )
+                pub.put(msg.encode())
+
+        streamer = threading.Thread(target=stream_zeros)
+        streamer.start()
+        try:
+            time.sleep(0.3)
+            assert request_state(session, KEYS, Command.ENABLE, "m1").accepted
+            bench = RemoteBench(sock)
+            before = bench.snapshot()["motors"]
+            n = 400
+            for payload in _fuzz_payloads(random.Random(20261213), n):
+                fuzzer.put(payload)
+                time.sleep(0.001)
+                if len(payload) % 16 == 0:
+                    assert speeds(bench) == [0] * 6
+            time.sleep(1.0)
+            after = bench.snapshot()["motors"]
+            assert {k: v["counts"] for k, v in after.items()} == {
+                k: v["counts"] for k, v in before.items()
+            }
+            assert speeds(bench) == [0] * 6
+            assert watch.states[-1].state == "TELEOP"  # nothing of it even faulted the slave
+
+            def counted() -> int | None:
+                if not watch.diagnostics:
+                    return None
+                c = watch.diagnostics[-1].counters
+                total = c["rejected_malformed"] + c["rejected_stale_seq"] + c["rejected_not_owner"]
+                return total if total >= n else None
+
+            assert wait_for(counted, 5, "every fuzzed payload counted") == n
+            bench.close()
+        finally:
+            stop.set()
+            streamer.join()
+            token.undeclare()  # type: ignore[no-untyped-call]
+
+
+def test_a_fault_injected_from_the_command_line_and_cleared(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
+) -> None:
+    sock = str(tmp_path / "bench.sock")
+    procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock))
+    with open_session(connector(loopback_endpoint)) as session:
+        watch = StateWatch(session)
+        watch.first("IDLE")
+        done = subprocess.run(
+            flexbridge("sim", "inject", "--socket", sock, "nack", "0x11"),
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 0, done.stderr
+        assert "0x11 no longer acknowledges" in done.stdout
+        fault = watch.first("FAULT")
+        assert fault.fault == "i2c_error"
+        assert "0x11" in fault.fault_detail
+        reply = request_state(session, KEYS, Command.RESET, "console")
+        assert reply.accepted and reply.state == "FAULT"  # INIT's checks fail: still unplugged
+        bad = subprocess.run(
+            flexbridge("sim", "inject", "--socket", sock, "nack", "0x42"),
+            capture_output=True,
+            text=True,
+        )
+        assert bad.returncode == 2
+        assert "no simulated board at 66" in bad.stderr
+        subprocess.run(
+            flexbridge("sim", "inject", "--socket", sock, "clear"), check=True, capture_output=True
+        )
+        reply = request_state(session, KEYS, Command.RESET, "console")
+        assert reply.accepted and reply.state == "IDLE"
