@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from types import FrameType
 from typing import Any
 
@@ -24,15 +25,20 @@ SCAN_RANGE = range(0x08, 0x78)
 """The 7-bit addresses a scan probes (0x00-0x07 and 0x78-0x7F are reserved)."""
 
 
-def _stop_on_signals() -> threading.Event:
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT or SIGTERM; the previous handlers come back afterwards."""
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    return stop
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _load(prog: str, path: str | None) -> SlaveConfig | None:
@@ -96,13 +102,15 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    stop = _stop_on_signals()
     from flexbridge.slave.node import Slave  # noqa: PLC0415 - after argument checks
 
     try:
-        with open_hardware(
-            cfg, args.hardware, sim_socket=args.sim_socket, i2c_log=args.i2c_log
-        ) as hw:
+        with (
+            _stop_on_signals() as stop,
+            open_hardware(
+                cfg, args.hardware, sim_socket=args.sim_socket, i2c_log=args.i2c_log
+            ) as hw,
+        ):
             slave = Slave(cfg, hw.bus, hw.encoders, hardware=args.hardware)
             try:
                 with open_session(cfg.zenoh) as session, slave.attached(session):
@@ -270,20 +278,19 @@ def sim_main(argv: Sequence[str] | None = None, prog: str = "flexbridge sim") ->
         cfg = _load(prog, args.config)
         if cfg is None:
             return 2
-        stop = _stop_on_signals()
         bench = SimBench(cfg)
-        bench.start()
         try:
             server = BenchServer(bench, args.socket)
         except OSError as e:
-            bench.stop()
             print(f"{prog}: error: {args.socket}: {e.strerror or e}", file=sys.stderr)
             return 1
+        bench.start()
         boards = ", ".join(f"0x{a:02X}" for a in bench.boards)
         print(f"sim bench serving on {args.socket}: boards {boards}", flush=True)
         try:
-            while not stop.wait(0.2):
-                pass
+            with _stop_on_signals() as stop:
+                while not stop.wait(0.2):
+                    pass
         finally:
             server.close()
             bench.stop()

@@ -14,6 +14,7 @@ clock for every process on the machine, so the test can compare them with its ow
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import queue
@@ -31,11 +32,12 @@ import msgpack
 import pytest
 import zenoh
 
-from flexbridge.common.client import request_state
+from flexbridge.common.client import request_info, request_state
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, Diagnostics, OperatingState, ServoJv
 from flexbridge.common.session import command_qos, open_session
-from flexbridge.slave.motoron.protocol import Status
+from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.motoron.protocol import Cmd, Status
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import connector
 
@@ -348,3 +350,59 @@ def test_a_fault_injected_from_the_command_line_and_cleared(
         )
         reply = request_state(session, KEYS, Command.RESET, "console")
         assert reply.accepted and reply.state == "IDLE"
+
+
+def test_sigterm_stops_the_motors_first_and_exits_cleanly(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
+) -> None:
+    sock = str(tmp_path / "bench.sock")
+    log = tmp_path / "i2c.jsonl"
+    procs(flexbridge("sim", "serve", "--socket", sock)).expect("serving on")
+    slave = procs(
+        flexbridge(
+            "slave",
+            "--hardware",
+            "sim-remote",
+            "--sim-socket",
+            sock,
+            "--listen",
+            loopback_endpoint,
+            "--i2c-log",
+            str(log),
+        )
+    )
+    slave.expect("INIT -> IDLE")
+    with open_session(connector(loopback_endpoint)) as session:
+        info = request_info(session, KEYS)
+        assert info.instrument == "lap1"
+        assert info.software["hardware"] == "sim-remote"
+        assert info.software["firmware"] == {"0x10": "1.04", "0x11": "1.04", "0x12": "1.04"}
+        assert info.config["motors"]["gripper"]["board"] == 0x11
+    master = procs(
+        [
+            sys.executable,
+            str(MASTER),
+            "--connect",
+            loopback_endpoint,
+            "--velocity",
+            "0",
+            "2",
+            "0",
+            "0",
+        ],
+    )
+    master.expect("ENABLED")
+    bench = RemoteBench(sock)
+    wait_for(lambda: any(speeds(bench)), 5, "the head motor driven")
+    slave.kill(signal.SIGTERM)
+    assert slave.p.wait(timeout=10) == 0
+    assert speeds(bench) == [0] * 6
+    # stopped by the slave's own Coast now, not left to the boards' timeout
+    for board in bench.snapshot()["boards"].values():
+        assert not board["status"] & Status.COMMAND_TIMEOUT_LATCHED
+    bench.close()
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert {r["addr"] for r in records} == {0x10, 0x11, 0x12}
+    assert {r["op"] for r in records} == {"read", "write"}
+    coast = p.simple(Cmd.COAST_NOW, crc=True).hex(" ")
+    assert [r["data"] for r in records if r["op"] == "write"][-3:] == [coast] * 3
