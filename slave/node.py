@@ -235,11 +235,14 @@ class Inbox:
 class LoopStats:
     """Loop timing since the last diagnostics report, and since start."""
 
-    periods: list[float] = field(default_factory=list)
+    periods: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=100_000)
+    )
     overruns: int = 0
-    latencies: collections.deque[float] = field(
+    latencies: collections.deque[tuple[float, float, float]] = field(
         default_factory=lambda: collections.deque(maxlen=4096)
     )
+    """(command stamp, arrival, frame written) for each command that changed a speed."""
 
 
 class Slave:
@@ -510,9 +513,9 @@ class Slave:
             v = self.last_cmd.command.velocity
             velocity = (v[0], v[1], v[2], v[3])
         speeds = self._speeds(velocity, now)
-        self.bank.command(speeds, now)
-        if arrival is not None:
-            self.stats.latencies.append(self.clock() - arrival.t)
+        sent = self.bank.command(speeds, now)
+        if arrival is not None and sent:
+            self.stats.latencies.append((arrival.command.stamp, arrival.t, self.clock()))
 
     def _speeds(self, velocity: Vector, now: float) -> dict[str, int]:
         est = self.est
@@ -664,7 +667,7 @@ class Slave:
         periods = self.stats.periods
         mean = sum(periods) / len(periods) if periods else 0.0
         worst = max(periods) if periods else 0.0
-        self.stats.periods = []
+        self.stats.periods.clear()
         counters = self.inbox.snapshot_counters()
         counters["i2c_errors"] = max(counters["i2c_errors"], self.bank.errors())
         return Diagnostics(

@@ -1,0 +1,312 @@
+"""The slave's control loop: period error and CPU per cycle, and command-to-frame latency.
+
+Loop timing, at 200, 500 and 1000 Hz: the slave runs on the in-process sim bench in TELEOP
+with a master streaming at 100 Hz, and is compared with a bare loop on the same absolute
+schedule that does nothing but wait (the same run, the same machine). Period error is
+``|measured period - nominal period|``. CPU per cycle is the loop thread's own CPU time
+(``time.thread_time``) over its cycles; the bench's stepping thread is simulation and is
+not counted.
+
+Latency: a master session publishes servo_jv over real Zenoh on loopback (with its
+``time.monotonic()`` as the stamp; one clock for both ends in one process), alternating
+between two velocities so every command changes a speed; the slave reports when each
+command arrived and when its Set-all-speeds frame was written. The baseline is a plain
+subscriber's put-to-callback latency in the same sessions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from bench._timing import table
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import Command, ServoJv, StateCommand
+from flexbridge.common.session import command_qos, open_session
+from flexbridge.slave.config import LoopSettings, SlaveConfig
+from flexbridge.slave.node import Slave
+from flexbridge.slave.sim.bench import SimBench
+
+RATES = (200.0, 500.0, 1000.0)
+SECONDS = 2.0
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+def bare_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
+    """Periods of a loop that only waits on the slave's schedule, and its CPU per cycle."""
+    period = 1.0 / rate_hz
+    wake = threading.Event()
+    periods: list[float] = []
+    cpu0 = time.thread_time()
+    start = last = time.monotonic()
+    n = 0
+    while last - start < seconds:
+        n += 1
+        deadline = start + n * period
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            wake.wait(remaining)
+        now = time.monotonic()
+        periods.append(now - last)
+        last = now
+    return periods, (time.thread_time() - cpu0) / n
+
+
+def _config(rate_hz: float) -> SlaveConfig:
+    cfg = SlaveConfig()
+    return dataclasses.replace(cfg, loop=LoopSettings(rate_hz=rate_hz))
+
+
+def _stream(
+    slave: Slave, stop: threading.Event, velocity: Callable[[int], tuple[float, ...]]
+) -> None:
+    seq = 0
+    while not stop.wait(0.01):
+        seq += 1
+        msg = ServoJv(
+            seq=seq, stamp=time.monotonic(), master="m1", velocity=velocity(seq), deadman=True
+        )
+        slave.inbox.on_servo_jv(msg.encode())
+
+
+def _enable(slave: Slave) -> None:
+    slave.inbox.on_liveliness("m1", True)
+    time.sleep(0.05)
+    reply = slave.inbox.submit(StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0))
+    if not reply.result(timeout=2).accepted:
+        raise RuntimeError("the slave refused to enable")
+
+
+class TimedBench:
+    """The bench, with the loop thread's CPU time spent inside it (the simulation) summed."""
+
+    def __init__(self, bench: SimBench) -> None:
+        self.bench = bench
+        self.cpu_s = 0.0
+
+    def i2c_rdwr(self, *msgs: Any) -> None:
+        t0 = time.thread_time()
+        try:
+            self.bench.i2c_rdwr(*msgs)
+        finally:
+            self.cpu_s += time.thread_time() - t0
+
+    def read(self) -> dict[str, int]:
+        t0 = time.thread_time()
+        try:
+            return self.bench.read()
+        finally:
+            self.cpu_s += time.thread_time() - t0
+
+    def close(self) -> None:
+        self.bench.close()
+
+
+SIM_CPU: dict[float, float] = {}
+"""Per rate: the simulation's share of the slave loop's CPU per cycle (s)."""
+
+
+def slave_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
+    """Periods of the slave's loop in TELEOP on the sim bench, and its CPU per cycle."""
+    cfg = _config(rate_hz)
+    bench = SimBench(cfg)
+    bench.start()
+    timed = TimedBench(bench)
+    slave = Slave(cfg, timed, timed)
+    stop, done = threading.Event(), threading.Event()
+    cpu: list[float] = []
+
+    def loop() -> None:
+        t0 = time.thread_time()
+        slave.run(done)
+        cpu.append(time.thread_time() - t0)
+
+    runner = threading.Thread(target=loop)
+    runner.start()
+    # zeros until enabled, then a slow wave on the rotations: the loop drives real frames
+    moving = threading.Event()
+    streamer = threading.Thread(
+        target=_stream,
+        args=(
+            slave,
+            stop,
+            lambda s: (0.0, 0.2 if moving.is_set() and s % 200 < 100 else 0.0, 0.0, 0.0),
+        ),
+    )
+    streamer.start()
+    try:
+        _enable(slave)
+        moving.set()
+        slave.stats.periods.clear()
+        time.sleep(seconds)
+        periods = list(slave.stats.periods)
+    finally:
+        stop.set()
+        streamer.join()
+        done.set()
+        runner.join()
+        bench.stop()
+    cycles = max(1, len(periods))
+    SIM_CPU[rate_hz] = timed.cpu_s / cycles
+    return periods, cpu[0] / cycles if cpu else float("nan")
+
+
+def _timing_rows() -> list[list[str]]:
+    rows = []
+    for rate in RATES:
+        nominal = 1.0 / rate
+        for name, fn in (("bare sleep loop", bare_loop), ("slave loop", slave_loop)):
+            periods, cpu = fn(rate, SECONDS)
+            err = [abs(p - nominal) * 1e6 for p in periods[1:]]
+            sim = SIM_CPU.get(rate, 0.0) if name == "slave loop" else 0.0
+            rows.append(
+                [
+                    f"{rate:g}",
+                    name,
+                    str(len(periods)),
+                    f"{_pct(err, 0.5):.0f}",
+                    f"{_pct(err, 0.99):.0f}",
+                    f"{max(err):.0f}",
+                    f"{cpu * 1e6:.0f}",
+                    f"{sim * 1e6:.0f}",
+                    f"{(cpu - sim) * 1e6:.0f}",
+                    f"{cpu / nominal * 100:.1f}",
+                ]
+            )
+    return rows
+
+
+def latency(
+    rate_hz: float, commands: int = 300
+) -> tuple[list[float], list[float], list[float], list[float]]:
+    """(baseline put->callback, put->arrival, arrival->frame, put->frame), in seconds."""
+    from tests.conftest import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = dataclasses.replace(
+        _config(rate_hz), zenoh=ZenohSettings(listen=(endpoint,), lease_ms=1000)
+    )
+    keys = Keys()
+    bench = SimBench(cfg)
+    bench.start()
+    slave = Slave(cfg, bench, bench)
+    done = threading.Event()
+    baseline: list[float] = []
+    with open_session(cfg.zenoh) as s_session, slave.attached(s_session):
+        probe = s_session.declare_subscriber(
+            keys.servo_jv,
+            lambda sample: baseline.append(
+                time.monotonic() - ServoJv.decode(sample.payload.to_bytes()).stamp
+            ),
+        )
+        runner = threading.Thread(target=slave.run, args=(done,))
+        runner.start()
+        with open_session(ZenohSettings(connect=(endpoint,), lease_ms=1000)) as m_session:
+            token = m_session.liveliness().declare_token(keys.alive_master("m1"))
+            pub = m_session.declare_publisher(keys.servo_jv, **command_qos())
+            seq = 0
+
+            def put(v: tuple[float, ...]) -> None:
+                nonlocal seq
+                seq += 1
+                pub.put(
+                    ServoJv(
+                        seq=seq, stamp=time.monotonic(), master="m1", velocity=v, deadman=True
+                    ).encode()
+                )
+
+            for _ in range(30):
+                put((0.0, 0.0, 0.0, 0.0))
+                time.sleep(0.01)
+            from flexbridge.common.client import request_state
+
+            if not request_state(m_session, keys, Command.ENABLE, "m1").accepted:
+                raise RuntimeError("the slave refused to enable")
+            slave.stats.latencies.clear()
+            baseline.clear()
+            for i in range(commands):
+                put((0.0, 0.3 if i % 2 else 0.1, 0.0, 0.0))
+                time.sleep(0.0123)  # off the loop's period, so arrivals fall anywhere in a tick
+            time.sleep(0.05)
+            done.set()  # stop the slave before its master leaves: no master_lost fault
+            runner.join()
+            token.undeclare()  # type: ignore[no-untyped-call]
+        probe.undeclare()  # type: ignore[no-untyped-call]
+    bench.stop()
+    samples = list(slave.stats.latencies)
+    zenoh = [a - s for s, a, _ in samples]
+    apply = [f - a for _, a, f in samples]
+    total = [f - s for s, _, f in samples]
+    return baseline, zenoh, apply, total
+
+
+def _ms(values: list[float]) -> list[str]:
+    if not values:
+        return ["-", "-", "-"]
+    return [
+        f"{_pct(values, 0.5) * 1e3:.3f}",
+        f"{_pct(values, 0.99) * 1e3:.3f}",
+        f"{max(values) * 1e3:.3f}",
+    ]
+
+
+def run() -> str:
+    """Both tables, as markdown."""
+    out = ["### Control loop timing (slave on the in-process sim bench, TELEOP)", ""]
+    out.append(
+        table(
+            [
+                "rate [Hz]",
+                "loop",
+                "cycles",
+                "period error p50 [us]",
+                "p99 [us]",
+                "max [us]",
+                "CPU/cycle [us]",
+                "of which sim [us]",
+                "slave's own [us]",
+                "CPU [%]",
+            ],
+            _timing_rows(),
+        )
+    )
+    out += ["", "### Command arrival to I2C frame (real Zenoh on loopback, one process)", ""]
+    rows = []
+    for rate in (200.0, 1000.0):
+        baseline, zenoh, apply, total = latency(rate)
+        rows.append(
+            [f"{rate:g}", "baseline: put -> plain subscriber", str(len(baseline)), *_ms(baseline)]
+        )
+        rows.append([f"{rate:g}", "put -> slave inbox (validated)", str(len(zenoh)), *_ms(zenoh)])
+        rows.append([f"{rate:g}", "inbox -> Set all speeds written", str(len(apply)), *_ms(apply)])
+        rows.append([f"{rate:g}", "put -> frame written", str(len(total)), *_ms(total)])
+        if total:
+            rows.append(
+                [
+                    f"{rate:g}",
+                    "(median of the loop's period, for scale)",
+                    "",
+                    f"{500 / rate:.3f}",
+                    "",
+                    "",
+                ]
+            )
+    out.append(table(["rate [Hz]", "path", "n", "p50 [ms]", "p99 [ms]", "max [ms]"], rows))
+    out.append("")
+    out.append(
+        "Without the early wake a command would wait for the next tick: half a period on "
+        "average (the last row of each rate)."
+    )
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(run())
