@@ -287,6 +287,8 @@ class Slave:
         self.last_cmd: Arrival | None = None
         self.last_cmd_t = 0.0
         self.homed = False
+        self.paused = False
+        """TELEOP with the owner's deadman released (CRTK PAUSED)."""
         self._state_seq = 0
         self._last_state_pub = -1e9
         self._last_telemetry = -1e9
@@ -308,6 +310,7 @@ class Slave:
         if self.machine != before:
             self.inbox.set_owner(self.machine.owner)
             self._publish_changed = True
+            self.paused = False
             if self.machine.state is FsmState.TELEOP:
                 latest = self.inbox.latest(self.machine.owner or "")
                 self.last_cmd_t = latest.t if latest else self.clock()
@@ -509,7 +512,11 @@ class Slave:
             if not arrival.command.deadman:
                 self.counters["deadman_released"] += 1
         velocity: Vector = ZERO
-        if state is FsmState.TELEOP and self.last_cmd is not None and self.last_cmd.command.deadman:
+        paused = self.last_cmd is not None and not self.last_cmd.command.deadman
+        if paused != self.paused:
+            self.paused = paused
+            self._publish_changed = True
+        if state is FsmState.TELEOP and self.last_cmd is not None and not paused:
             v = self.last_cmd.command.velocity
             velocity = (v[0], v[1], v[2], v[3])
         speeds = self._speeds(velocity, now)
@@ -562,7 +569,7 @@ class Slave:
     def operating_state(self, now: float) -> OperatingState:
         """The operating_state message for now."""
         m = self.machine
-        crtk, busy = crtk_view(m.state)
+        crtk, busy = crtk_view(m.state, paused=self.paused)
         self._state_seq += 1
         return OperatingState(
             stamp=now,

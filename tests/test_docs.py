@@ -18,6 +18,7 @@ from flexbridge.slave.config import SlaveConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+DOCS = [README] + [p.read_text() for p in sorted((ROOT / "docs").glob("*.md"))]
 
 
 def test_readme_opens_with_the_two_commands() -> None:
@@ -28,9 +29,12 @@ def test_readme_opens_with_the_two_commands() -> None:
 
 
 def console_examples() -> list[tuple[str, str]]:
-    """(command, expected output) for every ``$ flexbridge ...`` line of a console block."""
+    """(command, expected output) for every ``$ flexbridge ...`` line of a console block.
+
+    In the README and in every page of docs/.
+    """
     examples = []
-    for block in re.findall(r"```console\n(.*?)```", README, re.S):
+    for block in (b for text in DOCS for b in re.findall(r"```console\n(.*?)```", text, re.S)):
         lines = block.rstrip("\n").split("\n")
         for i, line in enumerate(lines):
             if line.startswith("$ flexbridge "):
@@ -64,6 +68,23 @@ def test_deploy_examples_list_every_default(schema: type, name: str) -> None:
     assert text.split("\n", 1)[1] == generated.split("\n", 1)[1], (
         f"regenerate: flexbridge config show {name} > deploy/{name}.example.toml"
     )
+
+
+def test_config_examples_in_the_docs_load() -> None:
+    text = (ROOT / "docs" / "config.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", text, re.S)
+    assert blocks
+    for block in blocks:
+        cfg = loads(SlaveConfig, block, label="docs/config.md")
+        assert cfg.motors.boards == (0x10, 0x11)  # the paper's two-board build
+
+
+def test_docs_name_every_diagnostics_counter() -> None:
+    from flexbridge.slave.node import COUNTERS
+
+    protocol = (ROOT / "docs" / "protocol.md").read_text()
+    missing = [c for c in COUNTERS if f"`{c}`" not in protocol]
+    assert not missing, f"docs/protocol.md does not describe counters {missing}"
 
 
 def test_docs_name_every_fault_cause_and_payload() -> None:

@@ -183,6 +183,10 @@ def test_deadman_released_means_zero_velocity() -> None:
     assert rig.state == "TELEOP"
     assert rig.travel("gripper") == 0.0
     assert rig.counter("deadman_released") > 0
+    assert rig.slave.operating_state(rig.clock.t).crtk_state == "PAUSED"
+    rig.deadman = True
+    rig.run(0.05)
+    assert rig.slave.operating_state(rig.clock.t).crtk_state == "ENABLED"
 
 
 def test_malformed_and_stale_commands_are_dropped_and_counted() -> None:
