@@ -106,6 +106,9 @@ class TimedBench:
         finally:
             self.cpu_s += time.thread_time() - t0
 
+    def errors(self) -> int:
+        return 0
+
     def close(self) -> None:
         self.bench.close()
 

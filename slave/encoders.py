@@ -7,7 +7,9 @@
 
 The decoder is a pure state table: every valid transition of (A, B) moves the count by
 one; a transition in which both lines changed at once (a missed edge) cannot be
-decoded, is counted in ``errors`` and leaves the count alone.
+decoded, is counted in ``errors`` and leaves the count alone. The GPIO backend also
+counts an edge reported the same way twice on one line (the kernel's event buffer
+overflowed and lost the edge between) as a missed edge.
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ class EncoderSource(Protocol):
 
     def read(self) -> dict[str, int]:
         """The current count of every motor role."""
+        ...
+
+    def errors(self) -> int:
+        """Edges missed or undecodable since start (0 where that cannot happen)."""
         ...
 
     def close(self) -> None:
@@ -105,6 +111,7 @@ class GpiodEncoders:
         self._lock = threading.Lock()
         self._levels = {line: self._level(line) for line in self._owner}
         self._decoders = {role: QuadratureDecoder() for role in self._lines}
+        self._missed = 0
         for role, (a, b) in self._lines.items():
             dec = self._decoders[role]
             dec.state = self._levels[a] << 1 | self._levels[b]
@@ -125,7 +132,11 @@ class GpiodEncoders:
             with self._lock:
                 for event in events:
                     line = event.line_offset
-                    self._levels[line] = 1 if event.event_type == rising else 0
+                    level = 1 if event.event_type == rising else 0
+                    if level == self._levels[line]:
+                        self._missed += 1  # two edges the same way: the one between was lost
+                        continue
+                    self._levels[line] = level
                     role, _ = self._owner[line]
                     a, b = self._lines[role]
                     self._decoders[role].update(self._levels[a], self._levels[b])
@@ -136,9 +147,9 @@ class GpiodEncoders:
             return {role: d.count for role, d in self._decoders.items()}
 
     def errors(self) -> int:
-        """Undecodable transitions (missed edges) since start, all encoders."""
+        """Missed edges (an edge the same way twice) and undecodable steps, since start."""
         with self._lock:
-            return sum(d.errors for d in self._decoders.values())
+            return self._missed + sum(d.errors for d in self._decoders.values())
 
     def close(self) -> None:
         """Stop the thread and release the lines."""

@@ -87,6 +87,7 @@ COUNTERS = (
     "master_lost",
     "i2c_errors",
     "encoder_faults",
+    "encoder_edges_missed",
     "limit_hits",
     "state_commands_accepted",
     "state_commands_refused",
@@ -262,8 +263,7 @@ class Slave:
         self.keys = cfg.instrument.keys
         self.clock = clock
         self.hardware = hardware
-        self.counters: collections.Counter[str] = collections.Counter()
-        self.inbox = Inbox(clock, self.counters)
+        self.inbox = Inbox(clock, collections.Counter())
         self.bank = MotorBank(bus, cfg)
         self.encoders = encoders
         self.machine = fsm.Machine()
@@ -305,7 +305,7 @@ class Slave:
         if outcome.stop_motors:
             self._stop_motors()
         if self.machine.state is FsmState.FAULT and before.state is not FsmState.FAULT:
-            self.counters["faults"] += 1
+            self.inbox.count("faults")
             log.error("FAULT: %s (%s)", self.machine.fault, self.machine.fault_detail)
         if self.machine != before:
             self.inbox.set_owner(self.machine.owner)
@@ -329,12 +329,12 @@ class Slave:
         if self.machine.state is FsmState.FAULT:
             failed = self.bank.stop()
             if failed:
-                self.counters["i2c_errors"] += len(failed)
+                self.inbox.count("i2c_errors", len(failed))
         else:
             try:
                 self.bank.command({}, self.clock(), force=True)
             except MotorBusError as e:
-                self.counters["i2c_errors"] += 1
+                self.inbox.count("i2c_errors")
                 self.bank.stop()
                 self.fault(FaultCause.I2C_ERROR, str(e))
 
@@ -350,7 +350,7 @@ class Slave:
                 raise LookupError(f"no encoder reading for {', '.join(sorted(missing))}")
             self.est = self._estimate(self.counts)
         except MotorBusError as e:
-            self.counters["i2c_errors"] += 1
+            self.inbox.count("i2c_errors")
             cause = FaultCause.BOARD_MISSING if is_nack(e) else FaultCause.I2C_ERROR
             detail = str(e)
         except BoardCheckError as e:
@@ -389,9 +389,9 @@ class Slave:
         else:
             neutral = self.inbox.inputs_neutral(now, self.timeout_s)
             outcome = self._apply(fsm.CommandEvent(cmd.command, cmd.sender, neutral, alive))
-        self.counters[
+        self.inbox.count(
             "state_commands_accepted" if outcome.accepted else "state_commands_refused"
-        ] += 1
+        )
         if outcome.reinitialize:
             self.initialize()
         reply = StateCommandReply(
@@ -411,7 +411,7 @@ class Slave:
                 and self.machine.state is FsmState.TELEOP
                 and item == self.machine.owner
             ):
-                self.counters["master_lost"] += 1
+                self.inbox.count("master_lost")
                 self.fault(FaultCause.MASTER_LOST, f"master {item}'s liveliness token is gone")
 
     # --- one cycle ---
@@ -426,7 +426,7 @@ class Slave:
             self._watchdog(now)
             self._drive(now, self.inbox.take_pending())
         except MotorBusError as e:
-            self.counters["i2c_errors"] += 1
+            self.inbox.count("i2c_errors")
             self.fault(FaultCause.I2C_ERROR, str(e))
         self._tick_t = now
 
@@ -473,7 +473,7 @@ class Slave:
                 stalled=stalled,
             )
             if problem is not None:
-                self.counters["encoder_faults"] += 1
+                self.inbox.count("encoder_faults")
                 cause = FaultCause.ENCODER_STUCK if problem == "stuck" else FaultCause.ENCODER_JUMP
                 delta = counts[role] - self.counts[role]
                 self.fault(
@@ -488,12 +488,12 @@ class Slave:
             return
         owner = self.machine.owner or ""
         if not self.inbox.is_alive(owner):
-            self.counters["master_lost"] += 1
+            self.inbox.count("master_lost")
             self.fault(FaultCause.MASTER_LOST, f"master {owner} has no liveliness token")
             return
         silent = now - self.last_cmd_t
         if silent > self.timeout_s:
-            self.counters["watchdog_timeouts"] += 1
+            self.inbox.count("watchdog_timeouts")
             self.fault(
                 FaultCause.COMMAND_TIMEOUT,
                 f"no valid servo_jv from {owner} for {silent * 1000:.0f} ms "
@@ -508,9 +508,9 @@ class Slave:
         if arrival is not None and state is FsmState.TELEOP:
             self.last_cmd = arrival
             self.last_cmd_t = arrival.t
-            self.counters["commands_applied"] += 1
+            self.inbox.count("commands_applied")
             if not arrival.command.deadman:
-                self.counters["deadman_released"] += 1
+                self.inbox.count("deadman_released")
         velocity: Vector = ZERO
         paused = self.last_cmd is not None and not self.last_cmd.command.deadman
         if paused != self.paused:
@@ -533,7 +533,7 @@ class Slave:
             return {}
         applied, limited = control.limit_velocities(est.position, velocity, self.limits)
         if any(limited) and not any(self.limited):
-            self.counters["limit_hits"] += 1
+            self.inbox.count("limit_hits")
         self.applied, self.limited = applied, limited
         c = self.cfg
         if "extension" in self.bank.motors:
@@ -608,7 +608,7 @@ class Slave:
             )
             out.append((self.keys.measured_js, measured.encode()))
         except ProtocolError:
-            self.counters["publish_errors"] += 1
+            self.inbox.count("publish_errors")
         if est.jaw is not None:
             gripper = self.bank.motors["gripper"]
             current = self.bank.current_a.get("gripper")
@@ -626,7 +626,7 @@ class Slave:
                 )
                 out.append((self.keys.jaw_measured_js, jaw.encode()))
             except ProtocolError:
-                self.counters["publish_errors"] += 1
+                self.inbox.count("publish_errors")
         return out
 
     def _joint_velocity(self) -> tuple[float, ...]:
@@ -677,6 +677,7 @@ class Slave:
         self.stats.periods.clear()
         counters = self.inbox.snapshot_counters()
         counters["i2c_errors"] = max(counters["i2c_errors"], self.bank.errors())
+        counters["encoder_edges_missed"] = self.encoders.errors()
         return Diagnostics(
             stamp=now,
             loop_rate_hz=self.cfg.loop.rate_hz,
@@ -730,7 +731,7 @@ class Slave:
                 pubs[self.keys.diagnostics].put(self.diagnostics(now).encode())
                 self._last_diag = now
         except Exception:  # a publication must never stop the loop
-            self.counters["publish_errors"] += 1
+            self.inbox.count("publish_errors")
             log.exception("publishing failed")
 
     # --- Zenoh ---
@@ -853,10 +854,10 @@ class Slave:
             self._events()
             arrival = self.inbox.take_pending()
             if arrival is not None:
-                self.counters["commands_early"] += 1
+                self.inbox.count("commands_early")
                 self._drive(self.clock(), arrival)
         except MotorBusError as e:
-            self.counters["i2c_errors"] += 1
+            self.inbox.count("i2c_errors")
             self.fault(FaultCause.I2C_ERROR, str(e))
         except Exception as e:
             log.error("internal error applying a command:\n%s", traceback.format_exc())

@@ -116,6 +116,10 @@ class SimBench:
             self.advance()
             return {name: c.counts for name, c in self.plant.channels.items()}
 
+    def errors(self) -> int:
+        """Missed encoder edges: none, the plant's counts are exact."""
+        return 0
+
     def close(self) -> None:
         """Stop the stepping thread (the bench's state stays readable)."""
         self.stop()

@@ -216,6 +216,10 @@ class RemoteBench:
             raise BenchLinkError(f"{self.path}: bad counts reply")
         return {str(k): int(v) for k, v in counts.items()}
 
+    def errors(self) -> int:
+        """Missed encoder edges: none on the bench."""
+        return 0
+
     def snapshot(self) -> dict[str, Any]:
         """The bench's state (see :meth:`SimBench.snapshot`)."""
         snap = self.call({"op": "snapshot"}).get("snapshot")

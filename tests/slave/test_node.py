@@ -337,6 +337,9 @@ class SlowOnce:
         time.sleep(delay)
         return self.bench.read()  # type: ignore[attr-defined,no-any-return]
 
+    def errors(self) -> int:
+        return 0
+
     def close(self) -> None:
         pass
 
