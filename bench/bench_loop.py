@@ -7,6 +7,9 @@ schedule that does nothing but wait (the same run, the same machine). Period err
 (``time.thread_time``) over its cycles; the bench's stepping thread is simulation and is
 not counted.
 
+Each is also run while two busy processes compete for the (two) CPUs: the loop holds its
+period when its error stays near the bare loop's under the same load.
+
 Latency: a master session publishes servo_jv over real Zenoh on loopback (with its
 ``time.monotonic()`` as the stamp; one clock for both ends in one process), alternating
 between two velocities so every command changes a speed; the slave reports when each
@@ -17,6 +20,9 @@ subscriber's put-to-callback latency in the same sessions.
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -117,9 +123,10 @@ SIM_CPU: dict[float, float] = {}
 """Per rate: the simulation's share of the slave loop's CPU per cycle (s)."""
 
 
-def slave_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
+def slave_loop(rate_hz: float, seconds: float, priority: int = 0) -> tuple[list[float], float]:
     """Periods of the slave's loop in TELEOP on the sim bench, and its CPU per cycle."""
     cfg = _config(rate_hz)
+    cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, realtime_priority=priority))
     bench = SimBench(cfg)
     bench.start()
     timed = TimedBench(bench)
@@ -162,14 +169,59 @@ def slave_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
     return periods, cpu[0] / cycles if cpu else float("nan")
 
 
+HOGS = 2
+RT_PRIORITY = 20
+LoopRun = Callable[[float, float], tuple[list[float], float]]
+
+
+def _realtime_allowed() -> bool:
+    """Whether this process may use SCHED_FIFO (root, or CAP_SYS_NICE)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except (OSError, AttributeError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+def rt_slave_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
+    """The slave loop with ``loop.realtime_priority`` set."""
+    return slave_loop(rate_hz, seconds, priority=RT_PRIORITY)
+
+
+def loaded(fn: LoopRun) -> LoopRun:
+    """``fn`` run while HOGS busy processes compete for the CPUs."""
+
+    def run(rate_hz: float, seconds: float) -> tuple[list[float], float]:
+        hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(HOGS)]
+        try:
+            return fn(rate_hz, seconds)
+        finally:
+            for hog in hogs:
+                hog.kill()
+                hog.wait()
+
+    return run
+
+
 def _timing_rows() -> list[list[str]]:
     rows = []
     for rate in RATES:
         nominal = 1.0 / rate
-        for name, fn in (("bare sleep loop", bare_loop), ("slave loop", slave_loop)):
+        variants: list[tuple[str, LoopRun]] = [
+            ("bare sleep loop", bare_loop),
+            ("slave loop", slave_loop),
+            (f"bare sleep loop, {HOGS} CPU hogs", loaded(bare_loop)),
+            (f"slave loop, {HOGS} CPU hogs", loaded(slave_loop)),
+        ]
+        if _realtime_allowed():
+            variants.append(
+                (f"slave loop, SCHED_FIFO {RT_PRIORITY}, {HOGS} CPU hogs", loaded(rt_slave_loop))
+            )
+        for name, fn in variants:
             periods, cpu = fn(rate, SECONDS)
             err = [abs(p - nominal) * 1e6 for p in periods[1:]]
-            sim = SIM_CPU.get(rate, 0.0) if name == "slave loop" else 0.0
+            sim = SIM_CPU.get(rate, 0.0) if name.startswith("slave loop") else 0.0
             rows.append(
                 [
                     f"{rate:g}",

@@ -34,7 +34,15 @@ import zenoh
 
 from flexbridge.common.client import request_info, request_state
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Command, Diagnostics, OperatingState, ServoJv
+from flexbridge.common.messages import (
+    Command,
+    Diagnostics,
+    JawMeasuredJs,
+    MeasuredJs,
+    OperatingState,
+    ServoJv,
+    SetpointJs,
+)
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, Status
@@ -119,10 +127,20 @@ class StateWatch:
     def __init__(self, session: Any) -> None:
         self.states: list[OperatingState] = []
         self.diagnostics: list[Diagnostics] = []
+        self.telemetry: dict[str, list[Any]] = {"setpoint": [], "measured": [], "jaw": []}
         self._subs = [
             session.declare_subscriber(KEYS.operating_state, self._on_state),
             session.declare_subscriber(KEYS.diagnostics, self._on_diag),
+            session.declare_subscriber(KEYS.setpoint_js, self._on("setpoint", SetpointJs)),
+            session.declare_subscriber(KEYS.measured_js, self._on("measured", MeasuredJs)),
+            session.declare_subscriber(KEYS.jaw_measured_js, self._on("jaw", JawMeasuredJs)),
         ]
+
+    def _on(self, name: str, cls: Any) -> Callable[[Any], None]:
+        def on_sample(sample: Any) -> None:
+            self.telemetry[name].append(cls.decode(sample.payload.to_bytes()))
+
+        return on_sample
 
     def _on_state(self, sample: Any) -> None:
         self.states.append(OperatingState.decode(sample.payload.to_bytes()))
@@ -156,6 +174,15 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
         wait_for(
             lambda: bench.snapshot()["motors"]["gripper"]["travel"] > 0.2, 5, "gripper opening"
         )
+        alive = list(session.liveliness().get(KEYS.alive_slave, timeout=2))
+        assert [str(r.ok.key_expr) for r in alive if r.ok] == [KEYS.alive_slave]
+        setpoint = watch.telemetry["setpoint"][-1]
+        assert setpoint.master == "m1"
+        assert setpoint.seq is not None and setpoint.seq > 30
+        assert setpoint.velocity == (0.0, 0.0, 0.001, 0.0)
+        assert watch.telemetry["measured"][-1].position[2] > 0.0001  # m, the slider opening
+        assert watch.telemetry["jaw"][-1].theta_total > 0.01
+        assert len(watch.telemetry["setpoint"]) > 20  # about 100 Hz
         killed = time.monotonic()
         master.kill()
         fault = watch.first("FAULT")
