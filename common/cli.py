@@ -28,6 +28,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "motoron": ("flexbridge.slave.cli:motoron_main", "scan the I2C bus for Motoron boards"),
     "sim": ("flexbridge.slave.cli:sim_main", "serve, inspect or inject faults into the sim bench"),
+    "master": ("flexbridge.master.cli:master_main", "read the SpaceMouse, command the slave"),
+    "spacemouse": (
+        "flexbridge.master.cli:spacemouse_main",
+        "list, decode, watch or record SpaceMouse reports",
+    ),
 }
 """name -> ("module:function", one-line help)."""
 

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import os
 import socket
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
 from hypothesis import settings
 
 from flexbridge.common.config import ZenohSettings
+from tests.processes import Proc
 
 
 def free_port() -> int:
@@ -51,3 +53,19 @@ def has_subscribers(publisher: Any) -> bool:
 settings.register_profile("default", deadline=None)
 settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True)
 settings.load_profile("ci" if os.environ.get("CI") else "default")
+
+
+@pytest.fixture
+def procs() -> Iterator[Callable[[list[str]], Proc]]:
+    """Start child processes; every one still running is killed at teardown."""
+    started: list[Proc] = []
+
+    def start(args: list[str]) -> Proc:
+        proc = Proc(args)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.kill()
+        proc.p.wait(timeout=10)

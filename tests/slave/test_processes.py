@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import queue
 import random
 import signal
 import subprocess
@@ -29,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
-import pytest
 import zenoh
 
 from flexbridge.common.client import request_info, request_state
@@ -48,77 +45,12 @@ from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, Status
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import connector
+from tests.processes import Proc, flexbridge, wait_for
 
 KEYS = Keys()
 MASTER = Path(__file__).with_name("master_proc.py")
 PERIOD = 1 / 200
 TIMEOUT = 0.100
-
-
-class Proc:
-    """A child process whose output lines can be awaited; killed at teardown."""
-
-    def __init__(self, args: list[str]) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.args = args
-        self.p = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-        )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.lines.put(line.rstrip("\n"))
-
-    def expect(self, fragment: str, timeout: float = 15.0) -> str:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.p.poll() is not None and self.lines.empty():
-                    break
-                continue
-            self.seen.append(line)
-            if fragment in line:
-                return line
-        raise AssertionError(f"no {fragment!r} from {self.args}; output:\n" + "\n".join(self.seen))
-
-    def kill(self, sig: int = signal.SIGKILL) -> None:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-
-
-@pytest.fixture
-def procs() -> Iterator[Callable[[list[str]], Proc]]:
-    started: list[Proc] = []
-
-    def start(args: list[str]) -> Proc:
-        proc = Proc(args)
-        started.append(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        proc.kill()
-        proc.p.wait(timeout=10)
-
-
-def flexbridge(*args: str) -> list[str]:
-    return [sys.executable, "-m", "flexbridge.common", *args]
-
-
-def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.002)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 class StateWatch:

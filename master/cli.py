@@ -1,0 +1,376 @@
+"""The master side's command lines: ``flexbridge master`` and ``flexbridge spacemouse``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from types import FrameType
+from typing import Any
+
+from flexbridge.common.config import load
+from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.master.config import MasterConfig
+from flexbridge.master.device import (
+    UDEV_HINT,
+    DeviceError,
+    HidDevice,
+    can_open,
+    list_devices,
+    opener,
+)
+from flexbridge.master.input import SpaceMouseInput
+from flexbridge.master.spacemouse import AXES, Buttons, Motion, decode, normalize
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def input_opener(spec: str, cfg: MasterConfig) -> Callable[[], HidDevice]:
+    """An opener for ``--input``: ``spacemouse``, ``sim:FILE`` or ``replay:FILE``.
+
+    Raises:
+        ConfigError: a bad spec, or a script or recording that does not load.
+    """
+    if spec == "spacemouse":
+        return opener(cfg.spacemouse.device, cfg.spacemouse.backend)
+    kind, _, path = spec.partition(":")
+    if kind == "sim" and path:
+        from flexbridge.master.sim import ScriptedSpaceMouse, load_script  # noqa: PLC0415
+
+        device = ScriptedSpaceMouse(load_script(path))
+        first = [True]
+
+        def open_sim() -> HidDevice:
+            if first[0]:
+                first[0] = False
+                return device
+            return device.reopen()
+
+        return open_sim
+    if kind == "replay" and path:
+        from flexbridge.master.sim import ReplaySpaceMouse, load_recording  # noqa: PLC0415
+
+        records = load_recording(path)
+        return lambda: ReplaySpaceMouse(records)
+    raise ConfigError(f"--input {spec}: must be spacemouse, sim:FILE or replay:FILE")
+
+
+def _source(spec: str, cfg: MasterConfig) -> SpaceMouseInput:
+    s = cfg.spacemouse
+    return SpaceMouseInput(
+        input_opener(spec, cfg),
+        staleness_s=s.staleness_ms / 1000.0,
+        reconnect_s=s.reconnect_s,
+        logical_max_override=s.logical_max,
+    )
+
+
+# --- flexbridge master ---
+
+
+def build_master_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge master``."""
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Read the SpaceMouse and publish joint-velocity commands to the slave. "
+        "SIGINT or SIGTERM publishes zero and disable, then closes the session.",
+    )
+    parser.add_argument("--config", metavar="FILE", help="master.toml (default: built-in defaults)")
+    parser.add_argument(
+        "--input",
+        default="spacemouse",
+        metavar="SOURCE",
+        help="spacemouse (default), sim:SCRIPT.toml or replay:RECORDING.jsonl",
+    )
+    parser.add_argument(
+        "--device", metavar="PATH|INDEX", help="which SpaceMouse (see spacemouse list)"
+    )
+    parser.add_argument("--id", help="master id (default: from config)")
+    parser.add_argument("--quiet", action="store_true", help="no status line")
+    parser.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+        help="log level",
+    )
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge master") -> int:
+    """Entry point of ``flexbridge master``."""
+    args = build_master_parser(prog).parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        cfg = load(MasterConfig, args.config)
+        cfg = dataclasses.replace(cfg, zenoh=settings_from_args(args, cfg.zenoh))
+        if args.device is not None:
+            cfg = dataclasses.replace(
+                cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
+            )
+        if args.id is not None:
+            from flexbridge.common.config import id_problem  # noqa: PLC0415
+
+            why = id_problem(args.id)
+            if why:
+                raise ConfigError(f"--id {args.id}: {why}")
+            cfg = dataclasses.replace(cfg, master=dataclasses.replace(cfg.master, id=args.id))
+        source = _source(args.input, cfg)
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    from flexbridge.master.node import Master  # noqa: PLC0415
+
+    master = Master(cfg, source)
+    tty = sys.stderr.isatty() and not args.quiet
+    shown: dict[str, Any] = {"t": 0.0, "line": ""}
+
+    def show(m: Master) -> None:
+        now = time.monotonic()
+        if args.quiet or now - shown["t"] < 0.2:
+            return
+        line = m.status_line()
+        if tty:
+            sys.stderr.write("\r\x1b[2K" + line[:200])
+            sys.stderr.flush()
+        elif line.split("|")[0] != shown["line"].split("|")[0]:
+            print(line, file=sys.stderr, flush=True)
+        shown["t"], shown["line"] = now, line
+
+    try:
+        with (
+            _stop_on_signals() as stop,
+            open_session(cfg.zenoh) as session,
+            master.attached(session),
+        ):
+            logging.getLogger("flexbridge.master").info(
+                "master %s up: input %s, %g Hz, to %s",
+                master.id,
+                args.input,
+                cfg.master.publish_rate_hz,
+                ", ".join(cfg.zenoh.connect or cfg.zenoh.listen) or "(peers)",
+            )
+            master.run(stop, show)
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except SessionError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        source.close()
+        if tty:
+            sys.stderr.write("\n")
+    return 0
+
+
+# --- flexbridge spacemouse ---
+
+
+def build_spacemouse_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge spacemouse``."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Find, decode, watch and record SpaceMice."
+    )
+    sub = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
+    ls = sub.add_parser("list", help="the SpaceMice hidapi sees, and whether they open")
+    ls.add_argument("--backend", choices=("auto", "hidraw", "libusb"), default="auto")
+    dec = sub.add_parser("decode", help="decode raw reports given as hex")
+    dec.add_argument(
+        "reports", nargs="+", metavar="HEX", help="one report, report id first, e.g. 0176000000faff"
+    )
+    dec.add_argument("--json", action="store_true", help="one JSON object per report")
+    dec.add_argument(
+        "--logical-max", type=int, default=350, help="full-scale raw value (default 350)"
+    )
+    for name, text in (
+        ("echo", "a live view of the six axes and the buttons"),
+        ("record", "record raw reports with timestamps"),
+    ):
+        p = sub.add_parser(name, help=text)
+        if name == "record":
+            p.add_argument("file", help="JSON lines {t, data}")
+        p.add_argument(
+            "--input",
+            default="spacemouse",
+            metavar="SOURCE",
+            help="spacemouse, sim:FILE or replay:FILE",
+        )
+        p.add_argument("--device", metavar="PATH|INDEX")
+        p.add_argument("--config", metavar="FILE", help="master.toml")
+        p.add_argument("--seconds", type=float, help="stop after this long (default: at SIGINT)")
+    return parser
+
+
+def decode_one(text: str, logical_max: int = 350) -> dict[str, Any]:
+    """One report from hex, as the JSON ``spacemouse decode --json`` prints.
+
+    Raises:
+        ValueError: not hex.
+    """
+    data = bytes.fromhex(text.replace(" ", "").replace(":", ""))
+    report = decode(data)
+    out: dict[str, Any] = {"report": data.hex(" ")}
+    if isinstance(report, Motion):
+        out["kind"] = "motion"
+        raw: dict[str, int] = {}
+        if report.translation is not None:
+            raw.update(zip(AXES[:3], report.translation, strict=True))
+        if report.rotation is not None:
+            raw.update(zip(AXES[3:], report.rotation, strict=True))
+        for axis, value in raw.items():
+            out[axis] = round(normalize(value, logical_max), 4)
+        out["raw"] = raw
+    elif isinstance(report, Buttons):
+        out["kind"] = "buttons"
+        out["buttons"] = [bit for bit in range(8 * (len(data) - 1)) if report.pressed(bit)]
+    else:
+        out["kind"] = "ignored"
+    return out
+
+
+def _describe(d: dict[str, Any]) -> str:
+    if d["kind"] == "motion":
+        axes = " ".join(f"{a}={d[a]:+.4f}" for a in AXES if a in d)
+        return f"{d['report']}: motion {axes}"
+    if d["kind"] == "buttons":
+        return f"{d['report']}: buttons {d['buttons'] or 'none'}"
+    return f"{d['report']}: ignored (not a motion or button report)"
+
+
+def spacemouse_main(argv: Sequence[str] | None = None, prog: str = "flexbridge spacemouse") -> int:  # noqa: PLR0911 - one exit per outcome
+    """Entry point of ``flexbridge spacemouse``."""
+    args = build_spacemouse_parser(prog).parse_args(argv)
+    if args.action == "decode":
+        try:
+            decoded = [decode_one(r, args.logical_max) for r in args.reports]
+        except ValueError as e:
+            print(f"{prog}: error: not a hex report: {e}", file=sys.stderr)
+            return 2
+        for d in decoded:
+            print(json.dumps(d) if args.json else _describe(d))
+        return 0
+    if args.action == "list":
+        try:
+            devices = list_devices(args.backend)
+        except DeviceError as e:
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return 1
+        if not devices:
+            print("no SpaceMouse found")
+            return 1
+        blocked = False
+        for i, info in enumerate(devices):
+            why = can_open(info, args.backend)
+            blocked |= why is not None
+            state = "ok" if why is None else "cannot open"
+            path = info.path.decode(errors="replace")
+            print(f"{i}  {path:<20} {info.ids}  {info.name:<36} if {info.interface}  {state}")
+        if blocked:
+            print(UDEV_HINT)
+        return 0
+    try:
+        cfg = load(MasterConfig, args.config)
+        if args.device is not None:
+            cfg = dataclasses.replace(
+                cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
+            )
+        device_open = input_opener(args.input, cfg)
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    with _stop_on_signals() as stop:
+        deadline = time.monotonic() + args.seconds if args.seconds else float("inf")
+        if args.action == "record":
+            return _record(device_open, args.file, stop, deadline, prog)
+        return _echo(device_open, cfg, stop, deadline)
+
+
+def _record(
+    device_open: Callable[[], HidDevice],
+    path: str,
+    stop: threading.Event,
+    deadline: float,
+    prog: str,
+) -> int:
+    try:
+        dev = device_open()
+    except (DeviceError, OSError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    n = 0
+    t0 = time.monotonic()
+    with open(path, "w", encoding="utf-8") as out:
+        try:
+            while not stop.is_set() and time.monotonic() < deadline:
+                data = dev.read(64, 50)
+                if data:
+                    out.write(
+                        json.dumps(
+                            {"t": round(time.monotonic() - t0, 6), "data": bytes(data).hex()}
+                        )
+                        + "\n"
+                    )
+                    n += 1
+        except OSError as e:
+            print(f"{prog}: the device went away: {e}", file=sys.stderr)
+        finally:
+            dev.close()
+    print(f"recorded {n} reports to {path}")
+    return 0
+
+
+def _echo(
+    device_open: Callable[[], HidDevice], cfg: MasterConfig, stop: threading.Event, deadline: float
+) -> int:
+    s = cfg.spacemouse
+    source = SpaceMouseInput(
+        device_open,
+        staleness_s=s.staleness_ms / 1000.0,
+        reconnect_s=s.reconnect_s,
+        logical_max_override=s.logical_max,
+    )
+    tty = sys.stdout.isatty()
+    last = 0.0
+    try:
+        while not stop.is_set() and time.monotonic() < deadline:
+            source.read(0.02)
+            now = time.monotonic()
+            if now - last < 0.05:
+                continue
+            last = now
+            axes = " ".join(f"{a} {v:+.3f}" for a, v in zip(AXES, source.axes(now), strict=True))
+            bits = [b for b in range(32) if source.buttons >> b & 1]
+            state = source.problem or "ok"
+            line = f"{axes}  buttons {bits or '-'}  [{state}]"
+            print(("\r\x1b[2K" + line) if tty else line, end="" if tty else "\n", flush=True)
+    finally:
+        source.close()
+        if tty:
+            print()
+    return 0

@@ -1,0 +1,277 @@
+"""The master: SpaceMouse -> filters -> mapping -> servo_jv over Zenoh, and the status line.
+
+The loop waits for a HID report (up to the next fixed-rate slot), drains the device, and
+publishes one command per batch of new reports, or one at ``publish_rate_hz`` when none
+arrives, so the slave's watchdog is fed while the puck rests. Every command carries seq
+(strictly increasing), stamp (``time.monotonic()``), the master id and the deadman flag.
+
+Buttons: the enable button, pressed while the filtered input is at neutral, asks the
+slave to ``enable``; the disable button asks ``disable``. Requests run on a worker thread
+so the loop never waits for the network. With a deadman button configured the flag is
+set only while it is held; without one, while the device delivers fresh input.
+
+The master listens to ``operating_state`` and ``setpoint_js`` and keeps the slave's state,
+fault and the command round-trip time (now minus the echoed stamp of its own command).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+from flexbridge.common.client import NoReplyError, request_state
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.messages import Command, OperatingState, ServoJv, SetpointJs
+from flexbridge.common.session import command_qos
+from flexbridge.master.config import MasterConfig, button_bit
+from flexbridge.master.filters import dead_zone, low_pass
+from flexbridge.master.input import SpaceMouseInput
+from flexbridge.master.mapping import JointMap, joint_velocities
+from flexbridge.master.spacemouse import AXES
+
+log = logging.getLogger("flexbridge.master")
+
+Vector = tuple[float, float, float, float]
+ZERO: Vector = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass
+class SlaveView:
+    """What the master knows of the slave (written by Zenoh callbacks)."""
+
+    state: str = "?"
+    fault: str | None = None
+    fault_detail: str = ""
+    owner: str | None = None
+    rtt_s: deque[float] = field(default_factory=lambda: deque(maxlen=200))
+    last_reply: str = ""
+
+
+@dataclass
+class Stats:
+    """Publication statistics."""
+
+    published: int = 0
+    on_report: int = 0
+    latencies: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
+    """Report taken -> command put, for commands caused by reports (s)."""
+
+
+class Master:
+    """One master: a SpaceMouse input, its filters and mapping, and the command stream."""
+
+    def __init__(
+        self,
+        cfg: MasterConfig,
+        source: SpaceMouseInput,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """A master reading ``source``; nothing is published until :meth:`attached`."""
+        self.cfg = cfg
+        self.keys = cfg.instrument.keys
+        self.source = source
+        self.clock = clock
+        self.id = cfg.master.id
+        self.period_s = 1.0 / cfg.master.publish_rate_hz
+        m = cfg.mapping
+        self.maps = [
+            JointMap(name, j.axis, j.sign, j.max_velocity)
+            for name, j in (
+                ("q1_bend", m.q1_bend),
+                ("q2_head", m.q2_head),
+                ("q3_slider", m.q3_slider),
+                ("q4_rod", m.q4_rod),
+            )
+        ]
+        self.filters = {a: getattr(cfg.filter, a) for a in AXES}
+        self.filtered: dict[str, float] = dict.fromkeys(AXES, 0.0)
+        self.velocity: Vector = ZERO
+        self.deadman = False
+        self.seq = 0
+        self.slave = SlaveView()
+        self.stats = Stats()
+        self._last_filter_t: float | None = None
+        self._buttons = 0
+        self._bits = {
+            "enable": button_bit(cfg.buttons.enable),
+            "disable": button_bit(cfg.buttons.disable),
+            "deadman": button_bit(cfg.buttons.deadman),
+        }
+        self._session: Any = None
+        self._publisher: Any = None
+        self._requests: deque[Command] = deque()
+        self._wake = threading.Event()
+
+    # --- the pure part of one step ---
+
+    def update(self, now: float) -> Vector:
+        """Filter the current axes and map them to joint velocities (also kept in self)."""
+        axes = dict(zip(AXES, self.source.axes(now), strict=True))
+        dt = 0.0 if self._last_filter_t is None else now - self._last_filter_t
+        self._last_filter_t = now
+        for a in AXES:
+            f = self.filters[a]
+            self.filtered[a] = low_pass(
+                self.filtered[a], dead_zone(axes[a], f.dead_zone), dt, f.cutoff_hz
+            )
+        self.velocity = joint_velocities(self.filtered, self.maps, self.cfg.mapping.priority)
+        live = self.source.connected and not self.source.problem
+        held = self._bits["deadman"]
+        self.deadman = live and (held is None or bool(self.source.buttons >> held & 1))
+        return self.velocity
+
+    @property
+    def at_neutral(self) -> bool:
+        """Every filtered axis at zero."""
+        return not any(self.filtered.values())
+
+    def _buttons_changed(self) -> None:
+        state, before = self.source.buttons, self._buttons
+        self._buttons = state
+        pressed = state & ~before
+        enable, disable = self._bits["enable"], self._bits["disable"]
+        if enable is not None and pressed >> enable & 1:
+            if self.at_neutral:
+                self.request(Command.ENABLE)
+            else:
+                self.slave.last_reply = (
+                    "enable: release the SpaceMouse first (input not at neutral)"
+                )
+                log.warning(self.slave.last_reply)
+        if disable is not None and pressed >> disable & 1:
+            self.request(Command.DISABLE)
+
+    # --- Zenoh ---
+
+    def request(self, command: Command) -> None:
+        """Ask the slave for a state change, from the worker thread."""
+        self._requests.append(command)
+        self._wake.set()
+
+    def _worker(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self._wake.wait(0.2)
+            self._wake.clear()
+            while self._requests:
+                command = self._requests.popleft()
+                self.slave.last_reply = self._ask(command)
+
+    def _ask(self, command: Command) -> str:
+        if self._session is None:
+            return f"{command}: no session"
+        try:
+            reply = request_state(self._session, self.keys, command, self.id, timeout_s=2.0)
+        except (NoReplyError, ProtocolError) as e:
+            log.warning("%s", e)
+            return str(e)
+        text = f"{command}: " + ("accepted" if reply.accepted else f"refused: {reply.reason}")
+        log.info("%s", text)
+        return text
+
+    def _on_state(self, sample: Any) -> None:
+        try:
+            s = OperatingState.decode(bytes(sample.payload.to_bytes()))
+        except ProtocolError:
+            return
+        self.slave.state, self.slave.fault = str(s.state), None if s.fault is None else str(s.fault)
+        self.slave.fault_detail, self.slave.owner = s.fault_detail, s.owner
+
+    def _on_setpoint(self, sample: Any) -> None:
+        try:
+            s = SetpointJs.decode(bytes(sample.payload.to_bytes()))
+        except ProtocolError:
+            return
+        if s.master == self.id and s.cmd_stamp is not None:
+            self.slave.rtt_s.append(self.clock() - s.cmd_stamp)
+
+    @contextlib.contextmanager
+    def attached(self, session: Any) -> Iterator[None]:
+        """Declare the publisher, the liveliness token and the state subscribers."""
+        k = self.keys
+        declared: list[Any] = []
+        try:
+            self._publisher = session.declare_publisher(k.servo_jv, **command_qos())
+            declared.append(self._publisher)
+            declared.append(session.liveliness().declare_token(k.alive_master(self.id)))
+            declared.append(session.declare_subscriber(k.operating_state, self._on_state))
+            declared.append(session.declare_subscriber(k.setpoint_js, self._on_setpoint))
+            self._session = session
+            yield
+        finally:
+            self._session = None
+            self._publisher = None
+            for entity in reversed(declared):
+                with contextlib.suppress(Exception):
+                    entity.undeclare()
+
+    def publish(self, velocity: Vector, deadman: bool) -> None:
+        """Put one servo_jv."""
+        self.seq += 1
+        msg = ServoJv(
+            seq=self.seq, stamp=self.clock(), master=self.id, velocity=velocity, deadman=deadman
+        )
+        if self._publisher is not None:
+            self._publisher.put(msg.encode())
+        self.stats.published += 1
+
+    # --- the loop ---
+
+    def run(self, stop: threading.Event, on_tick: Callable[[Master], None] | None = None) -> None:
+        """Publish until ``stop``; then zero, and ``disable`` if this master owns the slave."""
+        worker_stop = threading.Event()
+        worker = threading.Thread(
+            target=self._worker, args=(worker_stop,), name="master-requests", daemon=True
+        )
+        worker.start()
+        next_publish = self.clock()
+        try:
+            while not stop.is_set():
+                timeout = max(0.0, next_publish - self.clock())
+                taken = self.source.read(timeout)
+                now = self.clock()
+                velocity = self.update(now)
+                if self.source.buttons != self._buttons:
+                    self._buttons_changed()
+                if taken or now >= next_publish:
+                    self.publish(velocity if self.deadman else ZERO, self.deadman)
+                    if taken:
+                        self.stats.on_report += 1
+                        self.stats.latencies.append(self.clock() - now)
+                    next_publish = now + self.period_s
+                if on_tick is not None:
+                    on_tick(self)
+                if not self.source.connected:
+                    stop.wait(min(self.period_s, max(0.0, next_publish - self.clock())))
+        finally:
+            for _ in range(3):
+                self.publish(ZERO, False)
+            if self.slave.state == "TELEOP" and self.slave.owner == self.id:
+                self.slave.last_reply = self._ask(Command.DISABLE)
+            worker_stop.set()
+            self._wake.set()
+            worker.join(timeout=3)
+
+    def status_line(self) -> str:
+        """One line for the terminal: slave state, fault, round-trip time, input."""
+        s = self.slave
+        rtt = sorted(s.rtt_s)
+        rtt_text = f"rtt {rtt[len(rtt) // 2] * 1000:.1f} ms" if rtt else "rtt -"
+        fault = f" {s.fault}: {s.fault_detail}" if s.fault else ""
+        owner = f" owner {s.owner}" if s.owner else ""
+        device = (
+            "input ok"
+            if self.source.connected and not self.source.problem
+            else f"NO INPUT ({self.source.problem})"
+        )
+        v = " ".join(f"{x:+.3f}" for x in self.velocity)
+        dm = "deadman" if self.deadman else "released"
+        return (
+            f"slave {s.state}{fault}{owner} | {rtt_text} | {device} | {dm} v [{v}] | {s.last_reply}"
+        )
