@@ -181,7 +181,7 @@ def run() -> str:
         ],
     ]
     out = [
-        "### Master: HID report to published command (8 ms reports, real Zenoh publisher on loopback)",
+        "### Master: HID report to published command (8 ms reports, Zenoh on loopback)",
         "",
         table(
             ["loop", "reports", "p50 [ms]", "p99 [ms]", "CPU/report [us]", "CPU vs baseline"], rows
