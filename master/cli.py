@@ -233,7 +233,10 @@ def decode_one(text: str, logical_max: int = 350) -> dict[str, Any]:
     Raises:
         ValueError: not hex.
     """
-    data = bytes.fromhex(text.replace(" ", "").replace(":", ""))
+    digits = text.replace(" ", "").replace(":", "")
+    if len(digits) % 2 or not all(c in "0123456789abcdefABCDEF" for c in digits):
+        raise ValueError(f"{text!r}: must be an even number of hex digits, report id first")
+    data = bytes.fromhex(digits)
     report = decode(data)
     out: dict[str, Any] = {"report": data.hex(" ")}
     if isinstance(report, Motion):
@@ -270,7 +273,7 @@ def spacemouse_main(argv: Sequence[str] | None = None, prog: str = "flexbridge s
         try:
             decoded = [decode_one(r, args.logical_max) for r in args.reports]
         except ValueError as e:
-            print(f"{prog}: error: not a hex report: {e}", file=sys.stderr)
+            print(f"{prog}: error: {e}", file=sys.stderr)
             return 2
         for d in decoded:
             print(json.dumps(d) if args.json else _describe(d))

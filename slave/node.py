@@ -583,12 +583,10 @@ class Slave:
             owner=m.owner,
         )
 
-    def telemetry(self, now: float) -> list[tuple[str, bytes]]:
-        """measured_js, jaw/measured_js and setpoint_js for now."""
-        out: list[tuple[str, bytes]] = []
-        est = self.est
+    def setpoint(self, now: float) -> SetpointJs:
+        """The velocities applied now, with the last command's seq, stamp and master."""
         cmd = self.last_cmd.command if self.last_cmd else None
-        setpoint = SetpointJs(
+        return SetpointJs(
             stamp=now,
             name=JOINT_NAMES,
             velocity=self.applied,
@@ -597,7 +595,11 @@ class Slave:
             cmd_stamp=cmd.stamp if cmd else None,
             master=cmd.master if cmd else None,
         )
-        out.append((self.keys.setpoint_js, setpoint.encode()))
+
+    def telemetry(self, now: float) -> list[tuple[str, bytes]]:
+        """setpoint_js (first), measured_js and jaw/measured_js for now."""
+        out: list[tuple[str, bytes]] = [(self.keys.setpoint_js, self.setpoint(now).encode())]
+        est = self.est
         if est is None:
             return out
         velocity = self._joint_velocity()
@@ -709,6 +711,17 @@ class Slave:
                 "slider_limits_m": [self.limits.lower[2], self.limits.upper[2]],
             },
         )
+
+    def _echo(self, now: float) -> None:
+        """Publish setpoint_js at once for a command just applied (the master's RTT)."""
+        pub = self._publishers.get(self.keys.setpoint_js)
+        if pub is None:
+            return
+        try:
+            pub.put(self.setpoint(now).encode())
+        except Exception:  # a publication must never stop the loop
+            self.inbox.count("publish_errors")
+            log.exception("publishing setpoint_js failed")
 
     def publish(self, now: float) -> None:
         """Publish what is due."""
@@ -855,7 +868,9 @@ class Slave:
             arrival = self.inbox.take_pending()
             if arrival is not None:
                 self.inbox.count("commands_early")
-                self._drive(self.clock(), arrival)
+                now = self.clock()
+                self._drive(now, arrival)
+                self._echo(now)
         except MotorBusError as e:
             self.inbox.count("i2c_errors")
             self.fault(FaultCause.I2C_ERROR, str(e))

@@ -70,6 +70,15 @@ def test_deploy_examples_list_every_default(schema: type, name: str) -> None:
     )
 
 
+def test_the_example_spacemouse_script_loads() -> None:
+    from flexbridge.master.sim import load_script
+
+    script = load_script(ROOT / "docs" / "examples" / "spacemouse_demo.toml")
+    assert script.seconds > 10
+    assert any(s.buttons == 1 for s in script.segments)  # it enables
+    assert any(s.buttons == 2 for s in script.segments)  # and disables
+
+
 def test_config_examples_in_the_docs_load() -> None:
     text = (ROOT / "docs" / "config.md").read_text()
     blocks = re.findall(r"```toml\n(.*?)```", text, re.S)

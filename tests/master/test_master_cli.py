@@ -45,7 +45,7 @@ def test_decode_json_has_normalized_and_raw_axes(capsys: pytest.CaptureFixture[s
 
 def test_decode_rejects_what_is_not_hex(capsys: pytest.CaptureFixture[str]) -> None:
     assert spacemouse_main(["decode", "01zz"]) == 2
-    assert "not a hex report" in capsys.readouterr().err
+    assert "must be an even number of hex digits" in capsys.readouterr().err
 
 
 def test_record_then_replay(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
