@@ -29,6 +29,15 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "motoron": ("flexbridge.slave.cli:motoron_main", "scan the I2C bus for Motoron boards"),
     "sim": ("flexbridge.slave.cli:sim_main", "serve, inspect or inject faults into the sim bench"),
     "master": ("flexbridge.master.cli:master_main", "read the SpaceMouse, command the slave"),
+    "monitor": (
+        "flexbridge.common.console.monitor:main",
+        "watch instruments live (never publishes)",
+    ),
+    "ctl": ("flexbridge.common.console.ctl:main", "enable, disable, reset, estop, status"),
+    "record": ("flexbridge.common.console.record:main", "record every topic as MCAP"),
+    "plot": ("flexbridge.common.console.plot:main", "plot a recording"),
+    "replay": ("flexbridge.common.console.replay:main", "republish a recording's state topics"),
+    "demo": ("flexbridge.common.console.demo:main", "the whole system on this machine, end to end"),
     "spacemouse": (
         "flexbridge.master.cli:spacemouse_main",
         "list, decode, watch or record SpaceMouse reports",

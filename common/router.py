@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import signal
 import sys
 import threading
 from collections.abc import Sequence
-from types import FrameType
 
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.signals import stop_on_signals
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 
@@ -55,15 +54,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
         return 2
     if not settings.listen:
         settings = dataclasses.replace(settings, listen=(DEFAULT_LISTEN,))
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
-        run(settings, stop)
+        with stop_on_signals() as stop:
+            run(settings, stop)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

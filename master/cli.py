@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import logging
-import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from types import FrameType
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.signals import stop_on_signals
 from flexbridge.master.config import MasterConfig
 from flexbridge.master.device import (
     UDEV_HINT,
@@ -29,21 +27,6 @@ from flexbridge.master.device import (
 )
 from flexbridge.master.input import SpaceMouseInput
 from flexbridge.master.spacemouse import AXES, Buttons, Motion, decode, normalize
-
-
-@contextlib.contextmanager
-def _stop_on_signals() -> Iterator[threading.Event]:
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def input_opener(spec: str, cfg: MasterConfig) -> Callable[[], HidDevice]:
@@ -164,7 +147,7 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
 
     try:
         with (
-            _stop_on_signals() as stop,
+            stop_on_signals() as stop,
             open_session(cfg.zenoh) as session,
             master.attached(session),
         ):
@@ -307,7 +290,7 @@ def spacemouse_main(argv: Sequence[str] | None = None, prog: str = "flexbridge s
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    with _stop_on_signals() as stop:
+    with stop_on_signals() as stop:
         deadline = time.monotonic() + args.seconds if args.seconds else float("inf")
         if args.action == "record":
             return _record(device_open, args.file, stop, deadline, prog)

@@ -3,42 +3,23 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import logging
-import signal
 import sys
-import threading
-from collections.abc import Iterator, Sequence
-from types import FrameType
+from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, FlexbridgeError, MotorBusError, SessionError
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.signals import stop_on_signals
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.hardware import BACKENDS, HardwareError, open_hardware
 from flexbridge.slave.motoron import protocol as p
 
 SCAN_RANGE = range(0x08, 0x78)
 """The 7-bit addresses a scan probes (0x00-0x07 and 0x78-0x7F are reserved)."""
-
-
-@contextlib.contextmanager
-def _stop_on_signals() -> Iterator[threading.Event]:
-    """An event set by SIGINT or SIGTERM; the previous handlers come back afterwards."""
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield stop
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def _load(prog: str, path: str | None) -> SlaveConfig | None:
@@ -106,7 +87,7 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
 
     try:
         with (
-            _stop_on_signals() as stop,
+            stop_on_signals() as stop,
             open_hardware(
                 cfg, args.hardware, sim_socket=args.sim_socket, i2c_log=args.i2c_log
             ) as hw,
@@ -288,7 +269,7 @@ def sim_main(argv: Sequence[str] | None = None, prog: str = "flexbridge sim") ->
         boards = ", ".join(f"0x{a:02X}" for a in bench.boards)
         print(f"sim bench serving on {args.socket}: boards {boards}", flush=True)
         try:
-            with _stop_on_signals() as stop:
+            with stop_on_signals() as stop:
                 while not stop.wait(0.2):
                     pass
         finally:

@@ -1,0 +1,127 @@
+"""``flexbridge ctl``: the slave's state machine from the command line.
+
+``enable``, ``disable``, ``reset`` and ``estop`` go to the ``state_command`` queryable and
+print the reply; ``status`` prints the next ``operating_state``. Exit status: 0 when the
+command was accepted (or a state arrived), 1 when the slave refused it, 3 when no slave
+answered within ``--timeout``, 2 for bad arguments.
+
+The slave accepts ``enable`` only from a live master that is streaming at neutral, so
+``ctl enable --as MASTER_ID`` asks on behalf of a running master; ``estop`` is accepted
+from anyone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from flexbridge.common.client import NoReplyError, request_state
+from flexbridge.common.config import ZenohSettings, id_problem
+from flexbridge.common.console.topics import as_json
+from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import Command, OperatingState
+from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+
+EXIT_REFUSED = 1
+EXIT_NO_ANSWER = 3
+
+
+def _default_sender() -> str:
+    host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())
+    return f"ctl-{host}"[:64].strip("-.") or "ctl"
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge ctl``."""
+    parser = argparse.ArgumentParser(prog=prog, description="Command the slave's state machine.")
+    parser.add_argument(
+        "action", choices=("enable", "disable", "reset", "estop", "status"), help="what to do"
+    )
+    parser.add_argument(
+        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
+    )
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    parser.add_argument(
+        "--as",
+        dest="sender",
+        default=None,
+        help="sender id (default ctl-<host>; enable needs a master's)",
+    )
+    parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
+    parser.add_argument("--json", action="store_true", help="print the reply as JSON")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int:  # noqa: PLR0911 - one exit per outcome
+    """Entry point of ``flexbridge ctl``."""
+    args = build_parser(prog).parse_args(argv)
+    sender = args.sender or _default_sender()
+    why = id_problem(sender)
+    if why:
+        print(f"{prog}: error: --as {sender}: {why}", file=sys.stderr)
+        return 2
+    try:
+        keys = Keys(instrument=args.instrument, prefix=args.prefix)
+        settings = settings_from_args(args, ZenohSettings(connect=("tcp/127.0.0.1:7447",)))
+    except (ValueError, ConfigError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        with open_session(settings) as session:
+            if args.action == "status":
+                return _status(session, keys, args.timeout, args.json, prog)
+            try:
+                reply = request_state(session, keys, Command(args.action), sender, args.timeout)
+            except NoReplyError as e:
+                where = ", ".join(settings.connect or settings.listen) or "a peer"
+                print(f"{prog}: {e} (is it running, and reachable at {where}?)", file=sys.stderr)
+                return EXIT_NO_ANSWER
+            except ProtocolError as e:
+                print(f"{prog}: error: {e}", file=sys.stderr)
+                return EXIT_REFUSED
+    except SessionError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(as_json(reply)))
+    elif reply.accepted:
+        print(f"{reply.command}: accepted; the slave is {reply.state}")
+    else:
+        print(f"{reply.command}: refused: {reply.reason} (the slave is {reply.state})")
+    return 0 if reply.accepted else EXIT_REFUSED
+
+
+def _status(session: Any, keys: Keys, timeout: float, as_json_out: bool, prog: str) -> int:
+    got: list[OperatingState] = []
+    arrived = threading.Event()
+
+    def on_state(sample: Any) -> None:
+        try:
+            got.append(OperatingState.decode(bytes(sample.payload.to_bytes())))
+        except ProtocolError:
+            return
+        arrived.set()
+
+    sub = session.declare_subscriber(keys.operating_state, on_state)
+    try:
+        if not arrived.wait(timeout):
+            print(
+                f"{prog}: no operating_state from {keys.base} within {timeout:g} s", file=sys.stderr
+            )
+            return EXIT_NO_ANSWER
+    finally:
+        sub.undeclare()
+    s = got[0]
+    if as_json_out:
+        print(json.dumps(as_json(s)))
+        return 0
+    fault = f", fault {s.fault}: {s.fault_detail}" if s.fault else ""
+    print(f"{keys.instrument}: {s.state} (CRTK {s.crtk_state}), owner {s.owner or '-'}{fault}")
+    return 0

@@ -1,0 +1,213 @@
+"""``flexbridge monitor``: a live terminal view of one instrument or of every one.
+
+It refreshes at ``--rate`` (4 Hz) however fast state arrives, never publishes, and any
+number can run at once on different machines. ``--json`` prints one JSON object per
+state message instead: ``{"instrument", "topic", "t", "msg"}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any, TextIO
+
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.console.topics import STATE_TOPICS, as_json
+from flexbridge.common.console.watch import InstrumentView, Watch
+from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
+from flexbridge.common.messages import (
+    JOINT_NAMES,
+    Diagnostics,
+    JawMeasuredJs,
+    MeasuredJs,
+    OperatingState,
+    SetpointJs,
+)
+from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.signals import stop_on_signals
+
+LOST_AFTER_S = 2.0
+"""No operating_state for this long (it comes at 10 Hz) and the slave counts as lost."""
+
+
+def _fmt(values: tuple[float, ...], scale: tuple[float, ...], unit: str = "") -> str:
+    if not values:
+        return "-"
+    return "  ".join(f"{v * s:+8.2f}" for v, s in zip(values, scale, strict=True)) + unit
+
+
+DEG = 180 / math.pi
+SCALES = (DEG, DEG, 1000.0, DEG)  # q1, q2 deg; q3 mm; q4 deg
+
+
+def render(instrument: str, v: InstrumentView, now: float) -> str:
+    """The text view of one instrument."""
+    lines = [f"== {instrument} =="]
+    state = v.latest.get("operating_state")
+    age = now - v.received_at.get("operating_state", -1e9)
+    if not isinstance(state, OperatingState):
+        lines.append("waiting for the slave (no operating_state yet)")
+        return "\n".join(lines)
+    if age > LOST_AFTER_S or v.slave_alive is False:
+        lines.append(f"SLAVE LOST: last state {age:.1f} s ago ({state.state})")
+    fault = f"  FAULT {state.fault}: {state.fault_detail}" if state.fault else ""
+    lines.append(
+        f"state {state.state} (CRTK {state.crtk_state}{', busy' if state.is_busy else ''})"
+        f"  owner {state.owner or '-'}  masters {sorted(v.masters) or '-'}{fault}"
+    )
+    measured = v.latest.get("measured_js")
+    if isinstance(measured, MeasuredJs):
+        lines.append("joints       " + "  ".join(f"{n:>8}" for n in JOINT_NAMES) + "   (deg, mm)")
+        lines.append("position     " + _fmt(measured.position, SCALES))
+        lines.append("velocity     " + _fmt(measured.velocity, SCALES) + "   (/s)")
+    setpoint = v.latest.get("setpoint_js")
+    if isinstance(setpoint, SetpointJs):
+        limits = " ".join(n for n, lim in zip(JOINT_NAMES, setpoint.limited, strict=True) if lim)
+        lines.append(
+            "applied      " + _fmt(setpoint.velocity, SCALES) + f"   limited: {limits or '-'}"
+        )
+    jaw = v.latest.get("jaw/measured_js")
+    if isinstance(jaw, JawMeasuredJs):
+        force = "-" if jaw.grasp_force is None else f"{jaw.grasp_force:.2f} N"
+        lines.append(
+            f"jaw          angle {jaw.theta_total * DEG:6.1f} deg"
+            f"  opening {jaw.width * 1000:5.2f} mm  dL {jaw.delta_l * 1000:5.2f} mm"
+            f"  grasp force {force}"
+        )
+    echo = v.echo_ms()
+    echo_text = f"{echo[0]:.1f} / {echo[1]:.1f} ms (p50/p99)" if echo else "-"
+    lines.append(f"commands     {v.command_rate(now):5.0f} /s   command->echo {echo_text}")
+    diag = v.latest.get("diagnostics")
+    if isinstance(diag, Diagnostics):
+        c = diag.counters
+        rejected = sum(n for k, n in c.items() if k.startswith("rejected_"))
+        lines.append(
+            f"loop         {diag.loop_rate_hz:g} Hz, period mean {diag.loop_period_mean_ms:.2f} ms"
+            f" max {diag.loop_period_max_ms:.2f} ms, overruns {diag.loop_overruns}"
+        )
+        lines.append(
+            f"counters     rejected {rejected}  watchdog {c.get('watchdog_timeouts', 0)}"
+            f"  i2c errors {c.get('i2c_errors', 0)}  faults {c.get('faults', 0)}"
+            f"  (monitor dropped {v.rejected})"
+        )
+        boards = "  ".join(
+            f"0x{b.address:02X} {'-' if b.vin is None else f'{b.vin:.1f} V'} 0x{b.status_flags:04X}"
+            for b in diag.boards
+        )
+        lines.append(f"boards       {boards or '-'}")
+    return "\n".join(lines)
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge monitor``."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Watch one instrument, or every one, live. Never publishes."
+    )
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument(
+        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
+    )
+    which.add_argument("--all", action="store_true", help="every instrument under the prefix")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    parser.add_argument("--json", action="store_true", help="one JSON object per state message")
+    parser.add_argument(
+        "--rate", type=float, default=4.0, help="screen refreshes per second (default 4)"
+    )
+    parser.add_argument("--seconds", type=float, help="stop after this long")
+    parser.add_argument("--count", type=int, help="--json: stop after this many messages")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def _default_zenoh() -> ZenohSettings:
+    return ZenohSettings(connect=("tcp/127.0.0.1:7447",))
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") -> int:  # noqa: PLR0915 - a CLI, read top to bottom
+    """Entry point of ``flexbridge monitor``."""
+    args = build_parser(prog).parse_args(argv)
+    if not 0.2 <= args.rate <= 30:
+        print(f"{prog}: error: --rate {args.rate}: must be between 0.2 and 30", file=sys.stderr)
+        return 2
+    try:
+        settings = settings_from_args(args, _default_zenoh())
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    instrument = None if args.all else args.instrument
+    out: TextIO = sys.stdout
+    printed = [0]
+    done = threading.Event()
+    lock = threading.Lock()
+
+    def on_message(inst: str, topic: str, t: float, msg: Any) -> None:
+        if not args.json or topic not in STATE_TOPICS:
+            return
+        line = json.dumps(
+            {"instrument": inst, "topic": topic, "t": round(t, 6), "msg": as_json(msg)}
+        )
+        with lock:
+            if done.is_set():
+                return
+            out.write(line + "\n")
+            out.flush()
+            printed[0] += 1
+            if args.count is not None and printed[0] >= args.count:
+                done.set()
+
+    deadline = time.monotonic() + args.seconds if args.seconds else math.inf
+    try:
+        with stop_on_signals() as stop, open_session(settings) as session:
+            watch = Watch(session, args.prefix, instrument, on_message)
+            said = ""
+            tty = out.isatty() and not args.json
+            try:
+                while not stop.is_set() and not done.is_set() and time.monotonic() < deadline:
+                    stop.wait(1.0 / args.rate)
+                    now = time.monotonic()
+                    with watch.lock:
+                        views = dict(watch.views)
+                        texts = [render(i, v, now) for i, v in sorted(views.items())]
+                    if args.json:
+                        status = _status(views, now, instrument)
+                        if status != said:
+                            print(status, file=sys.stderr, flush=True)
+                            said = status
+                        continue
+                    screen = "\n\n".join(texts) or (
+                        "waiting for the slave" + (f" of {instrument}" if instrument else "s")
+                    )
+                    if tty:
+                        out.write("\x1b[H\x1b[2J" + screen + "\n")
+                    else:
+                        out.write(screen + "\n\n")
+                    out.flush()
+            finally:
+                watch.close()
+    except SessionError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _status(views: dict[str, InstrumentView], now: float, instrument: str | None) -> str:
+    if not views or all("operating_state" not in v.latest for v in views.values()):
+        return "monitor: waiting for the slave" + (f" of {instrument}" if instrument else "s")
+    lost = [
+        i
+        for i, v in views.items()
+        if "operating_state" in v.received_at
+        and (now - v.received_at["operating_state"] > LOST_AFTER_S or v.slave_alive is False)
+    ]
+    if lost:
+        return f"monitor: lost the slave of {', '.join(sorted(lost))}"
+    return "monitor: watching " + ", ".join(sorted(views))

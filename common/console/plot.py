@@ -1,0 +1,188 @@
+"""``flexbridge plot``: a recording at a glance (matplotlib, the ``plot`` extra).
+
+Four panels against time: the joints (q1, q2, q4 in deg; q3 in mm), the jaw angle and
+opening, commanded (``servo_jv``) and applied (``setpoint_js``) velocities, and the
+command-to-echo time (the recorder's receive times of a ``servo_jv`` and of the
+``setpoint_js`` echoing its seq). FSM states are shaded bands; faults are red lines with
+their cause.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flexbridge.common.console.record import read_messages
+from flexbridge.common.console.topics import parse_channel
+from flexbridge.common.messages import JOINT_NAMES
+
+STATE_COLOURS = {"INIT": "#dddddd", "IDLE": "#e8f0fe", "TELEOP": "#e6f4ea", "FAULT": "#fce8e6"}
+DEG = 180 / math.pi
+
+
+class PlotError(Exception):
+    """The recording cannot be plotted."""
+
+
+@dataclass
+class Series:
+    """What the plot needs from a recording, times in seconds from its first message."""
+
+    joints: list[tuple[float, list[float]]] = field(default_factory=list)
+    jaw: list[tuple[float, float, float]] = field(default_factory=list)
+    commanded: list[tuple[float, list[float]]] = field(default_factory=list)
+    applied: list[tuple[float, list[float]]] = field(default_factory=list)
+    echo: list[tuple[float, float]] = field(default_factory=list)
+    states: list[tuple[float, str]] = field(default_factory=list)
+    faults: list[tuple[float, str]] = field(default_factory=list)
+    end: float = 0.0
+
+
+def load_series(path: str | Path, instrument: str | None = None) -> Series:  # noqa: PLR0912 - one branch per topic
+    """The series of one instrument (the first one seen when None)."""
+    s = Series()
+    t0: int | None = None
+    sent: dict[tuple[str, int], float] = {}
+    last_state = ""
+    for rec in read_messages(path):
+        where = parse_channel(rec.topic)
+        if where is None:
+            continue
+        inst, topic = where
+        if instrument is None:
+            instrument = inst
+        if inst != instrument:
+            continue
+        if t0 is None:
+            t0 = rec.log_time_ns
+        t = (rec.log_time_ns - t0) / 1e9
+        s.end = max(s.end, t)
+        d = rec.data
+        if topic == "measured_js" and d.get("position"):
+            s.joints.append((t, d["position"]))
+        elif topic == "jaw/measured_js":
+            s.jaw.append((t, d["theta_total"] * DEG, d["width"] * 1000))
+        elif topic == "servo_jv":
+            s.commanded.append((t, d["velocity"] if d["deadman"] else [0.0] * 4))
+            sent[(d["master"], d["seq"])] = t
+        elif topic == "setpoint_js":
+            s.applied.append((t, d["velocity"]))
+            t_cmd = (
+                sent.pop((d.get("master"), d.get("seq")), None)
+                if d.get("seq") is not None
+                else None
+            )
+            if t_cmd is not None:
+                s.echo.append((t, (t - t_cmd) * 1000))
+        elif topic == "operating_state" and d["state"] != last_state:
+            s.states.append((t, d["state"]))
+            if d["state"] == "FAULT":
+                s.faults.append((t, d.get("fault") or "?"))
+            last_state = d["state"]
+    if t0 is None:
+        raise PlotError(f"{path}: no messages")
+    return s
+
+
+def plot(series: Series, out: str | Path, title: str = "") -> None:
+    """Draw the four panels into ``out``.
+
+    Raises:
+        PlotError: matplotlib is missing.
+    """
+    try:
+        import matplotlib  # noqa: PLC0415
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt  # noqa: PLC0415
+    except ImportError:
+        raise PlotError("plotting needs matplotlib: pip install 'flexbridge[plot]'") from None
+    fig, axes = plt.subplots(4, 1, figsize=(11, 11), sharex=True)
+    spans = [*series.states, (series.end, "")]
+    for ax in axes:
+        for (t_a, state), (t_b, _) in itertools.pairwise(spans):
+            ax.axvspan(t_a, t_b, color=STATE_COLOURS.get(state, "#ffffff"), lw=0)
+        for t, _cause in series.faults:
+            ax.axvline(t, color="red", lw=1)
+    for t, cause in series.faults:
+        axes[0].annotate(
+            f"FAULT {cause}",
+            (t, 1.0),
+            xycoords=("data", "axes fraction"),
+            color="red",
+            fontsize=8,
+            va="top",
+            rotation=90,
+        )
+    ax = axes[0]
+    if series.joints:
+        ts = [t for t, _ in series.joints]
+        scale = (DEG, DEG, 1000.0, DEG)
+        for i, name in enumerate(JOINT_NAMES):
+            unit = "mm" if i == 2 else "deg"
+            ax.plot(ts, [p[i] * scale[i] for _, p in series.joints], label=f"{name} [{unit}]")
+    ax.set_ylabel("joints")
+    ax.legend(loc="upper left", fontsize=8)
+    ax = axes[1]
+    if series.jaw:
+        ts = [t for t, *_ in series.jaw]
+        ax.plot(ts, [a for _, a, _ in series.jaw], label="theta_total [deg]")
+        ax.plot(ts, [w for *_, w in series.jaw], label="opening W [mm]")
+    ax.set_ylabel("jaw")
+    ax.legend(loc="upper left", fontsize=8)
+    ax = axes[2]
+    for data, style, what in (
+        (series.commanded, ":", "commanded"),
+        (series.applied, "-", "applied"),
+    ):
+        if data:
+            ts = [t for t, _ in data]
+            for i, name in enumerate(JOINT_NAMES):
+                scale = 1000.0 if i == 2 else 1.0
+                ax.plot(ts, [v[i] * scale for _, v in data], style, label=f"{what} {name}")
+    ax.set_ylabel("velocity [rad/s; mm/s]")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    ax = axes[3]
+    if series.echo:
+        ax.plot([t for t, _ in series.echo], [e for _, e in series.echo], ".", ms=2)
+    ax.set_ylabel("command -> echo [ms]")
+    ax.set_xlabel("time [s]")
+    fig.suptitle(title or "flexbridge recording")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge plot``."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Plot a recording: joints, jaw, velocities, echo time, states."
+    )
+    parser.add_argument("recording", help="a .mcap file from flexbridge record")
+    parser.add_argument("-o", "--out", required=True, help="the image to write (.png)")
+    parser.add_argument("--instrument", help="which instrument (default: the first in the file)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge plot") -> int:
+    """Entry point of ``flexbridge plot``."""
+    args = build_parser(prog).parse_args(argv)
+    if not Path(args.recording).is_file():
+        print(f"{prog}: error: {args.recording}: no such file", file=sys.stderr)
+        return 2
+    try:
+        series = load_series(args.recording, args.instrument)
+        plot(series, args.out, title=Path(args.recording).name)
+    except PlotError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"{prog}: error: {args.out}: {e.strerror}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}")
+    return 0

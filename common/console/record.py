@@ -1,0 +1,309 @@
+"""``flexbridge record``: every topic, as MCAP that Foxglove opens as it is.
+
+Each topic of design.md (``servo_jv``, ``operating_state``, ``measured_js``,
+``jaw/measured_js``, ``setpoint_js``, ``diagnostics``) and the liveliness tokens
+(``alive``) of one instrument or of every one, one MCAP channel per key expression, with
+JSON-encoded messages and a JSON schema per message type. The log time is the receive
+time (wall clock, ns); the publish time is the message's own stamp where it has one.
+
+Durability: the chunk in progress is closed, written and flushed (and fsynced) at least
+every second, so a crash or a pulled plug loses at most the last second and the rest of
+the file reads back (:func:`read_messages` stops at a torn tail). The recorder refuses to
+overwrite a file. A full disk stops it with a clear error; what was flushed stays
+readable. At the end it prints per-topic counts and the sequence gaps it saw (the
+``seq`` of ``servo_jv`` per master and of ``operating_state``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import json
+import os
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.records import Channel
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
+from flexbridge.common.console.watch import Watch
+from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
+from flexbridge.common.messages import Message, OperatingState, ServoJv
+from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.signals import stop_on_signals
+
+FLUSH_S = 1.0
+PROFILE = ""
+ALIVE_SCHEMA = {
+    "title": "Liveliness",
+    "type": "object",
+    "properties": {"key": {"type": "string"}, "alive": {"type": "boolean"}},
+}
+
+
+class RecordError(FlexbridgeError):
+    """The recording cannot be written (exists already, disk full, ...)."""
+
+
+@dataclass
+class Gaps:
+    """Sequence numbers seen per stream, and the gaps between them."""
+
+    last: dict[str, int] = field(default_factory=dict)
+    missing: dict[str, int] = field(default_factory=dict)
+
+    def see(self, stream: str, seq: int) -> None:
+        """One seq of one stream (a restart, seq going back, starts over)."""
+        last = self.last.get(stream)
+        if last is not None and seq > last + 1:
+            self.missing[stream] = self.missing.get(stream, 0) + seq - last - 1
+        self.last[stream] = seq
+
+
+class Recorder:
+    """Writes messages into an MCAP file, flushing at least every second."""
+
+    def __init__(self, path: str | Path) -> None:
+        """Create ``path`` (never overwriting) and start the file.
+
+        Raises:
+            RecordError: the file exists or cannot be created.
+        """
+        self.path = Path(path)
+        try:
+            self._stream: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
+        except FileExistsError:
+            raise RecordError(
+                f"{self.path}: exists already; the recorder never overwrites"
+            ) from None
+        except OSError as e:
+            raise RecordError(f"{self.path}: cannot create: {e.strerror}") from None
+        self._writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        self._lock = threading.Lock()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.gaps = Gaps()
+        self.error: str = ""
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._guard(lambda: self._writer.start(profile=PROFILE, library="flexbridge"))
+        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+        self._stop = threading.Event()
+        self._flusher.start()
+
+    def _guard(self, action: Any) -> bool:
+        """Run a write; a full disk or an I/O error stops the recording with a clear error."""
+        if self.error:
+            return False
+        try:
+            action()
+        except OSError as e:
+            why = "the disk is full" if e.errno == errno.ENOSPC else (e.strerror or str(e))
+            self.error = (
+                f"{self.path}: recording stopped: {why}; what was flushed before stays readable"
+            )
+            return False
+        return True
+
+    def _schema(self, name: str, schema: dict[str, Any]) -> int:
+        found = self._schemas.get(name)
+        if found is None:
+            data = json.dumps(schema).encode()
+            found = self._schemas[name] = self._writer.register_schema(name, "jsonschema", data)
+        return found
+
+    def _channel(self, key: str, schema_name: str, schema: dict[str, Any]) -> int:
+        found = self._channels.get(key)
+        if found is None:
+            sid = self._schema(schema_name, schema)
+            found = self._channels[key] = self._writer.register_channel(key, "json", sid)
+        return found
+
+    def write(
+        self,
+        key: str,
+        topic: str,
+        payload: dict[str, Any],
+        *,
+        schema_name: str,
+        schema: dict[str, Any],
+        stamp: float | None,
+    ) -> None:
+        """One message on channel ``key``."""
+        with self._lock:
+            if self._closed or self.error:
+                return
+            now_ns = time.time_ns()
+            pub_ns = round(stamp * 1e9) if stamp else now_ns
+
+            def put() -> None:
+                channel = self._channel(key, schema_name, schema)
+                self._writer.add_message(channel, now_ns, json.dumps(payload).encode(), pub_ns)
+
+            if self._guard(put):
+                self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def message(self, prefix: str, instrument: str, topic: str, msg: Any) -> None:
+        """A message from a :class:`Watch` callback."""
+        key = f"{prefix}/{instrument}/{topic}"
+        if topic == ALIVE:
+            self.write(
+                f"{prefix}/{instrument}/alive",
+                ALIVE,
+                dict(msg),
+                schema_name="Liveliness",
+                schema=ALIVE_SCHEMA,
+                stamp=None,
+            )
+            return
+        assert isinstance(msg, Message)
+        if isinstance(msg, ServoJv):
+            self.gaps.see(f"{key}[{msg.master}]", msg.seq)
+        elif isinstance(msg, OperatingState):
+            self.gaps.see(key, msg.seq)
+        cls = type(msg)
+        stamp = getattr(msg, "stamp", None)
+        self.write(
+            key, topic, as_json(msg), schema_name=cls.__name__, schema=json_schema(cls), stamp=stamp
+        )
+
+    def flush(self) -> None:
+        """Close the chunk in progress, write it and fsync."""
+        with self._lock:
+            if self._closed:
+                return
+            self._guard(self._writer.flush)
+            self._guard(lambda: os.fsync(self._stream.fileno()))
+            self._last_flush = time.monotonic()
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(FLUSH_S / 2):
+            if time.monotonic() - self._last_flush >= FLUSH_S / 2:
+                self.flush()
+
+    def finish(self) -> None:
+        """Write the summary and close the file."""
+        self._stop.set()
+        self._flusher.join(timeout=2)
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._guard(self._writer.finish)
+            with contextlib.suppress(OSError):
+                self._stream.close()
+
+
+@dataclass(frozen=True, slots=True)
+class Recorded:
+    """One message read back."""
+
+    topic: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: dict[str, Any]
+
+
+def read_messages(path: str | Path) -> Iterator[Recorded]:
+    """Every message in a recording, in file order; a torn tail (a crash) ends it quietly."""
+    channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False, emit_chunks=False)
+        try:
+            for record in reader.records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, McapMessage):
+                    yield Recorded(
+                        channels.get(record.channel_id, "?"),
+                        record.log_time,
+                        record.publish_time,
+                        json.loads(record.data),
+                    )
+        except Exception:
+            return
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge record``."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Record every topic as MCAP (Foxglove opens it)."
+    )
+    parser.add_argument("out", help="the .mcap file to create (never overwritten)")
+    parser.add_argument("--duration", type=float, help="seconds to record (default: until SIGINT)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument(
+        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
+    )
+    which.add_argument("--all", action="store_true", help="every instrument under the prefix")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def summary(rec: Recorder) -> str:
+    """Per-topic counts and gaps, for the end of a recording."""
+    lines = [f"wrote {rec.path}"]
+    for topic in [*TOPICS, ALIVE]:
+        if topic in rec.counts:
+            lines.append(f"  {topic:<18} {rec.counts[topic]:>8}")
+    gaps = {k: n for k, n in rec.gaps.missing.items() if n}
+    lines.append(
+        "  sequence gaps: " + (", ".join(f"{k} {n}" for k, n in sorted(gaps.items())) or "none")
+    )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:
+    """Entry point of ``flexbridge record``."""
+    args = build_parser(prog).parse_args(argv)
+    if args.duration is not None and args.duration <= 0:
+        print(f"{prog}: error: --duration {args.duration}: must be > 0", file=sys.stderr)
+        return 2
+    try:
+        settings = settings_from_args(args, ZenohSettings(connect=("tcp/127.0.0.1:7447",)))
+        rec = Recorder(args.out)
+    except (ConfigError, RecordError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    instrument = None if args.all else args.instrument
+    try:
+        with stop_on_signals() as stop, open_session(settings) as session:
+            watch = Watch(
+                session,
+                args.prefix,
+                instrument,
+                lambda i, t, _now, m: rec.message(args.prefix, i, t, m),
+            )
+            print(
+                f"recording {args.prefix}/{instrument or '*'} to {args.out}",
+                file=sys.stderr,
+                flush=True,
+            )
+            deadline = time.monotonic() + args.duration if args.duration else float("inf")
+            while not stop.is_set() and time.monotonic() < deadline and not rec.error:
+                stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
+            watch.close()
+    except SessionError as e:
+        rec.finish()
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    finally:
+        rec.finish()
+    print(summary(rec))
+    if rec.error:
+        print(f"{prog}: error: {rec.error}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,103 @@
+"""``flexbridge replay``: a recording's state topics, republished with their timing.
+
+Only what the slave publishes (``operating_state``, ``measured_js``, ``jaw/measured_js``,
+``setpoint_js``, ``diagnostics``) goes out again, on the recorded key expressions, for
+monitors and Foxglove; commands (``servo_jv``) never do, and neither do liveliness
+tokens, so a replay can never move an instrument. ``--speed 2`` plays twice as fast;
+``--instrument`` renames the instrument so a replay does not mix with a live one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.console.record import read_messages
+from flexbridge.common.console.topics import STATE_TOPICS, parse_channel
+from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import SCHEMA_VERSION
+from flexbridge.common.session import (
+    add_zenoh_arguments,
+    open_session,
+    settings_from_args,
+    state_qos,
+)
+from flexbridge.common.signals import stop_on_signals
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge replay``."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description="Republish a recording's state topics (never commands)."
+    )
+    parser.add_argument("recording", help="a .mcap file from flexbridge record")
+    parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
+    parser.add_argument("--instrument", help="publish under this instrument id instead")
+    add_zenoh_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0912 - one check per argument
+    """Entry point of ``flexbridge replay``."""
+    args = build_parser(prog).parse_args(argv)
+    if not 0.01 <= args.speed <= 100:
+        print(f"{prog}: error: --speed {args.speed}: must be between 0.01 and 100", file=sys.stderr)
+        return 2
+    if not Path(args.recording).is_file():
+        print(f"{prog}: error: {args.recording}: no such file", file=sys.stderr)
+        return 2
+    if args.instrument is not None:
+        try:
+            Keys(instrument=args.instrument)
+        except ValueError as e:
+            print(f"{prog}: error: --instrument: {e}", file=sys.stderr)
+            return 2
+    try:
+        settings = settings_from_args(args, ZenohSettings(listen=("tcp/127.0.0.1:7447",)))
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    sent = skipped = 0
+    try:
+        with stop_on_signals() as stop, open_session(settings) as session:
+            publishers: dict[str, object] = {}
+            start = time.monotonic()
+            t0: int | None = None
+            for rec in read_messages(args.recording):
+                if stop.is_set():
+                    break
+                where = parse_channel(rec.topic)
+                if where is None or where[1] not in STATE_TOPICS:
+                    skipped += 1
+                    continue
+                instrument, topic = where
+                key = rec.topic
+                if args.instrument:
+                    key = key[: -len(topic) - len(instrument) - 1] + f"{args.instrument}/{topic}"
+                try:
+                    payload = (
+                        STATE_TOPICS[topic].from_wire({"v": SCHEMA_VERSION, **rec.data}).encode()
+                    )
+                except ProtocolError:
+                    skipped += 1
+                    continue
+                t0 = rec.log_time_ns if t0 is None else t0
+                due = start + (rec.log_time_ns - t0) / 1e9 / args.speed
+                delay = due - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    break
+                pub = publishers.get(key)
+                if pub is None:
+                    pub = publishers[key] = session.declare_publisher(key, **state_qos())
+                pub.put(payload)  # type: ignore[attr-defined]
+                sent += 1
+    except SessionError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    print(f"replayed {sent} state messages ({skipped} commands and others left out)")
+    return 0

@@ -1,0 +1,163 @@
+"""Watching instruments: every state topic, the commands and the liveliness tokens.
+
+:class:`Watch` subscribes on an open session to one instrument or to every instrument
+under a prefix, keeps the latest of each message per instrument (an
+:class:`InstrumentView`) and hands each message to an optional callback. It never
+publishes and never queries: any number of watches can run, anywhere.
+
+Figures a watcher can measure on its own clock:
+
+* the command rate: ``servo_jv`` messages per second over the last 2 s;
+* the command-to-echo time: from seeing a ``servo_jv`` to seeing the ``setpoint_js`` that
+  echoes its seq, both on the watcher's clock. Near the master it is close to the
+  master's round-trip time less the first leg; the master's own figure is in its status
+  line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from flexbridge.common.console.topics import ALIVE, TOPICS, selector, split_key
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.messages import Message, ServoJv, SetpointJs
+from flexbridge.common.session import is_put
+
+OnMessage = Callable[[str, str, float, Any], None]
+"""(instrument, topic, receive time (monotonic), message or alive dict)."""
+
+
+def percentile(ordered: list[float], q: float) -> float:
+    """The ``q`` quantile (nearest rank) of an ascending, non-empty list."""
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+@dataclass
+class InstrumentView:
+    """What a watcher knows of one instrument."""
+
+    latest: dict[str, Message] = field(default_factory=dict)
+    received_at: dict[str, float] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    rejected: int = 0
+    slave_alive: bool | None = None
+    masters: set[str] = field(default_factory=set)
+    commands: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
+    sent: dict[tuple[str, int], float] = field(default_factory=dict)
+    echo_s: deque[float] = field(default_factory=lambda: deque(maxlen=500))
+
+    def command_rate(self, now: float) -> float:
+        """servo_jv per second over the last 2 s."""
+        recent = [t for t in self.commands if now - t <= 2.0]
+        return len(recent) / 2.0
+
+    def echo_ms(self) -> tuple[float, float] | None:
+        """(p50, p99) command-to-echo time in ms, or None before any echo."""
+        if not self.echo_s:
+            return None
+        ordered = sorted(self.echo_s)
+        return percentile(ordered, 0.5) * 1000, percentile(ordered, 0.99) * 1000
+
+
+class Watch:
+    """Subscriptions for one instrument (``instrument``) or all (None)."""
+
+    def __init__(
+        self,
+        session: Any,
+        prefix: str,
+        instrument: str | None,
+        on_message: OnMessage | None = None,
+        *,
+        topics: dict[str, type[Message]] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """Subscribe now; :meth:`close` undeclares."""
+        self.prefix = prefix
+        self.instrument = instrument
+        self.on_message = on_message
+        self.clock = clock
+        self.views: dict[str, InstrumentView] = {}
+        self.lock = threading.Lock()
+        self.topics = TOPICS if topics is None else topics
+        self._subs: list[Any] = []
+        for topic, cls in self.topics.items():
+            self._subs.append(
+                session.declare_subscriber(
+                    selector(prefix, instrument, topic), self._handler(topic, cls)
+                )
+            )
+        self._subs.append(
+            session.liveliness().declare_subscriber(
+                selector(prefix, instrument, "alive/**"), self._on_alive, history=True
+            )
+        )
+
+    def view(self, instrument: str) -> InstrumentView:
+        """The view of one instrument (created empty on first use)."""
+        found = self.views.get(instrument)
+        if found is None:
+            found = self.views[instrument] = InstrumentView()
+        return found
+
+    def _handler(self, topic: str, cls: type[Message]) -> Callable[[Any], None]:
+        def on_sample(sample: Any) -> None:
+            now = self.clock()
+            where = split_key(self.prefix, str(sample.key_expr))
+            if where is None or where[1] != topic:
+                return
+            instrument = where[0]
+            try:
+                msg = cls.decode(bytes(sample.payload.to_bytes()))
+            except ProtocolError:
+                with self.lock:
+                    self.view(instrument).rejected += 1
+                return
+            with self.lock:
+                v = self.view(instrument)
+                v.latest[topic], v.received_at[topic] = msg, now
+                v.counts[topic] = v.counts.get(topic, 0) + 1
+                if isinstance(msg, ServoJv):
+                    v.commands.append(now)
+                    v.sent[(msg.master, msg.seq)] = now
+                    if len(v.sent) > 4000:
+                        for key in list(v.sent)[:2000]:
+                            del v.sent[key]
+                elif isinstance(msg, SetpointJs) and msg.master is not None and msg.seq is not None:
+                    t0 = v.sent.pop((msg.master, msg.seq), None)
+                    if t0 is not None:
+                        v.echo_s.append(now - t0)
+            if self.on_message is not None:
+                self.on_message(instrument, topic, now, msg)
+
+        return on_sample
+
+    def _on_alive(self, sample: Any) -> None:
+        now = self.clock()
+        key = str(sample.key_expr)
+        where = split_key(self.prefix, key)
+        if where is None:
+            return
+        instrument, topic = where
+        alive = is_put(sample)
+        with self.lock:
+            v = self.view(instrument)
+            if topic == "alive/slave":
+                v.slave_alive = alive
+            elif topic.startswith("alive/master/"):
+                (v.masters.add if alive else v.masters.discard)(topic.removeprefix("alive/master/"))
+        if self.on_message is not None:
+            self.on_message(instrument, ALIVE, now, {"key": key, "alive": alive})
+
+    def close(self) -> None:
+        """Undeclare every subscription."""
+        for sub in self._subs:
+            with contextlib.suppress(Exception):  # closing must not fail on a closed session
+                sub.undeclare()
+        self._subs = []
