@@ -51,18 +51,7 @@ bench: venv
 	$(BIN)/python -m bench
 
 demo: venv
-	@mkdir -p $(OUT)
-	@echo "== The scissor-linkage gripper model (paper Table I) =="
-	$(BIN)/flexbridge kinematics table --from 0 --to 10.5 --step 0.5 --format md
-	@echo
-	@echo "== Round trip: 60 deg opening -> dL -> model =="
-	$(BIN)/flexbridge kinematics at $$($(BIN)/flexbridge kinematics inverse 60)
-	@echo
-	$(BIN)/flexbridge kinematics plot -o $(OUT)/gripper_model.png
-	@echo
-	@echo "== The paper's validation method, on the shipped synthetic marker data =="
-	$(BIN)/flexbridge kinematics validate docs/examples/validation_markers_synthetic.csv --plot $(OUT)/validation_markers.png
-	$(BIN)/flexbridge kinematics validate docs/examples/validation_pairs_synthetic.csv --plot $(OUT)/validation_pairs.png
+	$(BIN)/flexbridge demo --out $(OUT)/demo
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache $(OUT)

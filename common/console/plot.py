@@ -72,11 +72,7 @@ def load_series(path: str | Path, instrument: str | None = None) -> Series:  # n
             sent[(d["master"], d["seq"])] = t
         elif topic == "setpoint_js":
             s.applied.append((t, d["velocity"]))
-            t_cmd = (
-                sent.pop((d.get("master"), d.get("seq")), None)
-                if d.get("seq") is not None
-                else None
-            )
+            t_cmd = sent.pop((d["master"], d["seq"]), None) if d.get("seq") is not None else None
             if t_cmd is not None:
                 s.echo.append((t, (t - t_cmd) * 1000))
         elif topic == "operating_state" and d["state"] != last_state:
@@ -143,8 +139,8 @@ def plot(series: Series, out: str | Path, title: str = "") -> None:
         if data:
             ts = [t for t, _ in data]
             for i, name in enumerate(JOINT_NAMES):
-                scale = 1000.0 if i == 2 else 1.0
-                ax.plot(ts, [v[i] * scale for _, v in data], style, label=f"{what} {name}")
+                factor = 1000.0 if i == 2 else 1.0
+                ax.plot(ts, [v[i] * factor for _, v in data], style, label=f"{what} {name}")
     ax.set_ylabel("velocity [rad/s; mm/s]")
     ax.legend(loc="upper left", fontsize=7, ncol=2)
     ax = axes[3]

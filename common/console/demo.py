@@ -1,0 +1,382 @@
+"""``flexbridge demo``: the whole system on one machine, end to end, checked.
+
+Separate processes over real Zenoh on loopback: a slave on the simulated bench, a master
+driven by a scripted SpaceMouse session, a recorder and a monitor in JSON mode. The
+session: enable, bend to about 45 deg, turn the head, open the jaws to about 60 deg and
+close them, release, disable; then enable again and, mid-motion, the master is killed
+with SIGKILL. The slave must be in FAULT within the watchdog time with every motor
+stopped; the demo resets it and ends. It prints a report, writes the recording and its
+plot to ``--out``, and exits 0 only if every step behaved (1 otherwise, with the step).
+
+The demo imports neither master nor slave code: it runs them as ``flexbridge`` processes
+and reads what they publish, as any user would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flexbridge.common.console.plot import PlotError, load_series, plot
+from flexbridge.common.console.record import read_messages
+from flexbridge.common.console.topics import TOPICS, parse_channel
+from flexbridge.common.console.watch import percentile
+from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
+
+BEND_DEG = 45.0
+OPEN_DEG = 60.0
+# the master's defaults: 0.5 rad/s bending and 1 mm/s slider at full deflection, dead zone 0.08
+_DZ = 0.08
+
+
+def _rate(deflection: float, full: float) -> float:
+    return full * (abs(deflection) - _DZ) / (1 - _DZ)
+
+
+def session_script() -> str:
+    """The scripted SpaceMouse session (TOML), timed for the targets with the defaults."""
+    bend_s = math.radians(BEND_DEG) / _rate(0.6, 0.5) + 0.2  # + the ramps: filter, board accel
+    open_mm = delta_l_for_theta_total(math.radians(OPEN_DEG))
+    open_s = open_mm / _rate(0.9, 1.0) + 0.06
+    segments: list[tuple[str, float, dict[str, Any]]] = [
+        ("rest: the master streams zeros", 1.0, {}),
+        ("left button: enable", 0.2, {"buttons": ["left"]}),
+        ("", 0.4, {}),
+        (f"tilt right: bend to about {BEND_DEG:g} deg", bend_s, {"ry": 0.6}),
+        ("twist: turn the head", 1.5, {"rz": 0.5}),
+        (f"pull up: open the jaws to about {OPEN_DEG:g} deg", open_s, {"tz": -0.9}),
+        ("push down: close them", open_s + 0.5, {"tz": 0.9}),
+        ("release", 0.5, {}),
+        ("right button: disable", 0.2, {"buttons": ["right"]}),
+        ("", 0.6, {}),
+        ("left button: enable again", 0.2, {"buttons": ["left"]}),
+        ("", 0.4, {}),
+        ("twist back: the master is killed during this", 6.0, {"rz": -0.5}),
+    ]
+    lines = ['format = "split"', "logical_max = 350", ""]
+    for comment, seconds, axes in segments:
+        lines.append("[[segment]]" + (f"  # {comment}" if comment else ""))
+        lines.append(f"seconds = {seconds:.3f}")
+        for key, value in axes.items():
+            lines.append(f"{key} = {json.dumps(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+class Child:
+    """One ``flexbridge`` process, its output lines in a queue."""
+
+    def __init__(self, name: str, args: list[str], log: Path) -> None:
+        self.name = name
+        self.log = log.open("w", encoding="utf-8")
+        self.lines: queue.Queue[str] = queue.Queue()
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "flexbridge.common", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+        )
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.log.write(line)
+            self.log.flush()
+            self.lines.put(line.rstrip("\n"))
+
+    def wait_line(self, fragment: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                if fragment in self.lines.get(timeout=0.05):
+                    return True
+            except queue.Empty:
+                if self.p.poll() is not None:
+                    return False
+        return False
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int | None:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            return self.p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.p.kill()
+            return self.p.wait()
+
+
+@dataclass
+class Observed:
+    """What the demo saw through the monitor's JSON stream."""
+
+    states: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
+    measured: list[tuple[float, list[float]]] = field(default_factory=list)
+    jaw: list[tuple[float, float]] = field(default_factory=list)
+
+    def take(self, line: str) -> None:
+        try:
+            item = json.loads(line)
+        except ValueError:
+            return
+        topic, msg, t = item.get("topic"), item.get("msg", {}), item.get("t", 0.0)
+        if topic == "operating_state":
+            self.states.append((t, msg))
+        elif topic == "measured_js" and msg.get("position"):
+            self.measured.append((t, msg["position"]))
+        elif topic == "jaw/measured_js":
+            self.jaw.append((t, msg["theta_total"]))
+
+    def state(self) -> str:
+        return self.states[-1][1]["state"] if self.states else "?"
+
+    def path(self) -> list[str]:
+        out: list[str] = []
+        for _, s in self.states:
+            if not out or out[-1] != s["state"]:
+                out.append(s["state"])
+        return out
+
+
+class DemoError(Exception):
+    """A step did not behave."""
+
+
+def _wait(pred: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.01)
+    raise DemoError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: PLR0915 - the demo's steps, in order
+    """The demo's steps; raises DemoError at the first that misbehaves."""
+    out.mkdir(parents=True, exist_ok=True)
+    recording, image = out / "demo.mcap", out / "demo.png"
+    for old in (recording, image):
+        old.unlink(missing_ok=True)
+    script = out / "demo_session.toml"
+    script.write_text(session_script(), encoding="utf-8")
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    sock = out / "bench.sock"
+    connect = ["--connect", endpoint]
+    children: list[Child] = []
+    observed = Observed()
+
+    def start(name: str, args: list[str]) -> Child:
+        child = Child(name, args, out / f"{name}.log")
+        children.append(child)
+        return child
+
+    try:
+        slave = start("slave", ["slave", "--listen", endpoint, "--sim-socket", str(sock)])
+        if not slave.wait_line("INIT -> IDLE", 20):
+            raise DemoError("the slave did not reach IDLE (see slave.log)")
+        report.append(f"slave on the simulated bench, listening on {endpoint}: IDLE")
+        recorder = start("record", ["record", str(recording), *connect])
+        monitor = start("monitor", ["monitor", "--json", *connect])
+        threading.Thread(target=lambda: _follow(monitor, observed), daemon=True).start()
+        if not recorder.wait_line("recording", 20):
+            raise DemoError("the recorder did not start (see record.log)")
+        _wait(lambda: observed.states, 20, "the monitor's first state")
+        time.sleep(0.3)
+        master = start("master", ["master", "--input", f"sim:{script}", "--quiet", *connect])
+        _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button")
+        report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
+        _wait(lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)")
+        first_part = list(observed.measured)
+        jaw = [math.degrees(a) for _, a in observed.jaw]
+        bend_max = max(math.degrees(p[0]) for _, p in first_part)
+        head_max = max(math.degrees(p[1]) for _, p in first_part)
+        jaw_max, jaw_end = max(jaw), jaw[-1]
+        report.append(
+            f"bend reached {bend_max:.1f} deg (asked about {BEND_DEG:g}); "
+            f"head turned {head_max:.1f} deg"
+        )
+        report.append(
+            f"jaws opened to {jaw_max:.1f} deg (asked about {OPEN_DEG:g}) "
+            f"and closed to {jaw_end:.1f} deg"
+        )
+        if abs(bend_max - BEND_DEG) > 0.2 * BEND_DEG:
+            raise DemoError(f"bending reached {bend_max:.1f} deg, not about {BEND_DEG:g}")
+        if abs(jaw_max - OPEN_DEG) > 0.2 * OPEN_DEG or jaw_end > 5.0:
+            raise DemoError(f"the jaws went to {jaw_max:.1f} deg and back to {jaw_end:.1f}")
+        _wait(
+            lambda: observed.path()[-1] == "TELEOP" and observed.path().count("TELEOP") >= 2,
+            20,
+            "the second enable",
+        )
+        time.sleep(motion_s)  # mid-motion
+        killed = time.monotonic()
+        master.stop(signal.SIGKILL)
+        _wait(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
+        fault_t, fault = next((t, s) for t, s in observed.states if s["state"] == "FAULT")
+        after = fault["stamp"] - killed
+        report.append(
+            f"master killed with SIGKILL mid-motion: FAULT {fault['fault']} "
+            f"{after * 1000:.0f} ms later (watchdog 100 ms)"
+        )
+        if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 2 * 0.005:
+            raise DemoError(f"FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
+        status = subprocess.run(
+            [sys.executable, "-m", "flexbridge.common", "sim", "status", "--socket", str(sock)],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=False,
+        )
+        speeds = [v for b in json.loads(status.stdout)["boards"].values() for v in b["speed"]]
+        report.append(f"every motor stopped: board speeds {speeds}")
+        if any(speeds):
+            raise DemoError(f"motors still turning in FAULT: {speeds}")
+        ctl = subprocess.run(
+            [sys.executable, "-m", "flexbridge.common", "ctl", "reset", *connect],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=False,
+        )
+        report.append(f"flexbridge ctl reset: {ctl.stdout.strip() or ctl.stderr.strip()}")
+        if ctl.returncode != 0:
+            raise DemoError("reset was refused")
+        _wait(lambda: observed.state() == "IDLE", 5, "IDLE after reset")
+        report.append("states passed through: " + " -> ".join(observed.path()))
+        final = observed.measured[-1][1]
+        report.append(
+            "final joints: "
+            + ", ".join(
+                f"{n} {v:.2f} {u}"
+                for n, v, u in zip(
+                    ("q1", "q2", "q3", "q4"),
+                    (
+                        math.degrees(final[0]),
+                        math.degrees(final[1]),
+                        final[2] * 1000,
+                        math.degrees(final[3]),
+                    ),
+                    ("deg", "deg", "mm", "deg"),
+                    strict=True,
+                )
+            )
+        )
+        unexpected = [
+            s for _, s in observed.states if s["state"] == "FAULT" and s["stamp"] < killed
+        ]
+        if unexpected:
+            raise DemoError(f"an unexpected FAULT before the kill: {unexpected[0]['fault']}")
+        _ = fault_t
+    finally:
+        for child in reversed(children):
+            if child.p.poll() is None:
+                child.stop(signal.SIGINT if child.name == "record" else signal.SIGTERM)
+    _summarize_recording(recording, image, report)
+
+
+def _follow(monitor: Child, observed: Observed) -> None:
+    while monitor.p.poll() is None or not monitor.lines.empty():
+        try:
+            observed.take(monitor.lines.get(timeout=0.1))
+        except queue.Empty:
+            continue
+
+
+def _summarize_recording(recording: Path, image: Path, report: list[str]) -> None:
+    counts: dict[str, int] = {}
+    sent: dict[tuple[str, int], int] = {}
+    echo: list[float] = []
+    for rec in read_messages(recording):
+        where = parse_channel(rec.topic)
+        if where is None:
+            continue
+        topic = where[1]
+        counts[topic] = counts.get(topic, 0) + 1
+        d = rec.data
+        if topic == "servo_jv":
+            sent[(d["master"], d["seq"])] = rec.log_time_ns
+        elif topic == "setpoint_js" and d.get("seq") is not None:
+            t0 = sent.pop((d["master"], d["seq"]), None)
+            if t0 is not None:
+                echo.append((rec.log_time_ns - t0) / 1e6)
+    missing = [t for t in TOPICS if t not in counts]
+    report.append(
+        f"recorded {recording}: "
+        + ", ".join(f"{t} {n}" for t, n in counts.items())
+        + (f"; missing {missing}" if missing else "")
+    )
+    if missing:
+        raise DemoError(f"the recording has no {missing}")
+    if echo:
+        ordered = sorted(echo)
+        report.append(
+            f"command round trip (servo_jv -> its setpoint_js echo, at the recorder): "
+            f"p50 {percentile(ordered, 0.5):.2f} ms, p99 {percentile(ordered, 0.99):.2f} ms"
+            f" over {len(echo)} commands"
+        )
+    try:
+        plot(load_series(recording), image, title="flexbridge demo")
+        report.append(f"plot: {image}")
+    except PlotError as e:
+        report.append(f"plot skipped: {e}")
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> int:
+    """Entry point of ``flexbridge demo``."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description="The whole system on this machine, end to end, checked."
+    )
+    parser.add_argument(
+        "--out", default="out/demo", help="directory for the recording, plot and logs"
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=1.5,
+        help="seconds of motion before the master is killed (0.3..5)",
+    )
+    args = parser.parse_args(argv)
+    if not 0.3 <= args.duration <= 5.0:
+        print(
+            f"{prog}: error: --duration {args.duration}: must be between 0.3 and 5", file=sys.stderr
+        )
+        return 2
+    out = Path(args.out)
+    report: list[str] = []
+    started = time.monotonic()
+    try:
+        run(out, report, args.duration)
+    except DemoError as e:
+        for line in report:
+            print(f"  {line}")
+        print(f"{prog}: FAILED: {e} (logs in {out}/)", file=sys.stderr)
+        return 1
+    print(
+        "flexbridge demo: slave, master, recorder and monitor as processes over Zenoh on loopback"
+    )
+    for line in report:
+        print(f"  {line}")
+    print(f"  every step behaved ({time.monotonic() - started:.1f} s)")
+    return 0
