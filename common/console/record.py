@@ -74,21 +74,27 @@ class Gaps:
 class Recorder:
     """Writes messages into an MCAP file, flushing at least every second."""
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, stream: IO[bytes] | None = None) -> None:
         """Create ``path`` (never overwriting) and start the file.
+
+        ``stream`` writes somewhere else than a new file at ``path`` (the file seam, for
+        tests of a full disk); ``path`` then only names it in messages.
 
         Raises:
             RecordError: the file exists or cannot be created.
         """
         self.path = Path(path)
-        try:
-            self._stream: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
-        except FileExistsError:
-            raise RecordError(
-                f"{self.path}: exists already; the recorder never overwrites"
-            ) from None
-        except OSError as e:
-            raise RecordError(f"{self.path}: cannot create: {e.strerror}") from None
+        if stream is not None:
+            self._stream = stream
+        else:
+            try:
+                self._stream = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
+            except FileExistsError:
+                raise RecordError(
+                    f"{self.path}: exists already; the recorder never overwrites"
+                ) from None
+            except OSError as e:
+                raise RecordError(f"{self.path}: cannot create: {e.strerror}") from None
         self._writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._lock = threading.Lock()
         self._schemas: dict[str, int] = {}

@@ -10,6 +10,7 @@ tokens, so a replay can never move an instrument. ``--speed 2`` plays twice as f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from collections.abc import Sequence
@@ -42,7 +43,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0912 - one check per argument
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0912, PLR0915 - one check per argument
     """Entry point of ``flexbridge replay``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.01 <= args.speed <= 100:
@@ -58,7 +59,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
             print(f"{prog}: error: --instrument: {e}", file=sys.stderr)
             return 2
     try:
-        settings = settings_from_args(args, ZenohSettings(listen=("tcp/127.0.0.1:7447",)))
+        settings = settings_from_args(args, ZenohSettings())
+        if not settings.connect and not settings.listen:  # like a slave: monitors connect here
+            settings = dataclasses.replace(settings, listen=("tcp/127.0.0.1:7447",))
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

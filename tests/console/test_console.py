@@ -1,0 +1,267 @@
+"""Monitors, ctl, the recorder, replay and plot against a real slave process."""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from flexbridge.common.console.record import Recorder, read_messages
+from flexbridge.common.console.topics import TOPICS, parse_channel
+from flexbridge.common.messages import CrtkState, FsmState, OperatingState
+from tests.processes import Proc, flexbridge
+
+MASTER = Path(__file__).parents[1] / "slave" / "master_proc.py"
+
+
+def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        flexbridge(*args), capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+@pytest.fixture
+def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> Proc:
+    proc = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    proc.expect("INIT -> IDLE")
+    return proc
+
+
+def test_three_monitors_see_the_same_state(
+    procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str
+) -> None:
+    monitors = [
+        procs(flexbridge("monitor", "--json", "--seconds", "2", "--connect", loopback_endpoint))
+        for _ in range(3)
+    ]
+    seen: list[dict[int, dict[str, Any]]] = []
+    for m in monitors:
+        assert m.p.wait(timeout=20) == 0
+        states = {}
+        while not m.lines.empty():
+            line = m.lines.get()
+            if line.startswith("{"):
+                item = json.loads(line)
+                if item["topic"] == "operating_state":
+                    states[item["msg"]["seq"]] = item["msg"]
+        seen.append(states)
+    common = set(seen[0]) & set(seen[1]) & set(seen[2])
+    assert len(common) >= 8  # 10 Hz for about a second of overlap
+    for seq in common:
+        assert seen[0][seq] == seen[1][seq] == seen[2][seq]
+        assert OperatingState.from_wire({"v": 1, **seen[0][seq]}).state == "IDLE"
+
+
+def test_a_monitor_waits_for_the_slave_and_says_when_it_is_lost(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str
+) -> None:
+    monitor = procs(flexbridge("monitor", "--json", "--listen", loopback_endpoint))
+    monitor.expect("waiting for the slave of lap1")
+    slave = procs(
+        flexbridge("slave", "--connect", loopback_endpoint, "--listen", "tcp/127.0.0.1:0")
+    )
+    monitor.expect("watching lap1")
+    slave.kill(signal.SIGTERM)
+    monitor.expect("lost the slave of lap1", timeout=10)
+
+
+def test_ctl_status_estop_reset_and_refusals(slave: Proc, loopback_endpoint: str) -> None:
+    ep = ["--connect", loopback_endpoint]
+    status = run("ctl", "status", *ep)
+    assert status.returncode == 0
+    assert status.stdout.startswith("lap1: IDLE (CRTK DISABLED)")
+    refused = run("ctl", "enable", "--as", "nobody", *ep)
+    assert refused.returncode == 1
+    assert "refused: no servo_jv from nobody" in refused.stdout
+    estop = run("ctl", "estop", "--json", *ep)
+    assert estop.returncode == 0
+    assert json.loads(estop.stdout) == {
+        "command": "estop",
+        "accepted": True,
+        "state": "FAULT",
+        "reason": "",
+    }
+    assert "FAULT" in run("ctl", "status", *ep).stdout
+    assert run("ctl", "reset", *ep).returncode == 0
+    absent = run("ctl", "reset", "--instrument", "ghost", "--timeout", "0.5", *ep)
+    assert absent.returncode == 3
+    assert "no reply from the slave" in absent.stderr
+
+
+def test_the_recorder_writes_every_topic_without_gaps(
+    procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "run.mcap"
+    master = procs(
+        [
+            sys.executable,
+            str(MASTER),
+            "--connect",
+            loopback_endpoint,
+            "--velocity",
+            "0",
+            "0",
+            "0",
+            "0",
+        ]
+    )
+    master.expect("ENABLED")
+    done = run("record", str(out), "--duration", "2", "--connect", loopback_endpoint)
+    assert done.returncode == 0, done.stderr
+    assert "sequence gaps: none" in done.stdout
+    topics = {parse_channel(r.topic)[1] for r in read_messages(out)}  # type: ignore[index]
+    assert set(TOPICS) <= topics
+    # the file is complete: the seeking reader (what Foxglove does) reads its summary
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        assert summary.statistics is not None and summary.statistics.message_count > 300
+        schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
+        assert schemas["OperatingState"]["properties"]["state"] == {"type": "string"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+    again = run("record", str(out), "--duration", "1", "--connect", loopback_endpoint)
+    assert again.returncode == 2
+    assert "exists already" in again.stderr
+
+
+def test_a_killed_recorder_leaves_a_file_that_reads_to_its_last_second(
+    procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "crash.mcap"
+    recorder = procs(flexbridge("record", str(out), "--connect", loopback_endpoint))
+    recorder.expect("recording")
+    time.sleep(2.5)
+    killed = time.time()
+    recorder.kill(signal.SIGKILL)
+    recorder.p.wait(timeout=10)
+    messages = list(read_messages(out))
+    assert messages
+    last = max(m.log_time_ns for m in messages) / 1e9
+    assert killed - last <= 1.1
+    states = [m.data["seq"] for m in messages if m.topic.endswith("/operating_state")]
+    assert states == list(range(states[0], states[0] + len(states)))  # nothing torn in between
+
+
+class FullDisk:
+    """A file that takes ``budget`` bytes, then fails as a full disk does."""
+
+    def __init__(self, path: Path, budget: int) -> None:
+        self.f = path.open("wb")
+        self.budget = budget
+
+    def tell(self) -> int:
+        return self.f.tell()
+
+    def close(self) -> None:
+        self.f.close()
+
+    def write(self, data: Any) -> int:
+        if len(data) > self.budget:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.budget -= len(data)
+        return self.f.write(data)
+
+    def flush(self) -> None:
+        self.f.flush()
+
+    def fileno(self) -> int:
+        return self.f.fileno()
+
+
+def test_a_full_disk_stops_the_recording_clearly_and_keeps_what_was_flushed(tmp_path: Path) -> None:
+    path = tmp_path / "full.mcap"
+    rec = Recorder(path, stream=FullDisk(path, 6000))  # type: ignore[arg-type]
+    state = OperatingState(
+        stamp=1.0,
+        seq=1,
+        state=FsmState.IDLE,
+        crtk_state=CrtkState.DISABLED,
+        is_homed=True,
+        is_busy=False,
+        fault=None,
+        fault_detail="",
+        owner=None,
+    )
+    for i in range(400):
+        rec.message("flexbridge", "lap1", "operating_state", dataclasses.replace(state, seq=i + 1))
+        if i % 20 == 19:
+            rec.flush()
+    rec.finish()
+    assert "the disk is full" in rec.error
+    kept = [m.data["seq"] for m in read_messages(path)]
+    assert kept and kept == list(range(1, len(kept) + 1))
+
+
+def test_replay_republishes_state_but_never_commands(
+    procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "run.mcap"
+    master = procs(
+        [
+            sys.executable,
+            str(MASTER),
+            "--connect",
+            loopback_endpoint,
+            "--velocity",
+            "0",
+            "0",
+            "0",
+            "0",
+        ]
+    )
+    master.expect("ENABLED")
+    assert (
+        run("record", str(out), "--duration", "1.5", "--connect", loopback_endpoint).returncode == 0
+    )
+    master.kill()
+    from tests.conftest import free_port
+
+    replay_ep = f"tcp/127.0.0.1:{free_port()}"
+    watcher = procs(
+        flexbridge("record", str(tmp_path / "replayed.mcap"), "--all", "--listen", replay_ep)
+    )
+    watcher.expect("recording")
+    replay = procs(
+        flexbridge(
+            "replay", str(out), "--speed", "2", "--instrument", "replay1", "--connect", replay_ep
+        )
+    )
+    assert replay.p.wait(timeout=30) == 0
+    time.sleep(0.3)
+    watcher.kill(signal.SIGINT)
+    assert watcher.p.wait(timeout=10) == 0
+    replayed = list(read_messages(tmp_path / "replayed.mcap"))
+    topics = {parse_channel(m.topic) for m in replayed}
+    assert ("replay1", "operating_state") in topics
+    assert ("replay1", "measured_js") in topics
+    assert not any(t for t in topics if t and t[1] == "servo_jv")
+
+
+def test_plot_draws_a_recording(slave: Proc, loopback_endpoint: str, tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    assert (
+        run("record", str(out), "--duration", "1", "--connect", loopback_endpoint).returncode == 0
+    )
+    done = run("plot", str(out), "-o", str(tmp_path / "run.png"))
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "run.png").stat().st_size > 10_000
+    assert run("plot", str(tmp_path / "none.mcap"), "-o", "x.png").returncode == 2
+
+
+def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
+    done = run("demo", "--out", str(tmp_path / "demo"), timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "every step behaved" in done.stdout
+    assert "FAULT master_lost" in done.stdout or "FAULT command_timeout" in done.stdout
+    assert (tmp_path / "demo" / "demo.png").is_file()
