@@ -9,6 +9,7 @@ remaining arguments and its program name and returns the exit status.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -93,6 +94,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return function(rest, f"flexbridge {name}")
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # the reader went away (| head): stop quietly, as Unix tools do
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
