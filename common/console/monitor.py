@@ -16,14 +16,16 @@ import time
 from collections.abc import Sequence
 from typing import Any, TextIO
 
+from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.console.topics import STATE_TOPICS, as_json
 from flexbridge.common.console.watch import InstrumentView, Watch
-from flexbridge.common.errors import ConfigError, SessionError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
+from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import (
     JOINT_NAMES,
     Diagnostics,
+    Info,
     JawMeasuredJs,
     MeasuredJs,
     OperatingState,
@@ -46,6 +48,25 @@ DEG = 180 / math.pi
 SCALES = (DEG, DEG, 1000.0, DEG)  # q1, q2 deg; q3 mm; q4 deg
 
 
+def limits_text(info: Info) -> str:
+    """The joint limits an ``info`` reply describes, as one line."""
+    lim = info.config.get("limits", {})
+    slider = info.model.get("slider_limits_m", [0.0, 0.0])
+    return (
+        f"q1 0..{lim.get('bend_max_deg', 90):g} deg, "
+        f"q2 {lim.get('head_min_deg', 0):g}..{lim.get('head_max_deg', 0):g} deg, "
+        f"q3 {slider[0] * 1000:.2f}..{slider[1] * 1000:.2f} mm, "
+        f"q4 {lim.get('rod_min_deg', 0):g}..{lim.get('rod_max_deg', 0):g} deg"
+    )
+
+
+def _fetch_limits(session: Any, prefix: str, instrument: str, view: InstrumentView) -> None:
+    try:
+        view.limits = limits_text(request_info(session, Keys(instrument, prefix), timeout_s=2.0))
+    except (NoReplyError, ProtocolError, ValueError, AttributeError, TypeError):
+        return  # asked again later
+
+
 def render(instrument: str, v: InstrumentView, now: float) -> str:
     """The text view of one instrument."""
     lines = [f"== {instrument} =="]
@@ -66,6 +87,7 @@ def render(instrument: str, v: InstrumentView, now: float) -> str:
         lines.append("joints       " + "  ".join(f"{n:>8}" for n in JOINT_NAMES) + "   (deg, mm)")
         lines.append("position     " + _fmt(measured.position, SCALES))
         lines.append("velocity     " + _fmt(measured.velocity, SCALES) + "   (/s)")
+        lines.append(f"limits       {v.limits or '(asking the slave)'}")
     setpoint = v.latest.get("setpoint_js")
     if isinstance(setpoint, SetpointJs):
         limits = " ".join(n for n, lim in zip(JOINT_NAMES, setpoint.limited, strict=True) if lim)
@@ -173,6 +195,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                     now = time.monotonic()
                     with watch.lock:
                         views = dict(watch.views)
+                        for name, view in views.items():
+                            if view.limits is None and now - view.limits_asked_at > 5.0:
+                                view.limits_asked_at = now
+                                threading.Thread(
+                                    target=_fetch_limits,
+                                    args=(session, args.prefix, name, view),
+                                    daemon=True,
+                                ).start()
                         texts = [render(i, v, now) for i, v in sorted(views.items())]
                     if args.json:
                         status = _status(views, now, instrument)

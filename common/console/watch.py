@@ -51,6 +51,9 @@ class InstrumentView:
     commands: deque[float] = field(default_factory=lambda: deque(maxlen=2000))
     sent: dict[tuple[str, int], float] = field(default_factory=dict)
     echo_s: deque[float] = field(default_factory=lambda: deque(maxlen=500))
+    limits: str | None = None
+    """The joint limits from the slave's ``info`` (fetched once by the monitor)."""
+    limits_asked_at: float = -1e9
 
     def command_rate(self, now: float) -> float:
         """servo_jv per second over the last 2 s."""

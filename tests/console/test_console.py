@@ -265,3 +265,15 @@ def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert "every step behaved" in done.stdout
     assert "FAULT master_lost" in done.stdout or "FAULT command_timeout" in done.stdout
     assert (tmp_path / "demo" / "demo.png").is_file()
+
+
+def test_the_monitor_view_shows_state_limits_and_boards(
+    slave: Proc, loopback_endpoint: str
+) -> None:
+    done = run("monitor", "--seconds", "1.5", "--rate", "2", "--connect", loopback_endpoint)
+    assert done.returncode == 0, done.stderr
+    last = done.stdout.strip().split("\n\n")[-1]
+    assert "== lap1 ==" in last
+    assert "state IDLE (CRTK DISABLED)" in last
+    assert "limits       q1 0..90 deg, q2 -180..180 deg, q3 0.00..8.03 mm, q4 -180..180 deg" in last
+    assert "boards       0x10 12.0 V" in last
