@@ -14,6 +14,7 @@ from typing import Any
 
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.master.config import MasterConfig
@@ -91,12 +92,7 @@ def build_master_parser(prog: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--id", help="master id (default: from config)")
     parser.add_argument("--quiet", action="store_true", help="no status line")
-    parser.add_argument(
-        "--log-level",
-        default="INFO",
-        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-        help="log level",
-    )
+    add_log_argument(parser)
     add_zenoh_arguments(parser)
     return parser
 
@@ -104,11 +100,7 @@ def build_master_parser(prog: str) -> argparse.ArgumentParser:
 def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge master") -> int:
     """Entry point of ``flexbridge master``."""
     args = build_master_parser(prog).parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
+    setup_logging(args.log_level)
     try:
         cfg = load(MasterConfig, args.config)
         cfg = dataclasses.replace(cfg, zenoh=settings_from_args(args, cfg.zenoh))

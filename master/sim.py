@@ -178,6 +178,29 @@ class _Ring:
         self.reports.append(report)
 
 
+def read_ring(
+    device: Any,
+    max_length: int,
+    timeout_ms: int,
+    next_due: Callable[[], float],
+) -> list[int]:
+    """Hidapi's ``read`` over a simulated device's ring.
+
+    ``device`` has ``_generate()`` (queue what is due), ``_ring``, ``_clock``, ``_sleep``
+    and ``check()`` (raise while unplugged); ``next_due()`` is when the next report is due.
+    """
+    deadline = device._clock() + timeout_ms / 1000.0
+    while True:
+        device._generate()
+        device.check()
+        if device._ring.reports:
+            return list(device._ring.reports.popleft()[:max_length])
+        remaining = deadline - device._clock()
+        if remaining <= 0:
+            return []
+        device._sleep(max(0.0, min(remaining, next_due() - device._clock())) + 1e-5)
+
+
 class UnpluggedError(OSError):
     """The simulated device is not there."""
 
@@ -265,22 +288,19 @@ class ScriptedSpaceMouse:
             for report in self._emitter.slot(seg):
                 self._ring.push(report)
 
-    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
-        """The oldest queued report, waiting up to ``timeout_ms`` for one."""
+    def check(self) -> None:
+        """Raise as the device would: closed, or unplugged."""
         if self.closed:
             raise OSError(9, "read on a closed device")
-        deadline = self._clock() + timeout_ms / 1000.0
-        while True:
-            self._generate()
-            if not self.plugged():
-                raise UnpluggedError()
-            if self._ring.reports:
-                return list(self._ring.reports.popleft()[:max_length])
-            remaining = deadline - self._clock()
-            if remaining <= 0:
-                return []
-            next_t = self.t0 + self._next_slot * self._period
-            self._sleep(max(0.0, min(remaining, next_t - self._clock())) + 1e-5)
+        if not self.plugged():
+            raise UnpluggedError()
+
+    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
+        """The oldest queued report, waiting up to ``timeout_ms`` for one."""
+        self.check()
+        return read_ring(
+            self, max_length, timeout_ms, lambda: self.t0 + self._next_slot * self._period
+        )
 
     def get_report_descriptor(self) -> list[int]:
         """A descriptor declaring the script's logical range for X..Rz."""
@@ -346,22 +366,15 @@ class ReplaySpaceMouse:
             self._ring.push(self.records[self._next][1])
             self._next += 1
 
+    def check(self) -> None:
+        """A recording is never unplugged."""
+
+    def _next_due(self) -> float:
+        return self.records[self._next][0] + self.t0 if self._next < len(self.records) else math.inf
+
     def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
         """The oldest queued report, waiting up to ``timeout_ms`` for one."""
-        deadline = self._clock() + timeout_ms / 1000.0
-        while True:
-            self._generate()
-            if self._ring.reports:
-                return list(self._ring.reports.popleft()[:max_length])
-            remaining = deadline - self._clock()
-            if remaining <= 0:
-                return []
-            nxt = (
-                self.records[self._next][0] + self.t0
-                if self._next < len(self.records)
-                else math.inf
-            )
-            self._sleep(max(0.0, min(remaining, nxt - self._clock())) + 1e-5)
+        return read_ring(self, max_length, timeout_ms, self._next_due)
 
     def close(self) -> None:
         """Nothing to release."""

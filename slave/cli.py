@@ -12,6 +12,7 @@ from typing import Any
 
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, FlexbridgeError, MotorBusError, SessionError
+from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.slave.config import SlaveConfig
@@ -57,12 +58,7 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--i2c-log", metavar="FILE", help="append every I2C transfer as a JSON line"
     )
-    parser.add_argument(
-        "--log-level",
-        default="INFO",
-        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-        help="log level",
-    )
+    add_log_argument(parser)
     add_zenoh_arguments(parser)
     return parser
 
@@ -70,11 +66,7 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
 def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave") -> int:
     """Entry point of ``flexbridge slave``."""
     args = build_slave_parser(prog).parse_args(argv)
-    logging.basicConfig(
-        level=args.log_level,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
+    setup_logging(args.log_level)
     cfg = _load(prog, args.config)
     if cfg is None:
         return 2

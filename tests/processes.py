@@ -10,6 +10,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 
@@ -48,6 +49,23 @@ class Proc:
     def kill(self, sig: int = signal.SIGKILL) -> None:
         if self.p.poll() is None:
             self.p.send_signal(sig)
+
+
+TEST_MASTER = Path(__file__).parent / "slave" / "master_proc.py"
+
+
+def master_command(endpoint: str, *velocity: float, master_id: str = "m1") -> list[str]:
+    """The command line of the test master process (tests/slave/master_proc.py)."""
+    v = [str(x) for x in velocity] if velocity else []
+    return [
+        sys.executable,
+        str(TEST_MASTER),
+        "--connect",
+        endpoint,
+        "--id",
+        master_id,
+        *(["--velocity", *v] if v else []),
+    ]
 
 
 def flexbridge(*args: str) -> list[str]:

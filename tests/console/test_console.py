@@ -7,7 +7,6 @@ import errno
 import json
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -19,9 +18,7 @@ from mcap.reader import make_reader
 from flexbridge.common.console.record import Recorder, read_messages
 from flexbridge.common.console.topics import TOPICS, parse_channel
 from flexbridge.common.messages import CrtkState, FsmState, OperatingState
-from tests.processes import Proc, flexbridge
-
-MASTER = Path(__file__).parents[1] / "slave" / "master_proc.py"
+from tests.processes import Proc, flexbridge, master_command
 
 
 def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
@@ -102,19 +99,7 @@ def test_the_recorder_writes_every_topic_without_gaps(
     procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
 ) -> None:
     out = tmp_path / "run.mcap"
-    master = procs(
-        [
-            sys.executable,
-            str(MASTER),
-            "--connect",
-            loopback_endpoint,
-            "--velocity",
-            "0",
-            "0",
-            "0",
-            "0",
-        ]
-    )
+    master = procs(master_command(loopback_endpoint, 0, 0, 0, 0))
     master.expect("ENABLED")
     done = run("record", str(out), "--duration", "2", "--connect", loopback_endpoint)
     assert done.returncode == 0, done.stderr
@@ -207,19 +192,7 @@ def test_replay_republishes_state_but_never_commands(
     procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
 ) -> None:
     out = tmp_path / "run.mcap"
-    master = procs(
-        [
-            sys.executable,
-            str(MASTER),
-            "--connect",
-            loopback_endpoint,
-            "--velocity",
-            "0",
-            "0",
-            "0",
-            "0",
-        ]
-    )
+    master = procs(master_command(loopback_endpoint, 0, 0, 0, 0))
     master.expect("ENABLED")
     assert (
         run("record", str(out), "--duration", "1.5", "--connect", loopback_endpoint).returncode == 0

@@ -19,7 +19,6 @@ import math
 import random
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -45,10 +44,9 @@ from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, Status
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import connector
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import Proc, flexbridge, master_command, wait_for
 
 KEYS = Keys()
-MASTER = Path(__file__).with_name("master_proc.py")
 PERIOD = 1 / 200
 TIMEOUT = 0.100
 
@@ -100,7 +98,7 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
     with open_session(connector(loopback_endpoint)) as session:
         watch = StateWatch(session)
         watch.first("IDLE")
-        master = procs([sys.executable, str(MASTER), "--connect", loopback_endpoint])
+        master = procs(master_command(loopback_endpoint))
         master.expect("ENABLED")
         bench = RemoteBench(sock)
         wait_for(
@@ -137,19 +135,7 @@ def test_slave_killed_boards_stop_by_their_own_timeout(
         )
     )
     slave.expect("INIT -> IDLE")
-    master = procs(
-        [
-            sys.executable,
-            str(MASTER),
-            "--connect",
-            loopback_endpoint,
-            "--velocity",
-            "0",
-            "0",
-            "0",
-            "2",
-        ]
-    )
+    master = procs(master_command(loopback_endpoint, 0, 0, 0, 2))
     master.expect("ENABLED")
     bench = RemoteBench(sock)
     wait_for(lambda: any(speeds(bench)), 5, "the rod motor driven")
@@ -337,19 +323,7 @@ def test_sigterm_stops_the_motors_first_and_exits_cleanly(
         assert info.software["hardware"] == "sim-remote"
         assert info.software["firmware"] == {"0x10": "1.04", "0x11": "1.04", "0x12": "1.04"}
         assert info.config["motors"]["gripper"]["board"] == 0x11
-    master = procs(
-        [
-            sys.executable,
-            str(MASTER),
-            "--connect",
-            loopback_endpoint,
-            "--velocity",
-            "0",
-            "2",
-            "0",
-            "0",
-        ],
-    )
+    master = procs(master_command(loopback_endpoint, 0, 2, 0, 0))
     master.expect("ENABLED")
     bench = RemoteBench(sock)
     wait_for(lambda: any(speeds(bench)), 5, "the head motor driven")
