@@ -347,7 +347,7 @@ def run() -> str:
             rows.append(
                 [
                     f"{rate:g}",
-                    "(median of the loop's period, for scale)",
+                    "(half a loop period: the mean wait without the early wake)",
                     "",
                     f"{500 / rate:.3f}",
                     "",
