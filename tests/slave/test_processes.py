@@ -330,12 +330,13 @@ def test_sigterm_stops_the_motors_first_and_exits_cleanly(
     slave.kill(signal.SIGTERM)
     assert slave.p.wait(timeout=10) == 0
     assert speeds(bench) == [0] * 6
-    # stopped by the slave's own Coast now, not left to the boards' timeout
-    for board in bench.snapshot()["boards"].values():
-        assert not board["status"] & Status.COMMAND_TIMEOUT_LATCHED
     bench.close()
     records = [json.loads(line) for line in log.read_text().splitlines()]
     assert {r["addr"] for r in records} == {0x10, 0x11, 0x12}
     assert {r["op"] for r in records} == {"read", "write"}
+    # the slave's own last words to every board: Coast now, acknowledged (the boards'
+    # timeout would also have stopped them, 100 ms later; it may latch after the exit)
     coast = p.simple(Cmd.COAST_NOW, crc=True).hex(" ")
-    assert [r["data"] for r in records if r["op"] == "write"][-3:] == [coast] * 3
+    last = {r["addr"]: r for r in records if r["op"] == "write"}
+    assert {a: r["data"] for a, r in last.items()} == dict.fromkeys((0x10, 0x11, 0x12), coast)
+    assert not any("error" in r for r in last.values())
