@@ -3,7 +3,7 @@
 :class:`SimBench` is both an I2C bus (``i2c_rdwr``) and an encoder source (``read``), so
 the slave uses it exactly where it would use ``smbus2.SMBus`` and the GPIO decoder.
 Every access first advances the plant to the clock's now; :meth:`SimBench.start` also
-advances it from a thread every millisecond, so the boards' own command timeouts fire
+advances it from a thread every 4 ms, so the boards' own command timeouts fire
 and the motors coast down even when nobody talks to the bus (the slave hung or died).
 
 Faults are injected with :meth:`SimBench.inject` (tests, and ``flexbridge sim inject``
@@ -38,7 +38,7 @@ from flexbridge.slave.sim.plant import Channel, MotorModel, Plant
 FAULTS = ("nack", "corrupt", "brownout", "reset", "motor_fault", "stuck", "clear")
 """What :meth:`SimBench.inject` can do."""
 
-_STEP_S = 0.001
+_STEP_S = 0.004  # the Motoron timeout's own resolution; every bus access also advances
 _ROTATION_MARGIN_DEG = 10.0
 _TENDON_MARGIN_MM = 0.5
 
@@ -137,7 +137,7 @@ class SimBench:
                 self.plant.step(dt / steps)
 
     def start(self) -> None:
-        """Advance from a thread every millisecond until :meth:`stop`."""
+        """Advance from a thread every 4 ms until :meth:`stop`."""
         if self._thread is not None:
             return
         self._stop.clear()
