@@ -164,11 +164,17 @@ class DemoError(Exception):
     """A step did not behave."""
 
 
-def _wait(pred: Any, timeout: float, what: str) -> None:
+def _wait(pred: Any, timeout: float, what: str, observed: Observed | None = None) -> None:
+    """Poll ``pred``; with ``observed``, a FAULT while waiting is a failure of its own."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():
             return
+        if observed is not None and observed.state() == "FAULT":
+            s = observed.states[-1][1]
+            raise DemoError(
+                f"unexpected FAULT {s['fault']} ({s['fault_detail']}) waiting for {what}"
+            )
         time.sleep(0.01)
     raise DemoError(f"timed out after {timeout:g} s waiting for {what}")
 
@@ -205,9 +211,11 @@ def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: P
         _wait(lambda: observed.states, 20, "the monitor's first state")
         time.sleep(0.3)
         master = start("master", ["master", "--input", f"sim:{script}", "--quiet", *connect])
-        _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button")
+        _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed)
         report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
-        _wait(lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)")
+        _wait(
+            lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)", observed
+        )
         first_part = list(observed.measured)
         jaw = [math.degrees(a) for _, a in observed.jaw]
         bend_max = max(math.degrees(p[0]) for _, p in first_part)
@@ -229,6 +237,7 @@ def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: P
             lambda: observed.path()[-1] == "TELEOP" and observed.path().count("TELEOP") >= 2,
             20,
             "the second enable",
+            observed,
         )
         time.sleep(motion_s)  # mid-motion
         killed = time.monotonic()
