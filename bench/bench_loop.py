@@ -85,10 +85,12 @@ def _stream(
 
 def _enable(slave: Slave) -> None:
     slave.inbox.on_liveliness("m1", True)
-    time.sleep(0.05)
-    reply = slave.inbox.submit(StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0))
-    if not reply.result(timeout=2).accepted:
-        raise RuntimeError("the slave refused to enable")
+    request = StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0)
+    for _ in range(100):  # until the stream has reached the slave
+        time.sleep(0.05)
+        if slave.inbox.submit(request).result(timeout=2).accepted:
+            return
+    raise RuntimeError("the slave refused to enable")
 
 
 class TimedBench:
@@ -283,7 +285,12 @@ def latency(
                 time.sleep(0.01)
             from flexbridge.common.client import request_state
 
-            if not request_state(m_session, keys, Command.ENABLE, "m1").accepted:
+            for _ in range(100):  # until the slave has seen the token and the stream
+                if request_state(m_session, keys, Command.ENABLE, "m1").accepted:
+                    break
+                put((0.0, 0.0, 0.0, 0.0))
+                time.sleep(0.05)
+            else:
                 raise RuntimeError("the slave refused to enable")
             slave.stats.latencies.clear()
             baseline.clear()

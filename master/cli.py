@@ -42,14 +42,15 @@ def input_opener(spec: str, cfg: MasterConfig) -> Callable[[], HidDevice]:
     if kind == "sim" and path:
         from flexbridge.master.sim import ScriptedSpaceMouse, load_script  # noqa: PLC0415
 
-        device = ScriptedSpaceMouse(load_script(path))
-        first = [True]
+        script = load_script(path)  # errors now, before anything starts
+        plugged: list[ScriptedSpaceMouse] = []
 
         def open_sim() -> HidDevice:
-            if first[0]:
-                first[0] = False
-                return device
-            return device.reopen()
+            # the session starts at the first open (once the master is up), like plugging in
+            if not plugged:
+                plugged.append(ScriptedSpaceMouse(script))
+                return plugged[0]
+            return plugged[0].reopen()
 
         return open_sim
     if kind == "replay" and path:

@@ -255,7 +255,7 @@ class ScriptedSpaceMouse:
         *,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        """Start the script now."""
+        """Start the script now (a device plugged in now)."""
         self.script = script
         self._clock = clock
         self._sleep = sleep

@@ -40,10 +40,16 @@ def main() -> None:
             pub.put(msg.encode())
 
         zero = (0.0, 0.0, 0.0, 0.0)
-        for _ in range(30):
-            send(zero)
-            time.sleep(0.01)
-        reply = request_state(session, keys, Command.ENABLE, args.id)
+        # stream zeros, then enable; until the slave has seen the token and the stream
+        # (a cold start can take a while to connect) it refuses, so ask again for 10 s
+        deadline = time.monotonic() + 10.0
+        while True:
+            for _ in range(30):
+                send(zero)
+                time.sleep(0.01)
+            reply = request_state(session, keys, Command.ENABLE, args.id)
+            if reply.accepted or time.monotonic() > deadline:
+                break
         print("ENABLED" if reply.accepted else f"REFUSED {reply.reason}", flush=True)
         velocity = tuple(args.velocity)
         try:

@@ -365,9 +365,11 @@ def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
     streamer.start()
     try:
         slave.inbox.on_liveliness("m1", True)
-        time.sleep(0.1)
         enable = StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0)
-        assert slave.inbox.submit(enable).result(timeout=2).accepted
+        deadline = time.monotonic() + 5
+        while not slave.inbox.submit(enable).result(timeout=2).accepted:  # until streaming
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
         encoders.delay_s = 0.080  # over the 50 ms bound
         deadline = time.monotonic() + 2.0
         while slave.machine.state is FsmState.TELEOP and time.monotonic() < deadline:

@@ -230,8 +230,11 @@ def test_fuzzed_commands_never_move_a_motor_and_are_counted(
         streamer = threading.Thread(target=stream_zeros)
         streamer.start()
         try:
-            time.sleep(0.3)
-            assert request_state(session, KEYS, Command.ENABLE, "m1").accepted
+            wait_for(
+                lambda: request_state(session, KEYS, Command.ENABLE, "m1").accepted,
+                10,
+                "enable (the slave sees the token and the stream)",
+            )
             bench = RemoteBench(sock)
             before = bench.snapshot()["motors"]
             n = 400
