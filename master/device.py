@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from flexbridge.common.errors import FlexbridgeError
-from flexbridge.master.spacemouse import DEVICES, EXCLUDED, READ_SIZE, Motion, decode, is_spacemouse
+from flexbridge.master.spacemouse import DEVICES, EXCLUDED, Motion, decode, is_spacemouse
 
 UDEV_HINT = """\
 The device is there but cannot be opened: /dev/hidraw* is root-only by default.
@@ -227,4 +227,4 @@ def opener(spec: str, backend: str = "auto") -> Callable[[], HidDevice]:
     return open_it
 
 
-__all__ = ["READ_SIZE", "DeviceError", "DeviceInfo", "FirstMotion", "HidDevice", "opener"]
+__all__ = ["DeviceError", "DeviceInfo", "FirstMotion", "HidDevice", "opener"]

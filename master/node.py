@@ -53,16 +53,6 @@ class SlaveView:
     last_reply: str = ""
 
 
-@dataclass
-class Stats:
-    """Publication statistics."""
-
-    published: int = 0
-    on_report: int = 0
-    latencies: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
-    """Report taken -> command put, for commands caused by reports (s)."""
-
-
 class Master:
     """One master: a SpaceMouse input, its filters and mapping, and the command stream."""
 
@@ -96,7 +86,6 @@ class Master:
         self.deadman = False
         self.seq = 0
         self.slave = SlaveView()
-        self.stats = Stats()
         self._last_filter_t: float | None = None
         self._buttons = 0
         self._bits = {
@@ -219,7 +208,6 @@ class Master:
         )
         if self._publisher is not None:
             self._publisher.put(msg.encode())
-        self.stats.published += 1
 
     # --- the loop ---
 
@@ -241,9 +229,6 @@ class Master:
                     self._buttons_changed()
                 if taken or now >= next_publish:
                     self.publish(velocity if self.deadman else ZERO, self.deadman)
-                    if taken:
-                        self.stats.on_report += 1
-                        self.stats.latencies.append(self.clock() - now)
                     next_publish = now + self.period_s
                 if on_tick is not None:
                     on_tick(self)

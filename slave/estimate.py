@@ -25,8 +25,6 @@ from flexbridge.common.kinematics.bending import (
     BendingGeometry,
     bend_from_flexion,
     bend_from_tendons,
-    extension_displacement_mm,
-    flexion_displacement_mm,
 )
 from flexbridge.common.kinematics.gripper import GripperGeometry, GripperPose, forward
 from flexbridge.slave.config import MotorSettings, MotorTable
@@ -80,11 +78,6 @@ def estimate(
         math.radians(travel["rod"]),
     )
     return Estimate(position, travel, mismatch, jaw)
-
-
-def tendon_targets_mm(theta_rad: float, g: BendingGeometry) -> tuple[float, float]:
-    """Both tendons' displacements at a bend (for a sim bench that starts bent)."""
-    return flexion_displacement_mm(theta_rad, g), extension_displacement_mm(theta_rad, g)
 
 
 def slider_force_n(current_a: float, m: MotorSettings) -> float:

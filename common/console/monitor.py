@@ -38,10 +38,10 @@ LOST_AFTER_S = 2.0
 """No operating_state for this long (it comes at 10 Hz) and the slave counts as lost."""
 
 
-def _fmt(values: tuple[float, ...], scale: tuple[float, ...], unit: str = "") -> str:
+def _fmt(values: tuple[float, ...], scale: tuple[float, ...]) -> str:
     if not values:
         return "-"
-    return "  ".join(f"{v * s:+8.2f}" for v, s in zip(values, scale, strict=True)) + unit
+    return "  ".join(f"{v * s:+8.2f}" for v, s in zip(values, scale, strict=True))
 
 
 DEG = 180 / math.pi

@@ -303,7 +303,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                 stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
             watch.close()
     except SessionError as e:
-        rec.finish()
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     finally:

@@ -7,6 +7,7 @@ recorded as ``{"key": ..., "alive": bool}``.
 
 from __future__ import annotations
 
+import types
 import typing
 from dataclasses import fields
 from typing import Any
@@ -70,10 +71,7 @@ def as_json(msg: Message) -> dict[str, Any]:
 def _json_type(tp: Any) -> dict[str, Any]:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
-    if (
-        origin in (typing.Union, getattr(__import__("types"), "UnionType", None))
-        and type(None) in args
-    ):
+    if origin in (typing.Union, types.UnionType) and type(None) in args:
         (inner,) = [a for a in args if a is not type(None)]
         schema = _json_type(inner)
         kind = schema.get("type")

@@ -9,7 +9,11 @@ from typing import Any
 
 import pytest
 
-from flexbridge.common.kinematics.bending import PAPER_FLEXURE
+from flexbridge.common.kinematics.bending import (
+    PAPER_FLEXURE,
+    extension_displacement_mm,
+    flexion_displacement_mm,
+)
 from flexbridge.common.kinematics.gripper import TABLE_I, forward
 from flexbridge.slave.config import MotorSettings, MotorTable, SlaveConfig
 from flexbridge.slave.encoders import QuadratureDecoder, quadrature_step
@@ -19,7 +23,6 @@ from flexbridge.slave.estimate import (
     estimate,
     grasp_force_n,
     slider_force_n,
-    tendon_targets_mm,
 )
 
 CFG = SlaveConfig()
@@ -39,7 +42,7 @@ def test_zero_counts_are_home() -> None:
 
 def test_joints_come_back_from_their_counts() -> None:
     theta = math.radians(40)
-    s_f, s_e = tendon_targets_mm(theta, PAPER_FLEXURE)
+    s_f, s_e = flexion_displacement_mm(theta), extension_displacement_mm(theta)
     travel = {"flexion": s_f, "extension": s_e, "head": 30.0, "gripper": 4.0, "rod": -45.0}
     est = estimate(counts_for(CFG.motors, travel), CFG.motors, PAPER_FLEXURE, TABLE_I)
     # one count of a tendon is 0.013 mm: the bend comes back to a fraction of a degree
@@ -59,7 +62,7 @@ def test_a_tendon_past_straight_is_clamped_not_an_error() -> None:
 
 def test_without_an_extension_motor_the_bend_comes_from_flexion() -> None:
     motors = dataclasses.replace(CFG.motors, extension=MotorSettings(enabled=False, board=0x13))
-    s_f, _ = tendon_targets_mm(0.5, PAPER_FLEXURE)
+    s_f = flexion_displacement_mm(0.5)
     counts = counts_for(motors, {"flexion": s_f})
     est = estimate(counts, motors, PAPER_FLEXURE, TABLE_I)
     assert est.position[0] == pytest.approx(0.5, abs=0.01)

@@ -10,6 +10,7 @@ unchanged.
 from __future__ import annotations
 
 import enum
+import sys
 import threading
 import time
 import types
@@ -114,8 +115,8 @@ def fake_gpiod(monkeypatch: pytest.MonkeyPatch) -> Iterator[dict[str, Any]]:
         return made["request"]  # type: ignore[no-any-return]
 
     gpiod.request_lines = request_lines  # type: ignore[attr-defined]
-    monkeypatch.setitem(__import__("sys").modules, "gpiod", gpiod)
-    monkeypatch.setitem(__import__("sys").modules, "gpiod.line", line)
+    monkeypatch.setitem(sys.modules, "gpiod", gpiod)
+    monkeypatch.setitem(sys.modules, "gpiod.line", line)
     yield made
 
 
@@ -168,6 +169,6 @@ def test_unavailable_lines_fail_clearly(fake_gpiod: dict[str, Any]) -> None:
 
 
 def test_without_gpiod_the_backend_says_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(__import__("sys").modules, "gpiod", None)
+    monkeypatch.setitem(sys.modules, "gpiod", None)
     with pytest.raises(EncoderError, match=r"pip install 'flexbridge\[pi\]'"):
         GpiodEncoders("/dev/gpiochip0", {"gripper": (20, 21)})
