@@ -350,3 +350,10 @@ class ZenohSettings:
         unit="ms",
         range=(100, 60_000),
     )
+    reconnect_ms: int = setting(
+        1000,
+        "a lost connect endpoint is tried again at most this often (Zenoh's retry period; "
+        "each attempt also gives up after this long, Zenoh's own open timeout being 10 s)",
+        unit="ms",
+        range=(100, 60_000),
+    )

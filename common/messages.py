@@ -113,6 +113,7 @@ class FaultCause(StrEnum):
     MOTOR_FAULT = "motor_fault"
     NO_POWER = "no_power"
     LATCHED_ERROR = "latched_error"
+    BOARD_TIMEOUT = "board_timeout"
     ENCODER_STUCK = "encoder_stuck"
     ENCODER_JUMP = "encoder_jump"
     LOOP_OVERRUN = "loop_overrun"

@@ -6,7 +6,8 @@ flags ``--mode --connect --listen --zenoh-config --multicast-scouting``) into a
 gets. Everything else talks to the objects it returns.
 
 Precedence when building a config: a Zenoh JSON5 file first (``config_file``), then the
-mode, the endpoints, the lease, then multicast scouting, which flexbridge turns off unless
+mode, the endpoints, the lease, the reconnect period and open timeout, then multicast
+scouting, which flexbridge turns off unless
 ``multicast_scouting`` is set or the JSON5 file itself sets
 ``scouting/multicast/enabled``.
 """
@@ -69,6 +70,15 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.listen:
         _insert(conf, "listen/endpoints", list(settings.listen), "listen")
     _insert(conf, "transport/link/tx/lease", settings.lease_ms, "lease_ms")
+    # a link that comes back is found again within about reconnect_ms: the retry period
+    # starts at a quarter of it, and one attempt (Zenoh's open timeout) lasts at most that
+    retry = {
+        "period_init_ms": max(50, settings.reconnect_ms // 4),
+        "period_max_ms": settings.reconnect_ms,
+        "period_increase_factor": 2,
+    }
+    _insert(conf, "connect/retry", retry, "reconnect_ms")
+    _insert(conf, "transport/unicast/open_timeout", settings.reconnect_ms, "reconnect_ms")
     if settings.multicast_scouting or not file_sets_multicast:
         _insert(conf, "scouting/multicast/enabled", settings.multicast_scouting, "multicast")
     return conf

@@ -50,6 +50,12 @@ class MasterSettings:
     publish_rate_hz: float = setting(
         100.0, "command rate when no new HID report arrives", unit="Hz", range=(20, 1000)
     )
+    realtime_priority: int = setting(
+        0,
+        "SCHED_FIFO priority for every thread of the master process, when the process may "
+        "(root, CAP_SYS_NICE or an rtprio limit); 0 leaves the scheduler alone",
+        range=(0, 99),
+    )
 
 
 @dataclass(frozen=True, slots=True)

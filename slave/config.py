@@ -22,6 +22,8 @@ MOTOR_ROLES = ("flexion", "extension", "head", "gripper", "rod")
 """The five motors, in the order the slave reports them."""
 
 ERROR_RESPONSES = ("coast", "brake", "coast_now", "brake_now")
+ROTATION_ROLES = ("head", "rod")
+"""Motors whose travel is in degrees; the others' is in millimetres."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,7 +50,10 @@ class LoopSettings:
         range=(1, 1000),
     )
     realtime_priority: int = setting(
-        0, "SCHED_FIFO priority for the loop thread (0: leave the scheduler alone)", range=(0, 99)
+        0,
+        "SCHED_FIFO priority for every thread of the slave process, when the process may "
+        "(root, CAP_SYS_NICE or an rtprio limit); 0 leaves the scheduler alone",
+        range=(0, 99),
     )
 
 
@@ -277,14 +282,25 @@ class EncoderSettings:
     """Encoders and their health checks."""
 
     chip: str = setting("/dev/gpiochip0", "GPIO chip of the encoder lines (gpiod backend)")
-    stuck_ms: float = setting(
-        150.0,
-        "FAULT (encoder_stuck) when a motor is driven this long and its count does not change",
-        unit="ms",
-        range=(10, 5000),
+    unseen_travel_deg: float = setting(
+        3.0,
+        "FAULT (encoder_stuck) when a rotation motor (head, rod) has been sent speeds that "
+        "should have turned its joint this much more than its encoder reports",
+        unit="deg",
+        range=(0.5, 45),
     )
-    stuck_min_duty: float = setting(
-        0.15, "duty above which a motor counts as driven for that check", range=(0.01, 1)
+    unseen_travel_mm: float = setting(
+        0.2,
+        "the same bound for the tendons and the gripper slider (0.2 mm is about 3 deg of "
+        "bend or of jaw angle)",
+        unit="mm",
+        range=(0.01, 5),
+    )
+    speed_credit: float = setting(
+        0.5,
+        "a motor running this fraction of its model's speed (load, friction) never counts "
+        "as unseen travel; an encoder that reports less is stuck or slipping",
+        range=(0.05, 1),
     )
     jump_margin: float = setting(
         3.0,

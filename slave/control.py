@@ -31,7 +31,12 @@ import math
 from dataclasses import dataclass
 
 from flexbridge.common.kinematics.bending import BendingGeometry, extension_displacement_mm
-from flexbridge.slave.config import AntagonisticSettings, LimitSettings, MotorSettings
+from flexbridge.slave.config import (
+    AntagonisticSettings,
+    LimitSettings,
+    MotorSettings,
+    VelocityLoopSettings,
+)
 
 Vector = tuple[float, float, float, float]
 
@@ -179,3 +184,97 @@ class VelocityPI:
         error = ref_rps - measured_rps
         integral = max(-limit, min(limit, self.integral + ki * error * dt))
         return VelocityPI(integral), kp * error + integral
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One control step's result.
+
+    Attributes:
+        speeds: the Motoron speed of every motor role (empty: every motor at zero).
+        applied: the joint velocities applied after the limits (wire units).
+        limited: which joints a limit changed.
+        duty: each motor's duty in [-1, 1].
+    """
+
+    speeds: dict[str, int]
+    applied: Vector
+    limited: tuple[bool, bool, bool, bool]
+    duty: dict[str, float]
+
+
+class Controller:
+    """The control law with its state (the velocity PIs): :meth:`step` each cycle, :meth:`reset`.
+
+    Steps 1-4 of the module's sequence, for the enabled motors of the table. A zero
+    velocity, or no estimate, gives every motor zero and clears the PIs.
+    """
+
+    def __init__(  # noqa: PLR0917 - each is one part of the slave's configuration
+        self,
+        motors: dict[str, MotorSettings],
+        limits: JointLimits,
+        bending: BendingGeometry,
+        antagonistic: AntagonisticSettings,
+        velocity_loop: VelocityLoopSettings,
+        period_s: float,
+    ) -> None:
+        """A controller for ``motors`` at one loop period."""
+        self.motors = motors
+        self.limits = limits
+        self.bending = bending
+        self.antagonistic = antagonistic
+        self.velocity_loop = velocity_loop
+        self.period_s = period_s
+        self._pi = {role: VelocityPI() for role in motors}
+
+    def reset(self) -> ControlOutput:
+        """Forget the PIs' integrals; the output of a controller at rest."""
+        self._pi = {role: VelocityPI() for role in self.motors}
+        return ControlOutput(
+            {}, (0.0, 0.0, 0.0, 0.0), (False, False, False, False), dict.fromkeys(self.motors, 0.0)
+        )
+
+    def step(
+        self,
+        position: Vector | None,
+        extension_travel_mm: float,
+        velocity: Vector,
+        vin: dict[str, float | None],
+        measured_rps: dict[str, float],
+    ) -> ControlOutput:
+        """Motor speeds for the commanded ``velocity`` at the estimated ``position``.
+
+        ``vin`` is each motor's board supply, ``measured_rps`` each motor's shaft speed
+        from its encoder (for the PI).
+        """
+        if position is None or velocity == (0.0, 0.0, 0.0, 0.0):
+            return self.reset()
+        applied, limited = limit_velocities(position, velocity, self.limits)
+        if "extension" in self.motors:
+            tendons = antagonistic_rates(
+                position[0], applied[0], extension_travel_mm, self.bending, self.antagonistic
+            )
+        else:
+            slope_f, _ = tendon_slopes(position[0], self.bending)
+            tendons = (slope_f * applied[0], 0.0)
+        rates = joint_travel_rates(applied, tendons)
+        vl = self.velocity_loop
+        speeds: dict[str, int] = {}
+        duties: dict[str, float] = {}
+        for role, m in self.motors.items():
+            duty = feedforward_duty(rates[role], m, vin.get(role))
+            if vl.enabled:
+                ref = shaft_rps(rates[role], m)
+                self._pi[role], extra = self._pi[role].step(
+                    ref,
+                    measured_rps.get(role, 0.0),
+                    self.period_s,
+                    kp=vl.kp,
+                    ki=vl.ki,
+                    limit=vl.integral_limit,
+                )
+                duty = max(-1.0, min(1.0, duty + extra))
+            duties[role] = duty
+            speeds[role] = motor_speed(duty, m)
+        return ControlOutput(speeds, applied, limited, duties)

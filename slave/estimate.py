@@ -28,6 +28,7 @@ from flexbridge.common.kinematics.bending import (
 )
 from flexbridge.common.kinematics.gripper import GripperGeometry, GripperPose, forward
 from flexbridge.slave.config import MotorSettings, MotorTable
+from flexbridge.slave.control import tendon_slopes
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,38 +96,56 @@ def grasp_force_n(
     return slider_force_n(current_a, m) * jaw.force_ratio
 
 
-@dataclass(frozen=True, slots=True)
-class EncoderWatch:
-    """Per-motor encoder health: how long a driven motor's count has not changed.
+def joint_velocities(
+    rps: Mapping[str, float], motors: MotorTable, q1_rad: float, bending: BendingGeometry
+) -> tuple[float, float, float, float]:
+    """q1..q4 velocities (rad/s, rad/s, m/s, rad/s) from every motor's measured shaft speed.
 
-    :func:`check_encoder` is the pure step.
+    q1 from the flexion tendon's rate through the tendon's slope at the current bend.
     """
+    rate = {
+        role: rps[role] / m.transmission.gear_ratio * m.transmission.units_per_output_rev
+        for role, m in motors.enabled()
+    }
+    slope_f, _ = tendon_slopes(q1_rad, bending)
+    return (
+        rate["flexion"] / slope_f,
+        math.radians(rate["head"]),
+        rate["gripper"] / 1000.0,
+        math.radians(rate["rod"]),
+    )
 
-    still_s: float = 0.0
 
+def efforts(
+    current_a: Mapping[str, float],
+    duty: Mapping[str, float],
+    motors: MotorTable,
+    bending: BendingGeometry,
+) -> tuple[float, ...]:
+    """q1..q4 efforts (N m, N m, N, N m) from the sensed currents; () until every one is read.
 
-def check_encoder(
-    watch: EncoderWatch,
-    delta_counts: int,
-    duty: float,
-    dt: float,
-    *,
-    max_counts_per_s: float,
-    stuck_s: float,
-    stuck_min_duty: float,
-    stalled: bool = False,
-) -> tuple[EncoderWatch, str | None]:
-    """The next watch state and ``"stuck"`` or ``"jump"`` when the encoder misbehaves.
-
-    A jump is a count change faster than the motor can turn; stuck is a count that does
-    not change while the motor is driven above ``stuck_min_duty`` for ``stuck_s`` and is
-    not ``stalled`` (drawing stall current: held by an object, as when the jaws grasp).
+    q1: the tendons' tension difference times the tendon offset. The others: the motor's
+    output torque (the slider's force through the lead), signed by the duty that drives it
+    (current sense is unsigned).
     """
-    if dt > 0 and abs(delta_counts) > max_counts_per_s * dt + 1:
-        return EncoderWatch(), "jump"
-    if delta_counts != 0 or abs(duty) < stuck_min_duty or stalled:
-        return EncoderWatch(), None
-    still = watch.still_s + dt
-    if still >= stuck_s:
-        return EncoderWatch(), "stuck"
-    return EncoderWatch(still), None
+    enabled = dict(motors.enabled())
+    if any(role not in current_a for role in enabled):
+        return ()
+
+    def signed(role: str, value: float) -> float:
+        d = duty.get(role, 0.0)
+        return 0.0 if d == 0 else math.copysign(value, d)
+
+    def tension(role: str) -> float:
+        m = enabled[role]
+        radius_m = m.transmission.units_per_output_rev / (2 * math.pi) / 1000.0
+        return m.output_torque_nm(current_a[role]) / radius_m
+
+    d_m = bending.tendon_offset_mm / 1000.0
+    ext = tension("extension") if "extension" in enabled else 0.0
+    return (
+        (tension("flexion") - ext) * d_m,
+        signed("head", enabled["head"].output_torque_nm(current_a["head"])),
+        signed("gripper", slider_force_n(current_a["gripper"], enabled["gripper"])),
+        signed("rod", enabled["rod"].output_torque_nm(current_a["rod"])),
+    )

@@ -8,8 +8,9 @@ control loop carries out what it says.
 The rules:
 
 * INIT -> IDLE when every check passes; -> FAULT (with the check's cause) otherwise.
-* IDLE -> TELEOP on ``enable`` from a live master whose input is at neutral; that master
-  owns the instrument until ``disable`` or a fault.
+* IDLE -> TELEOP on ``enable`` from a live master that is streaming commands (one
+  arrived within the command timeout) and whose input is at neutral; that master owns
+  the instrument until ``disable`` or a fault.
 * TELEOP -> IDLE on ``disable`` from the owner; commands from any other master are
   refused.
 * Any state -> FAULT on ``estop`` (from anyone) or a detected fault; every motor stops.
@@ -45,12 +46,14 @@ class CommandEvent:
         sender: the requester's id.
         neutral: the sender's latest input is at neutral (every velocity zero).
         alive: the sender's liveliness token is present.
+        streaming: a valid servo_jv from the sender arrived within the command timeout.
     """
 
     command: Command
     sender: str
     neutral: bool
     alive: bool
+    streaming: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,7 +115,7 @@ def step(m: Machine, event: Event) -> tuple[Machine, Outcome]:
     return _command(m, event)
 
 
-def _command(m: Machine, e: CommandEvent) -> tuple[Machine, Outcome]:  # noqa: PLR0911 - one return per rule
+def _command(m: Machine, e: CommandEvent) -> tuple[Machine, Outcome]:  # noqa: PLR0911, PLR0912 - one return per rule
     if e.command is Command.ESTOP:
         return _fault(m, FaultCause.ESTOP, f"estop from {e.sender}")
     if m.state is FsmState.INIT:
@@ -130,6 +133,11 @@ def _command(m: Machine, e: CommandEvent) -> tuple[Machine, Outcome]:  # noqa: P
             return m, Outcome()
         if not e.alive:
             return _refuse(m, f"master {e.sender} has no liveliness token")
+        if not e.streaming:
+            return _refuse(
+                m,
+                f"no recent servo_jv from {e.sender}: stream commands (zeros at rest), then enable",
+            )
         if not e.neutral:
             return _refuse(m, "input not at neutral: release the SpaceMouse, then enable")
         return dataclasses.replace(m, state=FsmState.TELEOP, owner=e.sender), Outcome()

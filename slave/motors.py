@@ -25,6 +25,7 @@ from flexbridge.slave.config import MotorSettings, SlaveConfig
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import BoardSetup, FirmwareVersion, Motoron
+from flexbridge.slave.watchdog import frame_due
 
 _NACK = (errno.EREMOTEIO, errno.EIO, errno.ENXIO)
 
@@ -74,6 +75,12 @@ class BoardState:
     vin: float | None = None
     errors: int = 0
     firmware: FirmwareVersion | None = None
+    longest_gap_s: float = 0.0
+    """The longest time between two frames to this board since its status was last read."""
+
+    def unfed_s(self, now: float) -> float:
+        """The longest the board has gone without a frame, up to ``now``."""
+        return max(self.longest_gap_s, now - self.sent_at) if self.sent_at > -1e8 else 0.0
 
     def status(self) -> BoardStatus:
         """The board's entry in ``diagnostics``."""
@@ -137,16 +144,25 @@ class MotorBank:
         sent = 0
         for addr, board in self.boards.items():
             target = wanted[addr]
-            if not force and target == board.speeds and now - board.sent_at < self.keepalive_s:
+            if not force and not frame_due(
+                target, board.speeds, now - board.sent_at, self.keepalive_s
+            ):
                 continue
             try:
                 board.driver.set_all_speeds(target)
             except MotorBusError:
                 board.errors += 1
                 raise
+            if board.sent_at > -1e8:
+                board.longest_gap_s = max(board.longest_gap_s, now - board.sent_at)
             board.speeds, board.sent_at = target, now
             sent += 1
         return sent
+
+    def sent_speed(self, role: str) -> int:
+        """The speed last sent to a motor's board for that motor."""
+        m = self.motors[role]
+        return self.boards[m.board].speeds[m.channel - 1]
 
     def stop(self) -> list[MotorBusError]:
         """Coast every motor now, board by board; returns the boards that failed (best effort)."""
@@ -169,8 +185,8 @@ class MotorBank:
             board.errors += 1
             raise
 
-    def poll(self) -> tuple[int, FaultCause, str] | None:
-        """One round-robin read, plus the gripper's current; a board fault it reveals, or None.
+    def poll(self) -> int | None:
+        """One round-robin read, plus the gripper's current; the board whose status was read.
 
         Raises:
             MotorBusError: a transfer failed.
@@ -184,14 +200,44 @@ class MotorBank:
         if kind == "current":
             self._read_current(str(what))
             return None
-        board = self.boards[int(what)]
+        self.read_status(int(what))
+        return int(what)
+
+    def read_status(self, address: int) -> BoardState:
+        """Read one board's status flags and VIN now.
+
+        Raises:
+            MotorBusError: a transfer failed.
+        """
+        board = self.boards[address]
         try:
             board.flags, board.vin = board.driver.status_and_vin()
         except MotorBusError:
             board.errors += 1
             raise
-        found = fault_from_status(board.flags, board.vin, self.setup.min_vin_v)
-        return None if found is None else (board.driver.address, *found)
+        if not board.flags & p.Status.COMMAND_TIMEOUT_LATCHED:
+            board.longest_gap_s = 0.0  # kept while a latched timeout awaits its verdict
+        return board
+
+    def status_fault(self, address: int) -> tuple[FaultCause, str] | None:
+        """The fault the board's last status read shows, or None."""
+        board = self.boards[address]
+        return fault_from_status(board.flags, board.vin, self.setup.min_vin_v)
+
+    def rearm(self, address: int) -> None:
+        """Clear a board's latched stop (its speeds are zero first).
+
+        Raises:
+            MotorBusError: a transfer failed.
+        """
+        board = self.boards[address]
+        try:
+            board.driver.rearm()
+        except MotorBusError:
+            board.errors += 1
+            raise
+        board.speeds = [0, 0]
+        board.longest_gap_s = 0.0
 
     def statuses(self) -> tuple[BoardStatus, ...]:
         """Every board's entry in ``diagnostics``."""

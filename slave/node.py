@@ -1,17 +1,25 @@
-"""The slave: the control loop, the watchdog and the Zenoh interface around the pure parts.
+"""The slave: the control loop and the Zenoh interface around the pure parts.
+
+The pure parts, each alone and tested alone: the state machine (:mod:`.fsm`), the
+safety judgments (:mod:`.watchdog`: command silence, liveliness, stalls, the boards' own
+timeout, encoder plausibility, the keep-alive rule), the control law
+(:class:`.control.Controller`), the estimate and its physics (:mod:`.estimate`), the
+fixed-rate schedule (:mod:`.schedule`). This module measures, carries out and publishes.
 
 Threads:
 
 * Zenoh's callback threads validate what arrives and hand it to the loop through an
   :class:`Inbox` (a one-slot mailbox for the owner's latest ``servo_jv``, a queue of
-  state commands and liveliness events). They never touch the hardware.
+  typed events: state requests and owner losses). They never wait and never touch the
+  hardware: a state request is queued with its Zenoh query and answered by the loop.
 * The loop thread (:meth:`Slave.run`) owns the state machine and the hardware. It ticks
   at ``loop.rate_hz`` on an absolute schedule; a command from the owner wakes it at once
   and is applied to the motors without waiting for the next tick.
 
-Each tick: state commands and liveliness events -> (INIT: the board checks) -> encoders
-and the estimate -> one board read -> encoder health -> watchdog -> limits, antagonistic
-map, motor speeds -> publish. Every failure becomes a FAULT with a named cause; the
+Each tick: events -> (INIT: the board checks) -> the owner's pending command is taken ->
+encoders (stamped with their read time), the estimate, encoder plausibility -> one board
+read -> the watchdog -> the control law and motor speeds -> publish. Every failure
+becomes a FAULT with a named cause in one place (:meth:`Slave._faults_named`); the
 motors are stopped before anything else happens.
 """
 
@@ -21,14 +29,12 @@ import collections
 import contextlib
 import logging
 import math
-import os
 import platform
 import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
-from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,27 +58,28 @@ from flexbridge.common.messages import (
     StateCommandReply,
     crtk_view,
 )
+from flexbridge.common.realtime import make_realtime
 from flexbridge.common.session import is_put, state_qos
-from flexbridge.slave import control, fsm
-from flexbridge.slave.config import SlaveConfig
+from flexbridge.slave import control, fsm, watchdog
+from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.encoders import EncoderSource
 from flexbridge.slave.estimate import (
-    EncoderWatch,
     Estimate,
-    check_encoder,
+    efforts,
     estimate,
     grasp_force_n,
-    slider_force_n,
+    joint_velocities,
 )
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.motors import MotorBank, is_nack
+from flexbridge.slave.schedule import FixedRate
 
 log = logging.getLogger("flexbridge.slave")
 
 MAX_MASTERS = 32
 """Masters whose latest input the slave tracks; more are dropped and counted."""
-STATE_COMMAND_WAIT_S = 1.0
-"""How long a state_command query waits for the loop to handle it."""
+STALL_MEMORY_S = 2.0
+"""How long the slave remembers its worst late tick, to explain a board timeout."""
 
 COUNTERS = (
     "rejected_malformed",
@@ -93,6 +100,7 @@ COUNTERS = (
     "state_commands_refused",
     "faults",
     "publish_errors",
+    "board_timeouts_cleared",
 )
 """Every counter in ``diagnostics.counters`` (documented in docs/protocol.md)."""
 
@@ -108,14 +116,39 @@ class Arrival:
     t: float
 
 
-@dataclass
-class _Request:
+@dataclass(slots=True)
+class StateRequest:
+    """A state command waiting for the loop; ``respond`` answers its Zenoh query."""
+
     command: StateCommand
     reply: Future[StateCommandReply] = field(default_factory=Future)
+    respond: Callable[[StateCommandReply | None, str], None] | None = None
+
+    def answer(self, reply: StateCommandReply | None, error: str = "") -> None:
+        """Complete the request (``reply`` None: refused with ``error``)."""
+        if reply is not None:
+            self.reply.set_result(reply)
+        else:
+            self.reply.set_exception(RuntimeError(error))
+        if self.respond is not None:
+            try:
+                self.respond(reply, error)
+            except Exception:  # a query whose asker is gone
+                log.debug("could not answer a state_command query", exc_info=True)
+
+
+@dataclass(frozen=True, slots=True)
+class OwnerLost:
+    """The owner's liveliness token went away."""
+
+    master: str
+
+
+Event = StateRequest | OwnerLost
 
 
 class Inbox:
-    """Everything Zenoh's threads hand to the loop; every method is thread-safe."""
+    """Everything Zenoh's threads hand to the loop; every method is thread-safe and brief."""
 
     def __init__(self, clock: Callable[[], float], counters: collections.Counter[str]) -> None:
         """An empty inbox; ``counters`` is shared with the loop (guarded by the lock)."""
@@ -128,7 +161,7 @@ class Inbox:
         self._alive: set[str] = set()
         self._owner: str | None = None
         self._pending: Arrival | None = None
-        self._events: collections.deque[Any] = collections.deque()
+        self._events: collections.deque[Event] = collections.deque()
 
     def count(self, name: str, n: int = 1) -> None:
         """Raise a counter."""
@@ -174,15 +207,19 @@ class Inbox:
                 self._alive.discard(master)
                 self._latest.pop(master, None)
                 if master == self._owner:
-                    self._events.append(("lost", master))
+                    self._events.append(OwnerLost(master))
         if not alive:
             self.wake.set()
 
-    def submit(self, command: StateCommand) -> Future[StateCommandReply]:
-        """Queue a state command for the loop; its reply arrives in the future."""
-        request = _Request(command)
+    def submit(
+        self,
+        command: StateCommand,
+        respond: Callable[[StateCommandReply | None, str], None] | None = None,
+    ) -> Future[StateCommandReply]:
+        """Queue a state command for the loop; its reply arrives in the future (and ``respond``)."""
+        request = StateRequest(command, respond=respond)
         with self._lock:
-            self._events.append(("command", request))
+            self._events.append(request)
         self.wake.set()
         return request.reply
 
@@ -200,8 +237,8 @@ class Inbox:
             pending, self._pending = self._pending, None
             return pending
 
-    def take_events(self) -> list[Any]:
-        """State commands and liveliness losses since the last call."""
+    def take_events(self) -> list[Event]:
+        """State requests and owner losses since the last call."""
         with self._lock:
             events = list(self._events)
             self._events.clear()
@@ -240,10 +277,25 @@ class LoopStats:
         default_factory=lambda: collections.deque(maxlen=100_000)
     )
     overruns: int = 0
+    worst_late: tuple[float, float] | None = None
+    """(when, how late) of the worst late tick in the last ``STALL_MEMORY_S``."""
     latencies: collections.deque[tuple[float, float, float]] = field(
         default_factory=lambda: collections.deque(maxlen=4096)
     )
     """(command stamp, arrival, frame written) for each command that changed a speed."""
+
+    def late(self, now: float, late_s: float) -> None:
+        """Remember a late tick."""
+        w = self.worst_late
+        if w is None or now - w[0] > STALL_MEMORY_S or late_s >= w[1]:
+            self.worst_late = (now, late_s)
+
+    def last_stall(self, now: float) -> tuple[float, float] | None:
+        """(seconds ago, seconds late) of the worst recent late tick, if any."""
+        w = self.worst_late
+        if w is None or now - w[0] > STALL_MEMORY_S:
+            return None
+        return now - w[0], w[1]
 
 
 class Slave:
@@ -275,15 +327,32 @@ class Slave:
         self.limits = control.JointLimits.from_settings(
             cfg.limits, (closed_mm / 1000.0, min(usable_mm, opening_mm) / 1000.0)
         )
+        self.controller = control.Controller(
+            self.bank.motors,
+            self.limits,
+            cfg.bending.geometry,
+            cfg.antagonistic,
+            cfg.velocity_loop,
+            self.period_s,
+        )
+        e, b = cfg.encoders, cfg.boards
+        self.motion_limits = {
+            role: watchdog.MotionCheck(
+                bound=e.unseen_travel_deg if role in ROTATION_ROLES else e.unseen_travel_mm,
+                credit=e.speed_credit,
+                accel=b.accel,
+                decel=b.decel,
+            )
+            for role in self.bank.motors
+        }
         self.stats = LoopStats()
         self.est: Estimate | None = None
         self.counts: dict[str, int] = {}
-        self.watch = {role: EncoderWatch() for role in self.bank.motors}
-        self.pi = {role: control.VelocityPI() for role in self.bank.motors}
+        self.read_t = 0.0
+        """When the encoders were last read (loop clock)."""
+        self.motion = {role: watchdog.MotionWatch() for role in self.bank.motors}
         self.rps: dict[str, float] = dict.fromkeys(self.bank.motors, 0.0)
-        self.duty: dict[str, float] = dict.fromkeys(self.bank.motors, 0.0)
-        self.applied: Vector = ZERO
-        self.limited = (False, False, False, False)
+        self.output = self.controller.reset()
         self.last_cmd: Arrival | None = None
         self.last_cmd_t = 0.0
         self.homed = False
@@ -295,7 +364,22 @@ class Slave:
         self._last_diag = -1e9
         self._publishers: dict[str, Any] = {}
         self._publish_changed = True
-        self._tick_t = 0.0
+        self._info: bytes | None = None
+
+    @property
+    def applied(self) -> Vector:
+        """The joint velocities applied now."""
+        return self.output.applied
+
+    @property
+    def limited(self) -> tuple[bool, bool, bool, bool]:
+        """Which joints a limit holds back now."""
+        return self.output.limited
+
+    @property
+    def duty(self) -> dict[str, float]:
+        """Every motor's duty now."""
+        return self.output.duty
 
     # --- the state machine, carried out ---
 
@@ -311,10 +395,10 @@ class Slave:
             self.inbox.set_owner(self.machine.owner)
             self._publish_changed = True
             self.paused = False
+            self.last_cmd = None  # a new state applies nothing from before it
             if self.machine.state is FsmState.TELEOP:
                 latest = self.inbox.latest(self.machine.owner or "")
                 self.last_cmd_t = latest.t if latest else self.clock()
-                self.last_cmd = None
             log.info("state %s -> %s", before.state, self.machine.state)
         return outcome
 
@@ -322,21 +406,36 @@ class Slave:
         """Enter FAULT with ``cause`` (a no-op if already there)."""
         self._apply(fsm.FaultEvent(cause, detail))
 
+    def _verdict(self, verdict: watchdog.Verdict) -> None:
+        if verdict.counter:
+            self.inbox.count(verdict.counter)
+        self.fault(verdict.cause, verdict.detail)
+
+    @contextlib.contextmanager
+    def _faults_named(self, where: str) -> Iterator[None]:
+        """The one place an exception becomes a named FAULT: I2C errors, and anything else."""
+        try:
+            yield
+        except MotorBusError as e:
+            self.inbox.count("i2c_errors")
+            self.fault(FaultCause.I2C_ERROR, str(e))
+        except Exception as e:
+            log.error("internal error in %s:\n%s", where, traceback.format_exc())
+            self.fault(FaultCause.INTERNAL_ERROR, f"{where}: {type(e).__name__}: {e}")
+
     def _stop_motors(self) -> None:
-        self.applied = ZERO
-        self.duty = dict.fromkeys(self.duty, 0.0)
-        self.pi = {role: control.VelocityPI() for role in self.pi}
+        self.output = self.controller.reset()
         if self.machine.state is FsmState.FAULT:
             failed = self.bank.stop()
             if failed:
                 self.inbox.count("i2c_errors", len(failed))
-        else:
-            try:
-                self.bank.command({}, self.clock(), force=True)
-            except MotorBusError as e:
-                self.inbox.count("i2c_errors")
-                self.bank.stop()
-                self.fault(FaultCause.I2C_ERROR, str(e))
+            return
+        try:
+            self.bank.command({}, self.clock(), force=True)
+        except MotorBusError as e:
+            self.inbox.count("i2c_errors")
+            self.bank.stop()
+            self.fault(FaultCause.I2C_ERROR, str(e))
 
     def initialize(self) -> None:
         """INIT's checks; ends in IDLE or FAULT."""
@@ -345,6 +444,7 @@ class Slave:
         try:
             self.bank.configure()
             self.counts = self.encoders.read()
+            self.read_t = self.clock()
             missing = set(self.bank.motors) - set(self.counts)
             if missing:
                 raise LookupError(f"no encoder reading for {', '.join(sorted(missing))}")
@@ -357,80 +457,75 @@ class Slave:
             cause, detail = e.cause, str(e)
         except Exception as e:  # an encoder source or bench link that cannot be read
             cause, detail = FaultCause.INIT_FAILED, f"{type(e).__name__}: {e}"
-        self.watch = {role: EncoderWatch() for role in self.bank.motors}
+        self.motion = {role: watchdog.MotionWatch() for role in self.bank.motors}
         if cause is None:
             self.homed = True
         self._apply(fsm.InitDone(cause, detail))
+        try:  # encoded here, so that an info query is answered at once
+            self._info = self.info().encode()
+        except ProtocolError:
+            self._info = None
 
     def _estimate(self, counts: dict[str, int]) -> Estimate:
         c = self.cfg
         return estimate(counts, c.motors, c.bending.geometry, c.gripper.geometry)
 
-    # --- state commands ---
+    # --- state requests and events ---
 
-    def _handle(self, request: _Request) -> None:
+    def _handle(self, request: StateRequest) -> None:
         cmd = request.command
         now = self.clock()
         alive = self.inbox.is_alive(cmd.sender)
         if cmd.command is Command.ENABLE:
             latest = self.inbox.latest(cmd.sender)
-            if self.machine.state is FsmState.IDLE and (
-                latest is None or now - latest.t > self.timeout_s
-            ):
-                outcome = fsm.Outcome(
-                    False,
-                    f"no servo_jv from {cmd.sender} in the last "
-                    f"{self.cfg.watchdog.command_timeout_ms} ms: stream commands (zeros at "
-                    "rest), then enable",
-                )
-            else:
-                neutral = latest is not None and latest.command.is_neutral
-                outcome = self._apply(fsm.CommandEvent(cmd.command, cmd.sender, neutral, alive))
+            streaming = latest is not None and now - latest.t <= self.timeout_s
+            neutral = latest is not None and latest.command.is_neutral
         else:
+            streaming = True
             neutral = self.inbox.inputs_neutral(now, self.timeout_s)
-            outcome = self._apply(fsm.CommandEvent(cmd.command, cmd.sender, neutral, alive))
+        outcome = self._apply(fsm.CommandEvent(cmd.command, cmd.sender, neutral, alive, streaming))
         self.inbox.count(
             "state_commands_accepted" if outcome.accepted else "state_commands_refused"
         )
         if outcome.reinitialize:
             self.initialize()
-        reply = StateCommandReply(
-            command=cmd.command,
-            accepted=outcome.accepted,
-            state=self.machine.state,
-            reason=outcome.reason,
+        request.answer(
+            StateCommandReply(
+                command=cmd.command,
+                accepted=outcome.accepted,
+                state=self.machine.state,
+                reason=outcome.reason,
+            )
         )
-        request.reply.set_result(reply)
 
     def _events(self) -> None:
-        for kind, item in self.inbox.take_events():
-            if kind == "command":
-                self._handle(item)
-            elif (
-                kind == "lost"
-                and self.machine.state is FsmState.TELEOP
-                and item == self.machine.owner
-            ):
-                self.inbox.count("master_lost")
-                self.fault(FaultCause.MASTER_LOST, f"master {item}'s liveliness token is gone")
+        for event in self.inbox.take_events():
+            if isinstance(event, StateRequest):
+                self._handle(event)
+            elif self.machine.state is FsmState.TELEOP and event.master == self.machine.owner:
+                self._verdict(
+                    watchdog.Verdict(
+                        FaultCause.MASTER_LOST,
+                        f"master {event.master}'s liveliness token is gone",
+                        "master_lost",
+                    )
+                )
 
     # --- one cycle ---
 
-    def tick(self, now: float) -> None:
-        """One full control cycle at ``now``."""
-        self._events()
+    def tick(self, now: float, late_s: float = 0.0) -> None:
+        """One full control cycle at ``now``; ``late_s``: how late the schedule ran it."""
+        with self._faults_named("the state requests"):
+            self._events()
         if self.machine.state is FsmState.INIT:
             self.initialize()
-        try:
-            self._sense(now)
-            self._watchdog(now)
-            self._drive(now, self.inbox.take_pending())
-        except MotorBusError as e:
-            self.inbox.count("i2c_errors")
-            self.fault(FaultCause.I2C_ERROR, str(e))
-        self._tick_t = now
+        with self._faults_named("the control cycle"):
+            arrival = self.inbox.take_pending()  # heard before silence is judged
+            self._sense()
+            self._watchdog(now, arrival, late_s)
+            self._drive(now, arrival)
 
-    def _sense(self, now: float) -> None:
+    def _sense(self) -> None:
         try:
             counts = self.encoders.read()
         except Exception as e:
@@ -438,67 +533,112 @@ class Slave:
                 FaultCause.INTERNAL_ERROR, f"encoders cannot be read: {type(e).__name__}: {e}"
             )
             return
-        dt = now - self._tick_t if self._tick_t else 0.0
+        read_t = self.clock()
+        dt = read_t - self.read_t if self.counts else 0.0
         state = self.machine.state
         if self.counts and state in (FsmState.IDLE, FsmState.TELEOP):
             self._check_encoders(counts, dt)
         if self.counts and dt > 0:
             for role, m in self.bank.motors.items():
                 delta = counts[role] - self.counts[role]
-                self.rps[role] = (
-                    m.transmission.direction * delta / m.transmission.counts_per_motor_rev / dt
-                )
-        self.counts = counts
+                t = m.transmission
+                self.rps[role] = t.direction * delta / t.counts_per_motor_rev / dt
+        self.counts, self.read_t = counts, read_t
         self.est = self._estimate(counts)
-        if state is FsmState.FAULT:
+        if self.machine.state is FsmState.FAULT:
             return  # the boards are stopped; INIT re-reads them on reset
-        found = self.bank.poll()
+        address = self.bank.poll()
+        if address is not None:
+            self._judge_board(address, read_t)
+
+    def _judge_board(self, address: int, now: float) -> None:
+        board = self.bank.boards[address]
+        action = watchdog.board_timeout_action(
+            self.machine.state,
+            board.flags,
+            address,
+            unfed_s=board.unfed_s(now),
+            board_timeout_s=self.cfg.boards.command_timeout_ms / 1000.0,
+            last_stall=self.stats.last_stall(now),
+            simulated=self.hardware == "sim",
+        )
+        if action == "clear":
+            unfed = board.unfed_s(now)
+            self.bank.rearm(address)
+            self.inbox.count("board_timeouts_cleared")
+            log.warning(
+                "board 0x%02X: its own command timeout latched while IDLE (the slave sent it "
+                "nothing for %.0f ms); every speed was zero already: cleared",
+                address,
+                unfed * 1000,
+            )
+            return
+        if isinstance(action, watchdog.Verdict):
+            self._verdict(action)
+            return
+        found = self.bank.status_fault(address)
         if found is not None:
-            addr, cause, detail = found
-            self.fault(cause, f"board 0x{addr:02X}: {detail}")
+            cause, detail = found
+            self.fault(cause, f"board 0x{address:02X}: {detail}")
 
     def _check_encoders(self, counts: dict[str, int], dt: float) -> None:
-        e = self.cfg.encoders
         for role, m in self.bank.motors.items():
-            max_rate = m.free_speed_rps * m.transmission.counts_per_motor_rev * e.jump_margin
-            stalled = self.bank.current_a.get(role, 0.0) >= m.stalled_above_a
-            self.watch[role], problem = check_encoder(
-                self.watch[role],
-                counts[role] - self.counts[role],
-                self.duty.get(role, 0.0),
-                dt,
-                max_counts_per_s=max_rate,
-                stuck_s=e.stuck_ms / 1000.0,
-                stuck_min_duty=e.stuck_min_duty,
-                stalled=stalled,
+            delta = counts[role] - self.counts[role]
+            max_rate = m.free_speed_rps * m.transmission.counts_per_motor_rev
+            jump = watchdog.jump_verdict(role, delta, dt, max_rate * self.cfg.encoders.jump_margin)
+            if jump is not None:
+                self._verdict(jump)
+                return
+            board = self.bank.boards[m.board]
+            self.motion[role], unseen = watchdog.check_motion(
+                self.motion[role],
+                target_speed=self.bank.sent_speed(role),
+                dt=dt,
+                measured=m.transmission.travel(counts[role])
+                - m.transmission.travel(self.counts[role]),
+                vin_v=board.vin,
+                motor=m,
+                limits=self.motion_limits[role],
+                stalled=self.bank.current_a.get(role, 0.0) >= m.stalled_above_a,
             )
-            if problem is not None:
-                self.inbox.count("encoder_faults")
-                cause = FaultCause.ENCODER_STUCK if problem == "stuck" else FaultCause.ENCODER_JUMP
-                delta = counts[role] - self.counts[role]
-                self.fault(
-                    cause,
-                    f"{role} encoder {problem} (change {delta} counts in {dt * 1000:.1f} ms, "
-                    f"duty {self.duty.get(role, 0.0):+.2f})",
-                )
+            if unseen is not None:
+                self._implausible(role, unseen)
                 return
 
-    def _watchdog(self, now: float) -> None:
+    def _implausible(self, role: str, unseen: float) -> None:
+        """A motor moved less than its speeds say: unless its board explains why, the encoder."""
+        m = self.bank.motors[role]
+        self.bank.read_status(m.board)
+        found = self.bank.status_fault(m.board)
+        if found is not None:
+            cause, detail = found
+            self.fault(cause, f"board 0x{m.board:02X}: {detail}")
+            return
+        unit = "deg" if role in ROTATION_ROLES else "mm"
+        self.inbox.count("encoder_faults")
+        self.fault(
+            FaultCause.ENCODER_STUCK,
+            f"{role} encoder stuck or slipping: the speeds sent should have moved it "
+            f"{unseen:.2f} {unit} more than its encoder reports (bound "
+            f"{self.motion_limits[role].bound:g} {unit}; sent speed "
+            f"{self.bank.sent_speed(role):+d} of 800)",
+        )
+
+    def _watchdog(self, now: float, arrival: Arrival | None, late_s: float) -> None:
         if self.machine.state is not FsmState.TELEOP:
             return
         owner = self.machine.owner or ""
-        if not self.inbox.is_alive(owner):
-            self.inbox.count("master_lost")
-            self.fault(FaultCause.MASTER_LOST, f"master {owner} has no liveliness token")
-            return
-        silent = now - self.last_cmd_t
-        if silent > self.timeout_s:
-            self.inbox.count("watchdog_timeouts")
-            self.fault(
-                FaultCause.COMMAND_TIMEOUT,
-                f"no valid servo_jv from {owner} for {silent * 1000:.0f} ms "
-                f"(timeout {self.cfg.watchdog.command_timeout_ms} ms)",
-            )
+        heard = arrival.t if arrival is not None else self.last_cmd_t
+        verdict = watchdog.link_verdict(
+            owner,
+            alive=self.inbox.is_alive(owner),
+            silent_s=now - heard,
+            timeout_s=self.timeout_s,
+            tick_late_s=late_s,
+            period_s=self.period_s,
+        )
+        if verdict is not None:
+            self._verdict(verdict)
 
     def _drive(self, now: float, arrival: Arrival | None) -> None:
         """Compute and send motor speeds; ``arrival`` is a newly arrived owner command."""
@@ -519,50 +659,21 @@ class Slave:
         if state is FsmState.TELEOP and self.last_cmd is not None and not paused:
             v = self.last_cmd.command.velocity
             velocity = (v[0], v[1], v[2], v[3])
-        speeds = self._speeds(velocity, now)
-        sent = self.bank.command(speeds, now)
+        est = self.est
+        vin = {role: self.bank.boards[m.board].vin for role, m in self.bank.motors.items()}
+        before = self.output
+        self.output = self.controller.step(
+            est.position if est else None,
+            est.travel.get("extension", 0.0) if est else 0.0,
+            velocity,
+            vin,
+            self.rps,
+        )
+        if any(self.output.limited) and not any(before.limited):
+            self.inbox.count("limit_hits")
+        sent = self.bank.command(self.output.speeds, now)
         if arrival is not None and sent:
             self.stats.latencies.append((arrival.command.stamp, arrival.t, self.clock()))
-
-    def _speeds(self, velocity: Vector, now: float) -> dict[str, int]:
-        est = self.est
-        if est is None or velocity == ZERO:
-            self.applied, self.limited = ZERO, (False, False, False, False)
-            self.duty = dict.fromkeys(self.duty, 0.0)
-            self.pi = {role: control.VelocityPI() for role in self.pi}
-            return {}
-        applied, limited = control.limit_velocities(est.position, velocity, self.limits)
-        if any(limited) and not any(self.limited):
-            self.inbox.count("limit_hits")
-        self.applied, self.limited = applied, limited
-        c = self.cfg
-        if "extension" in self.bank.motors:
-            tendons = control.antagonistic_rates(
-                est.position[0],
-                applied[0],
-                est.travel["extension"],
-                c.bending.geometry,
-                c.antagonistic,
-            )
-        else:
-            slope_f, _ = control.tendon_slopes(est.position[0], c.bending.geometry)
-            tendons = (slope_f * applied[0], 0.0)
-        rates = control.joint_travel_rates(applied, tendons)
-        speeds: dict[str, int] = {}
-        dt = self.period_s
-        vl = c.velocity_loop
-        for role, m in self.bank.motors.items():
-            board = self.bank.boards[m.board]
-            duty = control.feedforward_duty(rates[role], m, board.vin)
-            if vl.enabled:
-                ref = control.shaft_rps(rates[role], m)
-                self.pi[role], extra = self.pi[role].step(
-                    ref, self.rps[role], dt, kp=vl.kp, ki=vl.ki, limit=vl.integral_limit
-                )
-                duty = max(-1.0, min(1.0, duty + extra))
-            self.duty[role] = duty
-            speeds[role] = control.motor_speed(duty, m)
-        return speeds
 
     # --- publishing ---
 
@@ -584,13 +695,17 @@ class Slave:
         )
 
     def setpoint(self, now: float) -> SetpointJs:
-        """The velocities applied now, with the last command's seq, stamp and master."""
-        cmd = self.last_cmd.command if self.last_cmd else None
+        """The velocities applied now, with the applied command's seq, stamp and master.
+
+        Outside TELEOP no command is applied: seq, cmd_stamp and master are then None.
+        """
+        applying = self.machine.state is FsmState.TELEOP and self.last_cmd is not None
+        cmd = self.last_cmd.command if applying and self.last_cmd else None
         return SetpointJs(
             stamp=now,
             name=JOINT_NAMES,
             velocity=self.applied,
-            limited=self.limited,
+            limited=self.output.limited,
             seq=cmd.seq if cmd else None,
             cmd_stamp=cmd.stamp if cmd else None,
             master=cmd.master if cmd else None,
@@ -602,8 +717,9 @@ class Slave:
         est = self.est
         if est is None:
             return out
-        velocity = self._joint_velocity()
-        effort = self._efforts()
+        c = self.cfg
+        velocity = joint_velocities(self.rps, c.motors, est.position[0], c.bending.geometry)
+        effort = efforts(self.bank.current_a, self.duty, c.motors, c.bending.geometry)
         try:
             measured = MeasuredJs(
                 stamp=now, name=JOINT_NAMES, position=est.position, velocity=velocity, effort=effort
@@ -631,46 +747,6 @@ class Slave:
                 self.inbox.count("publish_errors")
         return out
 
-    def _joint_velocity(self) -> tuple[float, ...]:
-        m = self.bank.motors
-        rate = {
-            r: self.rps[r] / m[r].transmission.gear_ratio * m[r].transmission.units_per_output_rev
-            for r in m
-        }
-        if self.est is None:
-            return ()
-        slope_f, _ = control.tendon_slopes(self.est.position[0], self.cfg.bending.geometry)
-        return (
-            rate["flexion"] / slope_f,
-            math.radians(rate["head"]),
-            rate["gripper"] / 1000.0,
-            math.radians(rate["rod"]),
-        )
-
-    def _efforts(self) -> tuple[float, ...]:
-        cur = self.bank.current_a
-        motors = self.bank.motors
-        if any(role not in cur for role in motors):
-            return ()
-
-        def signed(role: str, value: float) -> float:
-            d = self.duty.get(role, 0.0)
-            return 0.0 if d == 0 else math.copysign(value, d)
-
-        def tension(role: str) -> float:
-            m = motors[role]
-            radius_m = m.transmission.units_per_output_rev / (2 * math.pi) / 1000.0
-            return m.output_torque_nm(cur[role]) / radius_m
-
-        d_m = self.cfg.bending.geometry.tendon_offset_mm / 1000.0
-        ext = tension("extension") if "extension" in motors else 0.0
-        return (
-            (tension("flexion") - ext) * d_m,
-            signed("head", motors["head"].output_torque_nm(cur["head"])),
-            signed("gripper", slider_force_n(cur["gripper"], motors["gripper"])),
-            signed("rod", motors["rod"].output_torque_nm(cur["rod"])),
-        )
-
     def diagnostics(self, now: float) -> Diagnostics:
         """The diagnostics message for now (resets the period window)."""
         periods = self.stats.periods
@@ -689,6 +765,12 @@ class Slave:
             counters=counters,
             boards=self.bank.statuses(),
         )
+
+    def info_payload(self) -> bytes:
+        """The info reply's bytes, encoded once per INIT (a query is answered at once)."""
+        if self._info is None:
+            self._info = self.info().encode()
+        return self._info
 
     def info(self) -> Info:
         """The reply of the info queryable."""
@@ -751,7 +833,11 @@ class Slave:
 
     @contextlib.contextmanager
     def attached(self, session: Any) -> Iterator[None]:
-        """Declare the subscribers, queryables, publishers and liveliness token on ``session``."""
+        """Declare the subscribers, queryables, publishers and liveliness token on ``session``.
+
+        Every callback is brief and never waits: a state_command query is decoded and
+        queued with the query itself, and the loop replies to it when it has handled it.
+        """
         k = self.keys
         declared: list[Any] = []
         prefix = k.alive_master("x")[:-1]
@@ -773,21 +859,25 @@ class Slave:
                 command = StateCommand.decode(bytes(payload.to_bytes()))
             except ProtocolError as e:
                 self.inbox.count("rejected_state_command")
-                query.reply_err(str(e).encode())
+                with query:
+                    query.reply_err(str(e).encode())
                 return
-            future = self.inbox.submit(command)
-            try:
-                reply = future.result(timeout=STATE_COMMAND_WAIT_S)
-            except FutureTimeout:
-                query.reply_err(b"the slave's loop did not answer in time")
-                return
-            query.reply(query.key_expr, reply.encode())
+
+            def respond(reply: StateCommandReply | None, error: str) -> None:
+                with query:  # the final reply: the query ends when this block does
+                    if reply is None:
+                        query.reply_err(error.encode())
+                    else:
+                        query.reply(query.key_expr, reply.encode())
+
+            self.inbox.submit(command, respond)
 
         def on_info(query: Any) -> None:
-            try:
-                query.reply(query.key_expr, self.info().encode())
-            except ProtocolError as e:
-                query.reply_err(str(e).encode())
+            with query:
+                try:
+                    query.reply(query.key_expr, self.info_payload())
+                except ProtocolError as e:
+                    query.reply_err(str(e).encode())
 
         try:
             declared.append(session.declare_subscriber(k.servo_jv, on_servo))
@@ -817,20 +907,17 @@ class Slave:
 
     def run(self, stop: threading.Event) -> None:
         """Run the loop until ``stop`` is set; the motors are stopped on the way out."""
-        _realtime(self.cfg.loop.realtime_priority)
-        period = self.period_s
+        outcome = make_realtime(self.cfg.loop.realtime_priority)
+        if outcome.priority > 0:
+            (log.info if outcome.granted else log.warning)("%s", outcome.describe())
         overrun_s = self.cfg.loop.overrun_fault_ms / 1000.0
-        start = self.clock()
-        n = 0
-        last = start
-        self.tick(start)
-        self.publish(start)
+        schedule = FixedRate(self.period_s, self.clock())
+        self.tick(schedule.start)
+        self.publish(schedule.start)
         try:
             while not stop.is_set():
-                n += 1
-                deadline = start + n * period
                 while True:
-                    remaining = deadline - self.clock()
+                    remaining = schedule.remaining(self.clock())
                     if remaining <= 0 or stop.is_set():
                         break
                     if self.inbox.wake.wait(remaining):
@@ -838,32 +925,32 @@ class Slave:
                         self._early()
                 if stop.is_set():
                     break
-                now = self.clock()
-                late = now - deadline
-                self.stats.periods.append(now - last)
-                last = now
-                if late > period:
+                tick = schedule.tick(self.clock())
+                self.stats.periods.append(tick.period_s)
+                if tick.late_s > self.period_s:
                     self.stats.overruns += 1
-                    missed = int(late / period)
-                    n += missed  # skip the ticks that cannot be caught up
-                    if late > overrun_s and self.machine.state is FsmState.TELEOP:
-                        self.fault(
-                            FaultCause.LOOP_OVERRUN,
-                            f"a cycle ended {late * 1000:.1f} ms late "
-                            f"(bound {self.cfg.loop.overrun_fault_ms:g} ms)",
+                    self.stats.late(tick.now, tick.late_s)
+                    if tick.late_s > overrun_s:
+                        verdict = watchdog.overrun_verdict(
+                            tick.late_s, overrun_s, self.machine.state
                         )
-                try:
-                    self.tick(now)
-                except Exception as e:
-                    log.error("internal error in the loop:\n%s", traceback.format_exc())
-                    self.fault(FaultCause.INTERNAL_ERROR, f"{type(e).__name__}: {e}")
-                self.publish(now)
+                        if verdict is not None:
+                            self._verdict(verdict)
+                        else:
+                            log.warning(
+                                "the slave stalled: a cycle ran %.1f ms late in %s (every "
+                                "speed is zero there: counted, not a fault)",
+                                tick.late_s * 1000,
+                                self.machine.state,
+                            )
+                self.tick(tick.now, tick.late_s)
+                self.publish(tick.now)
         finally:
             self.shutdown()
 
     def _early(self) -> None:
-        """Woken between ticks: handle state commands at once, apply a new owner command at once."""
-        try:
+        """Woken between ticks: handle state requests at once, apply a new owner command at once."""
+        with self._faults_named("applying a command"):
             self._events()
             arrival = self.inbox.take_pending()
             if arrival is not None:
@@ -871,24 +958,12 @@ class Slave:
                 now = self.clock()
                 self._drive(now, arrival)
                 self._echo(now)
-        except MotorBusError as e:
-            self.inbox.count("i2c_errors")
-            self.fault(FaultCause.I2C_ERROR, str(e))
-        except Exception as e:
-            log.error("internal error applying a command:\n%s", traceback.format_exc())
-            self.fault(FaultCause.INTERNAL_ERROR, f"{type(e).__name__}: {e}")
 
     def shutdown(self) -> None:
-        """Stop every motor (best effort, before anything else closes)."""
+        """Stop every motor (best effort, before anything else closes); refuse what waits."""
         failed = self.bank.stop()
         if failed:
             log.error("could not stop %d board(s) on the way out: %s", len(failed), failed[0])
-
-
-def _realtime(priority: int) -> None:
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as e:
-        log.warning("loop.realtime_priority = %d: not applied (%s)", priority, e)
+        for event in self.inbox.take_events():
+            if isinstance(event, StateRequest):
+                event.answer(None, "the slave is stopping")

@@ -393,3 +393,36 @@ def vin_volts(raw: int, logic_mv: float = LOGIC_MV) -> float:
 def vin_raw(volts: float, logic_mv: float = LOGIC_MV) -> int:
     """The 10-bit VIN reading a board shows at ``volts`` (for the emulator)."""
     return max(0, min(1023, round(volts * 1000 / VIN_DIVIDER * 1024 / logic_mv)))
+
+
+RAMP_PERIOD_S = 0.010
+"""The acceleration and deceleration limits are speed change per 10 ms."""
+
+
+def ramp(
+    speed: float,
+    target: float,
+    dt: float,
+    *,
+    accel: tuple[int, int],
+    decel: tuple[int, int],
+) -> float:
+    """A motor's speed after ``dt`` seconds toward ``target``, as the board's limits ramp it.
+
+    ``accel`` and ``decel`` are (forward, reverse) limits in speed units per 10 ms; 0 is
+    no limit. Deceleration applies while the speed shrinks toward zero, acceleration while
+    it grows; a change of sign decelerates to zero first.
+    """
+    if speed == target:
+        return speed
+    same_side = (speed > 0 and target > 0) or (speed < 0 and target < 0)
+    if speed != 0 and not (same_side and abs(target) > abs(speed)):
+        limit = decel[0] if speed > 0 else decel[1]
+        goal = target if same_side else 0.0
+    else:
+        limit = accel[0] if target > 0 else accel[1]
+        goal = target
+    if limit == 0:
+        return goal
+    step = limit * max(0.0, dt) / RAMP_PERIOD_S
+    return min(goal, speed + step) if goal > speed else max(goal, speed - step)

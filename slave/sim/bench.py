@@ -16,6 +16,7 @@ through :mod:`flexbridge.slave.sim.remote`):
 ``reset ADDR``     a spontaneous board reset (every setting to default)
 ``motor_fault ADDR MOTOR``  a motor driver fault
 ``stuck ROLE``     that motor's encoder stops counting
+``slip ROLE F``    that motor's encoder counts only the fraction F (0..1) of its motion
 ``clear``          every injected condition ends (VIN back to nominal)
 =================  ======================================================
 """
@@ -35,7 +36,7 @@ from flexbridge.slave.sim.bus import SimI2CBus
 from flexbridge.slave.sim.motoron import MotoronEmulator
 from flexbridge.slave.sim.plant import Channel, MotorModel, Plant
 
-FAULTS = ("nack", "corrupt", "brownout", "reset", "motor_fault", "stuck", "clear")
+FAULTS = ("nack", "corrupt", "brownout", "reset", "motor_fault", "stuck", "slip", "clear")
 """What :meth:`SimBench.inject` can do."""
 
 _STEP_S = 0.004  # the Motoron timeout's own resolution; every bus access also advances
@@ -207,6 +208,16 @@ class SimBench:
                         )
                     self.plant.channels[role].stuck = True
                     return f"encoder of {role} stuck"
+                if fault == "slip":
+                    role, fraction = str(args[0]), float(args[1])
+                    if role not in self.plant.channels:
+                        raise InjectError(
+                            f"slip {role}: no such motor; motors: {', '.join(self.plant.channels)}"
+                        )
+                    if not 0.0 <= fraction <= 1.0:
+                        raise InjectError(f"slip {role} {fraction}: the fraction must be 0..1")
+                    self.plant.channels[role].slip = fraction
+                    return f"encoder of {role} counts {fraction:g} of its motion"
                 if fault == "clear":
                     self._clear()
                     return "every injected fault cleared"
@@ -226,9 +237,8 @@ class SimBench:
             for motor in (1, 2):
                 b.inject_motor_fault(motor, active=False)
         for c in self.plant.channels.values():
-            if c.stuck:
-                c.stuck = False
-                c.counts = math.floor(c.revs * c.model.counts_per_rev)
+            if c.stuck or c.slip != 1.0:
+                c.heal_encoder()
 
     def snapshot(self) -> dict[str, Any]:
         """The bench as plain data: every board's status and speeds, every motor's state."""
@@ -250,6 +260,7 @@ class SimBench:
                     "speed_rps": c.speed_rps,
                     "current_a": c.current_a,
                     "stuck": c.stuck,
+                    "slip": c.slip,
                     "board_speed": c.board.current_speed(c.motor),
                 }
                 for name, c in self.plant.channels.items()

@@ -38,8 +38,6 @@ FIRMWARE = (1, 4)
 """Firmware version (major, minor) reported, BCD-encoded on the wire."""
 NO_POWER_BELOW_V = 4.5
 """VIN under which the board reports no power."""
-RAMP_PERIOD_S = 0.010
-"""The acceleration limits are speed change per 10 ms (reference/motoron.md, [I])."""
 
 # Motor variables the emulator stores: offset -> (size in bytes, signed, max value).
 _MOTOR_VARS: dict[int, tuple[int, bool, int]] = {
@@ -411,26 +409,15 @@ class MotoronEmulator:
 
     @staticmethod
     def _ramp(m: _Motor, target: float, dt: float) -> float:
-        """One ramp step toward ``target``.
-
-        Deceleration applies while the speed shrinks toward zero, acceleration while it
-        grows; a change of sign decelerates to zero first.
-        """
-        speed = m.speed
-        if speed == target:
-            return speed
-        same_side = (speed > 0 and target > 0) or (speed < 0 and target < 0)
-        if speed != 0 and not (same_side and abs(target) > abs(speed)):
-            forward = speed > 0
-            limit = m.vars[MotorVar.MAX_DECEL_FORWARD if forward else MotorVar.MAX_DECEL_REVERSE]
-            goal = target if same_side else 0.0
-        else:
-            limit = m.vars[MotorVar.MAX_ACCEL_FORWARD if target > 0 else MotorVar.MAX_ACCEL_REVERSE]
-            goal = target
-        if limit == 0:
-            return goal
-        step = limit * dt / RAMP_PERIOD_S
-        return min(goal, speed + step) if goal > speed else max(goal, speed - step)
+        """One ramp step toward ``target``, with this motor's four limits."""
+        v = m.vars
+        return p.ramp(
+            m.speed,
+            target,
+            dt,
+            accel=(v[MotorVar.MAX_ACCEL_FORWARD], v[MotorVar.MAX_ACCEL_REVERSE]),
+            decel=(v[MotorVar.MAX_DECEL_FORWARD], v[MotorVar.MAX_DECEL_REVERSE]),
+        )
 
 
 def _bcd(value: int) -> int:

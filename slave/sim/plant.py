@@ -6,7 +6,8 @@ For each motor channel, every :meth:`Plant.step`:
 2. the shaft speed follows ``duty * max_speed`` as a first-order lag with the motor's
    time constant (exact for any step length);
 3. the shaft angle integrates the speed; the encoder reports ``floor(revs * 12)`` (a
-   Romi encoder, 4x decoded), or stays where it was while stuck;
+   Romi encoder, 4x decoded), or stays where it was while stuck, or counts only ``slip``
+   of the motion while slipping (a loose magnet or coupling);
 4. the output travel (through the channel's :class:`Transmission`) is held inside the
    mechanism's hard stops: at a stop the shaft is held and its speed is zero;
 5. the motor current, for the board's current sense, is the DC-motor relation
@@ -64,7 +65,11 @@ class Channel:
     revs: float = 0.0
     counts: int = 0
     stuck: bool = False
+    slip: float = 1.0
+    """Fraction of the shaft's motion the encoder counts (1: healthy)."""
     current_a: float = 0.0
+    encoder_revs: float = 0.0
+    """The shaft angle the encoder believes (equal to ``revs`` while healthy)."""
 
     def __post_init__(self) -> None:
         """Start at zero travel, which must lie between the stops."""
@@ -75,7 +80,14 @@ class Channel:
         ):
             raise ValueError(f"{self.name}: zero travel lies outside its hard stops")
         self.revs = self.transmission.zero_counts / self.model.counts_per_rev
+        self.encoder_revs = self.revs
         self.counts = self.transmission.zero_counts
+
+    def heal_encoder(self) -> None:
+        """End a stuck or slipping encoder: it reads the true shaft angle again."""
+        self.stuck, self.slip = False, 1.0
+        self.encoder_revs = self.revs
+        self.counts = math.floor(self.revs * self.model.counts_per_rev)
 
     @property
     def travel(self) -> float:
@@ -122,9 +134,10 @@ class Plant:
         if not lo <= revs <= hi:
             revs = min(hi, max(lo, revs))
             c.speed_rps = 0.0
-        c.revs = revs
         if not c.stuck:
-            c.counts = math.floor(revs * m.counts_per_rev)
+            c.encoder_revs += (revs - c.revs) * c.slip
+            c.counts = math.floor(c.encoder_revs * m.counts_per_rev)
+        c.revs = revs
         driven = duty != 0.0
         current = m.stall_current_a * (duty - c.speed_rps / m.max_speed_rps)
         if driven:

@@ -77,14 +77,21 @@ def test_speeds_are_sent_on_change_and_on_keepalive_only() -> None:
 def test_poll_reads_round_robin_and_names_a_reset_board() -> None:
     bank, bench, _, _ = bank_on_bench()
     seen = []
+    read = []
     for _ in range(len(bank._schedule)):
-        assert bank.poll() is None
+        address = bank.poll()
         seen.append(bank._schedule[bank._next - 1])
+        if address is not None:
+            read.append(address)
+            assert bank.status_fault(address) is None
     assert {s[0] for s in seen} == {"status", "current"}
+    assert sorted(read) == [0x10, 0x11, 0x12]  # every board's status once per round
     assert "gripper" in bank.current_a
     bench.inject("reset", 0x12)
-    found = [bank.poll() for _ in range(len(bank._schedule))]
-    assert (0x12, FaultCause.BOARD_RESET) in [(f[0], f[1]) for f in found if f]
+    found = {a: bank.status_fault(a) for a in (bank.poll() for _ in bank._schedule) if a}
+    fault = found[0x12]
+    assert fault is not None
+    assert fault[0] is FaultCause.BOARD_RESET
 
 
 def test_a_missing_board_is_a_nack() -> None:

@@ -17,13 +17,7 @@ from flexbridge.common.kinematics.bending import (
 from flexbridge.common.kinematics.gripper import TABLE_I, forward
 from flexbridge.slave.config import MotorSettings, MotorTable, SlaveConfig
 from flexbridge.slave.encoders import QuadratureDecoder, quadrature_step
-from flexbridge.slave.estimate import (
-    EncoderWatch,
-    check_encoder,
-    estimate,
-    grasp_force_n,
-    slider_force_n,
-)
+from flexbridge.slave.estimate import estimate, grasp_force_n, slider_force_n
 
 CFG = SlaveConfig()
 ZERO = dict.fromkeys(("flexion", "extension", "head", "gripper", "rod"), 0)
@@ -83,24 +77,6 @@ def test_grasp_force_is_eq7_on_the_slider_force_and_only_while_closing() -> None
     assert grasp_force_n(1.1, True, jaw, m) == pytest.approx(f_in * jaw.force_ratio)
     assert grasp_force_n(1.1, False, jaw, m) == 0.0
     assert grasp_force_n(0.05, True, jaw, m) == 0.0  # under the no-load current
-
-
-def test_encoder_watch_stuck_jump_and_stall() -> None:
-    kw: dict[str, Any] = {"max_counts_per_s": 5400.0, "stuck_s": 0.15, "stuck_min_duty": 0.15}
-    w = EncoderWatch()
-    for _ in range(29):
-        w, problem = check_encoder(w, 0, 0.5, 0.005, **kw)
-        assert problem is None
-    _, problem = check_encoder(w, 0, 0.5, 0.005, **kw)
-    assert problem == "stuck"
-    _, problem = check_encoder(w, 0, 0.5, 0.005, stalled=True, **kw)
-    assert problem is None  # a grasp, not a broken encoder
-    _, problem = check_encoder(EncoderWatch(), 0, 0.05, 10.0, **kw)
-    assert problem is None  # not driven hard enough to tell
-    _, problem = check_encoder(EncoderWatch(), 29, 0.5, 0.005, **kw)
-    assert problem == "jump"
-    w, problem = check_encoder(EncoderWatch(0.14), 3, 0.5, 0.005, **kw)
-    assert (w, problem) == (EncoderWatch(), None)
 
 
 def test_quadrature_steps() -> None:

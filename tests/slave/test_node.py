@@ -320,7 +320,7 @@ def test_a_stuck_encoder_faults_while_driven() -> None:
 def test_an_encoder_jump_faults() -> None:
     rig = Rig()
     rig.enable()
-    rig.bench.plant.channels["head"].revs += 30  # 360 counts in one tick: no motor turns so fast
+    rig.bench.plant.channels["head"].encoder_revs += 30  # 360 counts at once: no motor is so fast
     rig.tick()
     assert rig.fault == "encoder_jump"
 

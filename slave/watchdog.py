@@ -1,0 +1,274 @@
+"""The slave's safety judgments, as pure functions: who went silent, who stalled, what lies.
+
+Nothing here reads a clock or touches the hardware; the loop (:mod:`flexbridge.slave.node`)
+measures and carries out. Each judgment returns a :class:`Verdict` naming the true cause
+(the FAULT the loop enters) or None.
+
+* **Command silence** (:func:`link_verdict`): the owner's liveliness token is gone
+  (``master_lost``), or no valid ``servo_jv`` for longer than the command timeout
+  (``command_timeout``). A command waiting in the inbox counts as heard: the loop takes it
+  before it judges. A silence measured across the slave's own late tick is not the
+  master's: it is judged again on the next, on-time tick.
+* **Slave stall** (:func:`overrun_verdict`): a tick that ran later than the bound is a
+  ``loop_overrun`` while the instrument moves (TELEOP); in other states every speed is
+  already zero, so it is counted and reported only.
+* **The boards' own timeout** (:func:`board_timeout_action`): a board whose command
+  timeout latched was not fed by the slave. In TELEOP that is a FAULT ``board_timeout``
+  naming the gap; in IDLE, where every speed is zero already, it is cleared and counted.
+* **Encoder plausibility** (:func:`check_motion`, :func:`jump_verdict`): the travel each
+  motor should have made, from the speeds the slave sent (the board's ramp, the motor
+  model and the drive train), is compared with what its encoder reports. Travel
+  commanded but not seen accumulates; a stuck or slipping encoder is a FAULT once that
+  reaches a bounded travel, whatever the duty.
+* **The board keep-alive rule** (:func:`frame_due`): a board's speeds are sent when they
+  change or when the keep-alive interval has passed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from flexbridge.common.messages import FaultCause, FsmState
+from flexbridge.slave.config import MotorSettings
+from flexbridge.slave.motoron import protocol as p
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """A fault the loop must enter.
+
+    Attributes:
+        cause: the FAULT cause.
+        detail: who or what, how long, how far.
+        counter: the diagnostics counter the event raises ('' for none).
+    """
+
+    cause: FaultCause
+    detail: str
+    counter: str = ""
+
+
+# --- command silence ---
+
+
+def link_verdict(
+    owner: str,
+    *,
+    alive: bool,
+    silent_s: float,
+    timeout_s: float,
+    tick_late_s: float,
+    period_s: float,
+) -> Verdict | None:
+    """In TELEOP: whether the owner went away or went silent for longer than the timeout.
+
+    ``silent_s`` is the time since the owner's newest valid command arrived (a command
+    still waiting in the inbox included). ``tick_late_s`` is how late this tick ran: a
+    silence that only exceeds the timeout because the slave itself was late is not judged
+    now (the Zenoh thread may hold a command the stalled process has not delivered yet).
+    """
+    if not alive:
+        return Verdict(
+            FaultCause.MASTER_LOST, f"master {owner}'s liveliness token is gone", "master_lost"
+        )
+    if silent_s <= timeout_s:
+        return None
+    if tick_late_s > period_s and silent_s - tick_late_s <= timeout_s:
+        return None  # the slave was the one stalled: judge on the next tick
+    return Verdict(
+        FaultCause.COMMAND_TIMEOUT,
+        f"no valid servo_jv from master {owner} for {silent_s * 1000:.0f} ms "
+        f"(timeout {timeout_s * 1000:.0f} ms): the master or the link went silent; "
+        f"the slave's loop was on time (this tick {max(0.0, tick_late_s) * 1000:.1f} ms late)",
+        "watchdog_timeouts",
+    )
+
+
+# --- slave stall ---
+
+
+def overrun_verdict(late_s: float, bound_s: float, state: FsmState) -> Verdict | None:
+    """A tick that ran ``late_s`` after its deadline: a FAULT only while the instrument moves."""
+    if late_s <= bound_s or state is not FsmState.TELEOP:
+        return None
+    return Verdict(
+        FaultCause.LOOP_OVERRUN,
+        f"the slave stalled: a cycle ran {late_s * 1000:.1f} ms late (bound {bound_s * 1000:g} ms)",
+    )
+
+
+# --- the boards' own command timeout ---
+
+_TIMEOUT_BITS = int(p.Status.COMMAND_TIMEOUT_LATCHED | p.Status.COMMAND_TIMEOUT)
+_OTHER_ERRORS = int(
+    p.Status.PROTOCOL_ERROR
+    | p.Status.CRC_ERROR
+    | p.Status.MOTOR_FAULT_LATCHED
+    | p.Status.NO_POWER_LATCHED
+    | p.Status.RESET
+    | p.Status.MOTOR_FAULTING
+    | p.Status.NO_POWER
+)
+
+
+def only_timed_out(flags: int) -> bool:
+    """The board's only error is its own command timeout."""
+    return bool(flags & p.Status.COMMAND_TIMEOUT_LATCHED) and not flags & _OTHER_ERRORS
+
+
+def board_timeout_action(
+    state: FsmState,
+    flags: int,
+    address: int,
+    *,
+    unfed_s: float,
+    board_timeout_s: float,
+    last_stall: tuple[float, float] | None,
+    simulated: bool,
+) -> Verdict | str | None:
+    """What to do about a board that reports ``flags``: None, ``"clear"`` or a FAULT.
+
+    Only a latched command timeout with no other error is judged here (every other flag
+    is :func:`~flexbridge.slave.motors.fault_from_status`'s). ``unfed_s`` is the longest
+    gap the slave left between two frames to that board recently; ``last_stall`` is
+    ``(seconds ago, seconds late)`` of the slave's worst recent late tick.
+    """
+    if not only_timed_out(flags):
+        return None
+    if state is FsmState.IDLE:
+        return "clear"
+    if unfed_s >= board_timeout_s * 0.9:
+        why = f"the slave sent it nothing for {unfed_s * 1000:.0f} ms: the slave stalled"
+        if last_stall is not None:
+            why += f" (a cycle ran {last_stall[1] * 1000:.0f} ms late {last_stall[0]:.1f} s ago)"
+    else:
+        why = (
+            f"the slave fed it every {unfed_s * 1000:.0f} ms at most: its frames did not "
+            "arrive (bus or wiring)"
+        )
+    if simulated:
+        why += (
+            "; simulated bench: its boards and plant run inside the slave's process, so a "
+            "starved process starves them too"
+        )
+    return Verdict(
+        FaultCause.BOARD_TIMEOUT,
+        f"board 0x{address:02X} stopped its motors by its own "
+        f"{board_timeout_s * 1000:.0f} ms command timeout; {why}",
+    )
+
+
+# --- the keep-alive rule ---
+
+
+def frame_due(
+    target: Sequence[int], sent: Sequence[int], since_sent_s: float, keepalive_s: float
+) -> bool:
+    """A board's speeds are sent when they changed or the keep-alive interval has passed."""
+    return list(target) != list(sent) or since_sent_s >= keepalive_s
+
+
+# --- encoder plausibility ---
+
+
+def travel_rate(board_speed: float, m: MotorSettings, vin_v: float | None) -> float:
+    """The travel rate (mm/s or deg/s) a board speed drives: the feed-forward's inverse.
+
+    ``duty = speed / 800`` (with the motor's direction), less the static duty that only
+    overcomes friction, times the free speed at this supply, through the drive train.
+    """
+    duty = board_speed / p.SPEED_MAX * m.direction
+    magnitude = abs(duty) - m.static_duty
+    if magnitude <= 0:
+        return 0.0
+    supply = vin_v if vin_v and vin_v > 1.0 else m.nominal_vin_v
+    rps = math.copysign(magnitude, duty) * m.free_speed_rps * supply / m.nominal_vin_v
+    t = m.transmission
+    return rps / t.gear_ratio * t.units_per_output_rev
+
+
+@dataclass(frozen=True, slots=True)
+class MotionWatch:
+    """One motor's plausibility state.
+
+    Attributes:
+        speed: the board's speed as its ramp makes it (the prediction).
+        unseen: travel the speeds sent should have made and the encoder has not reported
+            (mm or deg; never negative).
+    """
+
+    speed: float = 0.0
+    unseen: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class MotionCheck:
+    """The bounds of :func:`check_motion` for one motor.
+
+    Attributes:
+        bound: unseen travel that is a FAULT (mm or deg).
+        credit: the encoder explains commanded travel at 1 / credit of what it reports,
+            so a motor running as slowly as ``credit`` of its model's speed (load,
+            friction, a low supply) never accumulates; below that it does.
+        accel: the board's acceleration limit; decel its deceleration limit.
+    """
+
+    bound: float
+    credit: float
+    accel: int
+    decel: int
+
+
+def check_motion(
+    watch: MotionWatch,
+    *,
+    target_speed: int,
+    dt: float,
+    measured: float,
+    vin_v: float | None,
+    motor: MotorSettings,
+    limits: MotionCheck,
+    stalled: bool,
+) -> tuple[MotionWatch, float | None]:
+    """One step: the next watch and, when the unseen travel reached the bound, that travel.
+
+    ``target_speed`` is the speed the slave last sent the motor's board, ``dt`` the time
+    between the two encoder reads, ``measured`` the travel the encoder reported between
+    them. A motor that draws stall current (``stalled``: held by an object or a stop) is
+    not expected to move.
+    """
+    if dt <= 0:
+        return watch, None
+    before = watch.speed
+    after = p.ramp(
+        before,
+        float(target_speed),
+        dt,
+        accel=(limits.accel, limits.accel),
+        decel=(limits.decel, limits.decel),
+    )
+    expected = 0.5 * (travel_rate(before, motor, vin_v) + travel_rate(after, motor, vin_v)) * dt
+    if stalled:
+        return MotionWatch(after, watch.unseen), None
+    # with nothing commanded, motion is the lag catching up (coasting on)
+    along = (measured if expected > 0 else -measured) if expected != 0.0 else abs(measured)
+    unseen = max(0.0, watch.unseen + abs(expected) - along / limits.credit)
+    if unseen >= limits.bound:
+        return MotionWatch(after, 0.0), unseen
+    return MotionWatch(after, unseen), None
+
+
+def jump_verdict(
+    role: str, delta_counts: int, read_dt_s: float, max_counts_per_s: float
+) -> Verdict | None:
+    """A count change faster than the motor can turn, over the time between the two reads."""
+    if read_dt_s <= 0 or abs(delta_counts) <= max_counts_per_s * read_dt_s + 1:
+        return None
+    return Verdict(
+        FaultCause.ENCODER_JUMP,
+        f"{role} encoder jumped {delta_counts:+d} counts in {read_dt_s * 1000:.1f} ms "
+        f"between reads (at most {max_counts_per_s * read_dt_s:.0f} possible)",
+        "encoder_faults",
+    )
