@@ -131,13 +131,14 @@ def _command(m: Machine, e: CommandEvent) -> tuple[Machine, Outcome]:  # noqa: P
     if m.state is FsmState.IDLE:
         if e.command is Command.DISABLE:
             return m, Outcome()
-        if not e.alive:
-            return _refuse(m, f"master {e.sender} has no liveliness token")
         if not e.streaming:
             return _refuse(
                 m,
-                f"no recent servo_jv from {e.sender}: stream commands (zeros at rest), then enable",
+                f"no servo_jv from {e.sender} within the command timeout: stream commands "
+                "(zeros at rest), then enable",
             )
+        if not e.alive:
+            return _refuse(m, f"master {e.sender} has no liveliness token")
         if not e.neutral:
             return _refuse(m, "input not at neutral: release the SpaceMouse, then enable")
         return dataclasses.replace(m, state=FsmState.TELEOP, owner=e.sender), Outcome()
