@@ -15,6 +15,7 @@ runs on as it is and the outcome says how to grant it.
 
 from __future__ import annotations
 
+import argparse
 import errno
 import os
 import resource
@@ -99,3 +100,24 @@ def make_realtime(priority: int) -> RealtimeOutcome:
 def current_policy(tid: int = 0) -> tuple[int, int]:
     """(policy, priority) of a thread of this process (0: the calling thread)."""
     return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
+def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--realtime-priority N``, which overrides the configuration's priority."""
+    parser.add_argument(
+        "--realtime-priority",
+        type=_priority,
+        metavar="N",
+        help="SCHED_FIFO priority 1-99 for every thread of the process, 0 for none "
+        "(default: from config)",
+    )
+
+
+def _priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a whole number 0-99") from None
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"{value}: must be between 0 and 99")
+    return value

@@ -15,6 +15,7 @@ from typing import Any
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
+from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.master.config import MasterConfig
@@ -93,6 +94,7 @@ def build_master_parser(prog: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--id", help="master id (default: from config)")
     parser.add_argument("--quiet", action="store_true", help="no status line")
+    add_realtime_argument(parser)
     add_log_argument(parser)
     add_zenoh_arguments(parser)
     return parser
@@ -116,6 +118,11 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
             if why:
                 raise ConfigError(f"--id {args.id}: {why}")
             cfg = dataclasses.replace(cfg, master=dataclasses.replace(cfg.master, id=args.id))
+        if args.realtime_priority is not None:
+            cfg = dataclasses.replace(
+                cfg,
+                master=dataclasses.replace(cfg.master, realtime_priority=args.realtime_priority),
+            )
         source = _source(args.input, cfg)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)

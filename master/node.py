@@ -28,6 +28,7 @@ from typing import Any
 from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import Command, OperatingState, ServoJv, SetpointJs
+from flexbridge.common.realtime import make_realtime
 from flexbridge.common.session import command_qos
 from flexbridge.master.config import MasterConfig, button_bit
 from flexbridge.master.filters import dead_zone, low_pass
@@ -213,6 +214,10 @@ class Master:
 
     def run(self, stop: threading.Event, on_tick: Callable[[Master], None] | None = None) -> None:
         """Publish until ``stop``; then zero, and ``disable`` if this master owns the slave."""
+        outcome = make_realtime(self.cfg.master.realtime_priority)
+        (log.info if outcome.granted or outcome.priority <= 0 else log.warning)(
+            "%s", outcome.describe()
+        )
         worker_stop = threading.Event()
         worker = threading.Thread(
             target=self._worker, args=(worker_stop,), name="master-requests", daemon=True

@@ -13,6 +13,7 @@ from typing import Any
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, FlexbridgeError, MotorBusError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
+from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.slave.config import SlaveConfig
@@ -58,6 +59,7 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--i2c-log", metavar="FILE", help="append every I2C transfer as a JSON line"
     )
+    add_realtime_argument(parser)
     add_log_argument(parser)
     add_zenoh_arguments(parser)
     return parser
@@ -72,6 +74,10 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
         return 2
     try:
         cfg = dataclasses.replace(cfg, zenoh=settings_from_args(args, cfg.zenoh))
+        if args.realtime_priority is not None:
+            cfg = dataclasses.replace(
+                cfg, loop=dataclasses.replace(cfg.loop, realtime_priority=args.realtime_priority)
+            )
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

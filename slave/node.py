@@ -551,7 +551,8 @@ class Slave:
         if address is not None:
             self._judge_board(address, read_t)
 
-    def _judge_board(self, address: int, now: float) -> None:
+    def _judge_board(self, address: int, now: float) -> bool:
+        """Act on a board's last status read; True when it showed something to act on."""
         board = self.bank.boards[address]
         action = watchdog.board_timeout_action(
             self.machine.state,
@@ -565,6 +566,9 @@ class Slave:
         if action == "clear":
             unfed = board.unfed_s(now)
             self.bank.rearm(address)
+            for role, m in self.bank.motors.items():
+                if m.board == address:  # it stopped: the prediction starts again from rest
+                    self.motion[role] = watchdog.MotionWatch()
             self.inbox.count("board_timeouts_cleared")
             log.warning(
                 "board 0x%02X: its own command timeout latched while IDLE (the slave sent it "
@@ -572,14 +576,16 @@ class Slave:
                 address,
                 unfed * 1000,
             )
-            return
+            return True
         if isinstance(action, watchdog.Verdict):
             self._verdict(action)
-            return
+            return True
         found = self.bank.status_fault(address)
-        if found is not None:
-            cause, detail = found
-            self.fault(cause, f"board 0x{address:02X}: {detail}")
+        if found is None:
+            return False
+        cause, detail = found
+        self.fault(cause, f"board 0x{address:02X}: {detail}")
+        return True
 
     def _check_encoders(self, counts: dict[str, int], dt: float) -> None:
         for role, m in self.bank.motors.items():
@@ -609,11 +615,8 @@ class Slave:
         """A motor moved less than its speeds say: unless its board explains why, the encoder."""
         m = self.bank.motors[role]
         self.bank.read_status(m.board)
-        found = self.bank.status_fault(m.board)
-        if found is not None:
-            cause, detail = found
-            self.fault(cause, f"board 0x{m.board:02X}: {detail}")
-            return
+        if self._judge_board(m.board, self.clock()):
+            return  # the board explains it: it stopped or failed
         unit = "deg" if role in ROTATION_ROLES else "mm"
         self.inbox.count("encoder_faults")
         self.fault(
@@ -908,8 +911,9 @@ class Slave:
     def run(self, stop: threading.Event) -> None:
         """Run the loop until ``stop`` is set; the motors are stopped on the way out."""
         outcome = make_realtime(self.cfg.loop.realtime_priority)
-        if outcome.priority > 0:
-            (log.info if outcome.granted else log.warning)("%s", outcome.describe())
+        (log.info if outcome.granted or outcome.priority <= 0 else log.warning)(
+            "%s", outcome.describe()
+        )
         overrun_s = self.cfg.loop.overrun_fault_ms / 1000.0
         schedule = FixedRate(self.period_s, self.clock())
         self.tick(schedule.start)

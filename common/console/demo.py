@@ -35,7 +35,10 @@ from flexbridge.common.console.record import read_messages
 from flexbridge.common.console.topics import TOPICS, parse_channel
 from flexbridge.common.console.watch import percentile
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
+from flexbridge.common.realtime import make_realtime
 
+DEMO_PRIORITY = 20
+"""SCHED_FIFO priority of the demo's slave and master, where the machine allows it."""
 BEND_DEG = 45.0
 OPEN_DEG = 60.0
 # the master's defaults: 0.5 rad/s bending and 1 mm/s slider at full deflection, dead zone 0.08
@@ -179,7 +182,9 @@ def _wait(pred: Any, timeout: float, what: str, observed: Observed | None = None
     raise DemoError(f"timed out after {timeout:g} s waiting for {what}")
 
 
-def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: PLR0915 - the demo's steps, in order
+def run(  # noqa: PLR0915 - the demo's steps, in order
+    out: Path, report: list[str], motion_s: float = 1.5, realtime_priority: int = 0
+) -> None:
     """The demo's steps; raises DemoError at the first that misbehaves."""
     out.mkdir(parents=True, exist_ok=True)
     recording, image = out / "demo.mcap", out / "demo.png"
@@ -190,6 +195,7 @@ def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: P
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     sock = out / "bench.sock"
     connect = ["--connect", endpoint]
+    rt = ["--realtime-priority", str(realtime_priority)]
     children: list[Child] = []
     observed = Observed()
 
@@ -199,7 +205,7 @@ def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: P
         return child
 
     try:
-        slave = start("slave", ["slave", "--listen", endpoint, "--sim-socket", str(sock)])
+        slave = start("slave", ["slave", "--listen", endpoint, "--sim-socket", str(sock), *rt])
         if not slave.wait_line("INIT -> IDLE", 20):
             raise DemoError("the slave did not reach IDLE (see slave.log)")
         report.append(f"slave on the simulated bench, listening on {endpoint}: IDLE")
@@ -210,7 +216,7 @@ def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: P
             raise DemoError("the recorder did not start (see record.log)")
         _wait(lambda: observed.states, 20, "the monitor's first state")
         time.sleep(0.3)
-        master = start("master", ["master", "--input", f"sim:{script}", "--quiet", *connect])
+        master = start("master", ["master", "--input", f"sim:{script}", "--quiet", *rt, *connect])
         _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed)
         report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
         _wait(
@@ -240,7 +246,8 @@ def run(out: Path, report: list[str], motion_s: float = 1.5) -> None:  # noqa: P
             observed,
         )
         time.sleep(motion_s)  # mid-motion
-        killed = time.monotonic()
+        master.p.send_signal(signal.SIGKILL)
+        killed = time.monotonic()  # the master is gone once the signal is sent
         master.stop(signal.SIGKILL)
         _wait(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
         fault_t, fault = next((t, s) for t, s in observed.states if s["state"] == "FAULT")
@@ -361,6 +368,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
         "--out", default="out/demo", help="directory for the recording, plot and logs"
     )
     parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=DEMO_PRIORITY,
+        metavar="N",
+        help="SCHED_FIFO priority for the slave, the master and the demo itself where the "
+        f"machine allows it (0: none; default {DEMO_PRIORITY})",
+    )
+    parser.add_argument(
         "--duration",
         type=float,
         default=1.5,
@@ -372,11 +387,19 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
             f"{prog}: error: --duration {args.duration}: must be between 0.3 and 5", file=sys.stderr
         )
         return 2
+    if not 0 <= args.realtime_priority <= 99:
+        print(
+            f"{prog}: error: --realtime-priority {args.realtime_priority}: must be 0 to 99",
+            file=sys.stderr,
+        )
+        return 2
     out = Path(args.out)
     report: list[str] = []
     started = time.monotonic()
+    realtime = make_realtime(args.realtime_priority)  # its own timing of the kill, too
+    report.append(realtime.describe())
     try:
-        run(out, report, args.duration)
+        run(out, report, args.duration, args.realtime_priority)
     except DemoError as e:
         for line in report:
             print(f"  {line}")

@@ -1,0 +1,251 @@
+"""The pure safety judgments: silence, stalls, the boards' own timeout, encoder plausibility."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flexbridge.common.messages import FaultCause, FsmState
+from flexbridge.slave import control, watchdog
+from flexbridge.slave.config import MotorSettings, SlaveConfig
+from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.schedule import FixedRate
+from flexbridge.slave.watchdog import MotionCheck, MotionWatch
+
+HEAD = SlaveConfig().motors.head
+CHECK = MotionCheck(bound=3.0, credit=0.5, accel=140, decel=300)
+
+
+def test_silence_within_the_timeout_is_fine_and_beyond_it_names_the_master() -> None:
+    kw = {"alive": True, "timeout_s": 0.1, "period_s": 0.005}
+    assert watchdog.link_verdict("m1", silent_s=0.099, tick_late_s=0.0, **kw) is None
+    v = watchdog.link_verdict("m1", silent_s=0.104, tick_late_s=0.0005, **kw)
+    assert v is not None
+    assert v.cause is FaultCause.COMMAND_TIMEOUT
+    assert v.counter == "watchdog_timeouts"
+    assert "master m1 for 104 ms" in v.detail
+    assert "the slave's loop was on time" in v.detail
+
+
+def test_a_silence_the_slave_caused_by_running_late_is_judged_on_the_next_tick() -> None:
+    kw = {"alive": True, "timeout_s": 0.1, "period_s": 0.005}
+    # 130 ms since the last command, but this tick ran 40 ms late: 90 ms of real silence
+    assert watchdog.link_verdict("m1", silent_s=0.130, tick_late_s=0.040, **kw) is None
+    # late, but the master was silent for longer than the timeout anyway
+    v = watchdog.link_verdict("m1", silent_s=0.200, tick_late_s=0.040, **kw)
+    assert v is not None
+    assert v.cause is FaultCause.COMMAND_TIMEOUT
+
+
+def test_a_lost_token_is_master_lost_whatever_the_silence() -> None:
+    v = watchdog.link_verdict(
+        "m1", alive=False, silent_s=0.0, timeout_s=0.1, tick_late_s=0.0, period_s=0.005
+    )
+    assert v is not None
+    assert (v.cause, v.counter) == (FaultCause.MASTER_LOST, "master_lost")
+
+
+def test_an_overrun_faults_only_while_the_instrument_moves() -> None:
+    assert watchdog.overrun_verdict(0.049, 0.05, FsmState.TELEOP) is None
+    v = watchdog.overrun_verdict(0.080, 0.05, FsmState.TELEOP)
+    assert v is not None
+    assert v.cause is FaultCause.LOOP_OVERRUN
+    assert "the slave stalled" in v.detail
+    assert "80.0 ms late" in v.detail
+    for state in (FsmState.IDLE, FsmState.INIT, FsmState.FAULT):
+        assert watchdog.overrun_verdict(0.5, 0.05, state) is None
+
+
+TIMED_OUT = int(p.Status.COMMAND_TIMEOUT_LATCHED | p.Status.ERROR_ACTIVE)
+
+
+def test_a_board_timeout_is_cleared_in_idle_and_a_named_fault_in_teleop() -> None:
+    kw = {"unfed_s": 0.134, "board_timeout_s": 0.1, "last_stall": (0.02, 0.120)}
+    assert (
+        watchdog.board_timeout_action(FsmState.IDLE, TIMED_OUT, 0x10, simulated=False, **kw)
+        == "clear"
+    )
+    v = watchdog.board_timeout_action(FsmState.TELEOP, TIMED_OUT, 0x10, simulated=False, **kw)
+    assert isinstance(v, watchdog.Verdict)
+    assert v.cause is FaultCause.BOARD_TIMEOUT
+    assert "board 0x10" in v.detail
+    assert "nothing for 134 ms: the slave stalled" in v.detail
+    assert "120 ms late" in v.detail
+    assert "simulated" not in v.detail
+    sim = watchdog.board_timeout_action(FsmState.TELEOP, TIMED_OUT, 0x10, simulated=True, **kw)
+    assert isinstance(sim, watchdog.Verdict)
+    assert "simulated bench" in sim.detail
+
+
+def test_a_board_fed_in_time_that_timed_out_blames_the_bus() -> None:
+    v = watchdog.board_timeout_action(
+        FsmState.TELEOP,
+        TIMED_OUT,
+        0x11,
+        unfed_s=0.021,
+        board_timeout_s=0.1,
+        last_stall=None,
+        simulated=False,
+    )
+    assert isinstance(v, watchdog.Verdict)
+    assert "did not arrive" in v.detail
+
+
+def test_other_board_errors_are_not_a_timeout_to_clear() -> None:
+    for extra in (
+        p.Status.RESET,
+        p.Status.MOTOR_FAULT_LATCHED,
+        p.Status.NO_POWER,
+        p.Status.CRC_ERROR,
+    ):
+        flags = TIMED_OUT | int(extra)
+        action = watchdog.board_timeout_action(
+            FsmState.IDLE,
+            flags,
+            0x10,
+            unfed_s=0.2,
+            board_timeout_s=0.1,
+            last_stall=None,
+            simulated=False,
+        )
+        assert action is None  # fault_from_status names these
+    assert (
+        watchdog.board_timeout_action(
+            FsmState.IDLE,
+            0,
+            0x10,
+            unfed_s=0.2,
+            board_timeout_s=0.1,
+            last_stall=None,
+            simulated=False,
+        )
+        is None
+    )
+
+
+def test_frames_are_due_on_change_or_keepalive() -> None:
+    assert watchdog.frame_due([10, 0], [0, 0], 0.001, 0.02)
+    assert not watchdog.frame_due([0, 0], [0, 0], 0.019, 0.02)
+    assert watchdog.frame_due([0, 0], [0, 0], 0.020, 0.02)
+
+
+def test_the_ramp_follows_the_motoron_limits() -> None:
+    ramp = p.ramp
+    kw = {"accel": (140, 140), "decel": (300, 300)}
+    assert ramp(0.0, 800.0, 0.010, **kw) == 140.0  # 140 per 10 ms
+    assert ramp(0.0, 800.0, 0.100, **kw) == 800.0
+    assert ramp(800.0, 0.0, 0.010, **kw) == 500.0  # deceleration toward zero
+    assert ramp(100.0, -800.0, 0.010, **kw) == 0.0  # a change of sign stops first
+    assert ramp(0.0, -800.0, 0.010, **kw) == -140.0
+    assert ramp(0.0, 800.0, 0.001, accel=(0, 0), decel=(0, 0)) == 800.0  # no limit
+
+
+@given(
+    duty=st.floats(-0.95, 0.95).filter(lambda d: abs(d) > 0.02),
+    vin=st.floats(6.0, 16.0),
+    static=st.floats(0.0, 0.1),
+)
+def test_travel_rate_inverts_the_feedforward(duty: float, vin: float, static: float) -> None:
+    m = dataclasses.replace(HEAD, static_duty=static)
+    rate = watchdog.travel_rate(duty * 800, m, vin)
+    if rate == 0.0:
+        assert abs(duty) <= static
+        return
+    again = control.feedforward_duty(rate, m, vin)
+    assert again == pytest.approx(duty, abs=1e-9)
+
+
+def _run(
+    target: int,
+    seconds: float,
+    *,
+    seen: float,
+    motor: MotorSettings = HEAD,
+    stalled: bool = False,
+    dt: float = 0.005,
+) -> tuple[float, float | None, float]:
+    """Drive ``target`` for ``seconds``; the encoder reports ``seen`` of the true travel.
+
+    Returns (true travel, unseen travel at the fault or None, true travel at the fault).
+    """
+    w = MotionWatch()
+    true = 0.0
+    for _ in range(round(seconds / dt)):
+        before = w.speed
+        after = p.ramp(before, target, dt, accel=(140, 140), decel=(300, 300))
+        step = (
+            0.5
+            * (watchdog.travel_rate(before, motor, 12.0) + watchdog.travel_rate(after, motor, 12.0))
+            * dt
+        )
+        true += 0.0 if stalled else step
+        w, unseen = watchdog.check_motion(
+            w,
+            target_speed=target,
+            dt=dt,
+            measured=0.0 if stalled else step * seen,
+            vin_v=12.0,
+            motor=motor,
+            limits=CHECK,
+            stalled=stalled,
+        )
+        if unseen is not None:
+            return true, unseen, true
+    return true, None, true
+
+
+@pytest.mark.parametrize("speed", [16, 48, 200, 800, -48, -800])
+def test_a_stuck_encoder_faults_within_the_bound_at_any_duty(speed: int) -> None:
+    _, unseen, at_fault = _run(speed, 5.0, seen=0.0)
+    assert unseen is not None, f"speed {speed}: never detected"
+    assert unseen >= 3.0
+    # the joint really moved about the bound: at most one step of travel beyond it
+    one_step = abs(watchdog.travel_rate(speed, HEAD, 12.0)) * 0.005
+    assert abs(at_fault) <= 3.0 + one_step + 1e-9
+
+
+@pytest.mark.parametrize("seen", [0.0, 0.2, 0.4])
+def test_a_slipping_encoder_faults(seen: float) -> None:
+    _, unseen, _ = _run(400, 5.0, seen=seen)
+    assert unseen is not None
+
+
+@pytest.mark.parametrize("seen", [0.55, 0.8, 1.0, 1.3])
+def test_a_healthy_or_merely_slow_motor_never_faults(seen: float) -> None:
+    true, unseen, _ = _run(400, 5.0, seen=seen)
+    assert unseen is None
+    assert abs(true) > 100  # it really moved a lot
+
+
+def test_a_stalled_motor_is_not_expected_to_move() -> None:
+    _, unseen, _ = _run(800, 5.0, seen=0.0, stalled=True)
+    assert unseen is None
+
+
+def test_an_encoder_jump_is_judged_over_the_time_between_reads() -> None:
+    # 6 counts over the 5 ms between two reads is a plausible 1200 counts/s ...
+    assert watchdog.jump_verdict("head", 6, 0.005, 5400.0) is None
+    # ... the same 6 counts really read 0.8 ms apart would be too fast for any motor
+    assert watchdog.jump_verdict("head", 6, 0.0008, 5400.0) is not None
+    v = watchdog.jump_verdict("head", -360, 0.005, 5400.0)
+    assert v is not None
+    assert v.cause is FaultCause.ENCODER_JUMP
+    assert "-360 counts" in v.detail
+    assert "between reads" in v.detail
+
+
+def test_the_schedule_is_absolute_and_skips_what_cannot_be_caught_up() -> None:
+    s = FixedRate(0.005, 100.0)
+    assert s.remaining(100.0) == pytest.approx(0.005)
+    t = s.tick(100.0052)
+    assert (t.skipped, t.late_s) == (0, pytest.approx(0.0002))
+    assert s.deadline == pytest.approx(100.010)  # no drift from the late tick
+    t = s.tick(100.0321)  # 22 ms late: four ticks cannot be caught up
+    assert t.skipped == 4
+    assert t.late_s == pytest.approx(0.0221)
+    assert s.deadline == pytest.approx(100.035)
+    with pytest.raises(ValueError, match="period"):
+        FixedRate(0.0, 0.0)
