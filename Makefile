@@ -12,13 +12,14 @@ OUT    ?= out
 PKG_LIST   := $(VENV)/.package-files
 STAMP      := $(VENV)/.installed
 
-.PHONY: help venv test lint format bench demo clean
+.PHONY: help venv test lint format bench stress demo clean
 
 help:
 	@echo "make demo    the end-to-end demo on this machine"
 	@echo "make test    the test suite"
 	@echo "make lint    ruff and mypy"
 	@echo "make bench   benchmarks, printed as tables"
+	@echo "make stress  the demo and an idle slave beside CPU hogs (long: see bench/stress.py)"
 	@echo "make format  ruff format"
 
 $(BIN)/python:
@@ -49,6 +50,11 @@ format: venv
 
 bench: venv
 	$(BIN)/python -m bench
+
+# STRESS_ARGS, e.g. "--demos 5 --hogs 6 --idle-minutes 0 --realtime 20"
+STRESS_ARGS ?=
+stress: venv
+	$(BIN)/python -m bench.stress --out $(OUT)/stress $(STRESS_ARGS)
 
 demo: venv
 	$(BIN)/flexbridge demo --out $(OUT)/demo

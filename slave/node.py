@@ -915,9 +915,10 @@ class Slave:
             "%s", outcome.describe()
         )
         overrun_s = self.cfg.loop.overrun_fault_ms / 1000.0
+        start = self.clock()
+        self.tick(start)  # INIT's checks: as long as the boards take, before the schedule
+        self.publish(start)
         schedule = FixedRate(self.period_s, self.clock())
-        self.tick(schedule.start)
-        self.publish(schedule.start)
         try:
             while not stop.is_set():
                 while True:

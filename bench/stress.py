@@ -1,0 +1,197 @@
+"""``make stress``: the demo and an idle slave on a busy machine, with and without realtime.
+
+Starts K CPU hogs (``python3 -c 'while True: pass'``, stopped by PID at the end, whatever
+happens), then:
+
+1. runs ``flexbridge demo`` N times for each realtime variant, interleaved run by run so
+   that both see the same load, and reports the pass rate and every failure's cause (the
+   demo's own ``FAILED:`` line, which names the fault and its detail);
+2. runs an idle slave (IDLE, every speed zero) for M minutes per variant and counts what
+   its log reports: FAULTs with their causes, board timeouts cleared in IDLE, stalls.
+
+Usage: ``python -m bench.stress [--demos N] [--hogs K] [--idle-minutes M]
+[--realtime 20,0]``. The figures go to stdout as markdown tables; each demo's logs are
+kept under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+from bench._timing import table
+
+FLEXBRIDGE = [sys.executable, "-m", "flexbridge.common"]
+
+
+@contextmanager
+def hogs(count: int) -> Iterator[list[int]]:
+    """``count`` busy processes, killed by PID on the way out."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(count)]
+    try:
+        yield [p.pid for p in procs]
+    finally:
+        for p in procs:
+            os.kill(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def _load() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def run_demo(out: Path, priority: int) -> tuple[bool, str, float]:
+    """One demo: (passed, the failure's cause or '', seconds)."""
+    started = time.monotonic()
+    try:
+        done = subprocess.run(
+            [*FLEXBRIDGE, "demo", "--out", str(out), "--realtime-priority", str(priority)],
+            capture_output=True,
+            text=True,
+            timeout=180,
+            check=False,
+        )
+    except subprocess.TimeoutExpired:
+        return False, "the demo did not finish in 180 s", time.monotonic() - started
+    seconds = time.monotonic() - started
+    if done.returncode == 0:
+        return True, "", seconds
+    failed = [line for line in done.stderr.splitlines() if "FAILED:" in line]
+    why = failed[-1].split("FAILED:", 1)[1].strip() if failed else done.stderr.strip()[-200:]
+    return False, why, seconds
+
+
+_FAULT = re.compile(r"FAULT: (\w+) \((.*)\)")
+_STALL = re.compile(r"a cycle ran ([\d.]+) ms late")
+
+
+def run_idle(minutes: float, priority: int, log: Path) -> dict[str, object]:
+    """An idle slave for ``minutes``: what its log says happened."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with log.open("w", encoding="utf-8") as f:
+        slave = subprocess.Popen(
+            [
+                *FLEXBRIDGE,
+                "slave",
+                "--listen",
+                f"tcp/127.0.0.1:{port}",
+                "--realtime-priority",
+                str(priority),
+            ],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            time.sleep(minutes * 60)
+        finally:
+            slave.send_signal(signal.SIGTERM)
+            try:
+                slave.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                slave.kill()
+                slave.wait()
+    text = log.read_text(encoding="utf-8", errors="replace")
+    faults = [m.groups() for m in _FAULT.finditer(text)]
+    stalls = [float(x) for x in _STALL.findall(text)]
+    return {
+        "faults": faults,
+        "cleared": text.count("command timeout latched while IDLE"),
+        "stalls": len(stalls),
+        "worst_stall_ms": max(stalls, default=0.0),
+        "granted": "granted on all" in text,
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the stress series and print the tables."""
+    parser = argparse.ArgumentParser(prog="python -m bench.stress", description=__doc__)
+    parser.add_argument("--demos", type=int, default=20, help="demo runs per variant")
+    parser.add_argument("--hogs", type=int, default=2, help="CPU hogs running throughout")
+    parser.add_argument("--idle-minutes", type=float, default=30.0, help="0: no idle run")
+    parser.add_argument(
+        "--realtime", default="20,0", help="comma-separated priorities to compare (0: none)"
+    )
+    parser.add_argument("--out", default="out/stress", help="where the logs go")
+    args = parser.parse_args(argv)
+    variants = [int(x) for x in args.realtime.split(",") if x.strip()]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"## make stress: {args.hogs} CPU hogs on {os.cpu_count()} CPUs\n")
+    results: dict[int, list[tuple[bool, str, float]]] = {v: [] for v in variants}
+    with hogs(args.hogs) as pids:
+        print(f"hogs: PIDs {', '.join(map(str, pids))}; load at start {_load()}\n")
+        for i in range(args.demos):
+            for v in variants:
+                passed, why, seconds = run_demo(out / f"demo-rt{v}-{i:02d}", v)
+                results[v].append((passed, why, seconds))
+                mark = "pass" if passed else f"FAIL: {why}"
+                print(
+                    f"demo {i + 1}/{args.demos} realtime {v}: {mark} ({seconds:.1f} s, "
+                    f"load {_load()})",
+                    flush=True,
+                )
+        rows = []
+        for v, runs in results.items():
+            causes = collections.Counter(why for ok, why, _ in runs if not ok)
+            rows.append(
+                [
+                    str(v) if v else "off",
+                    str(len(runs)),
+                    str(sum(ok for ok, _, _ in runs)),
+                    "; ".join(f"{n}x {why}" for why, n in causes.most_common()) or "-",
+                ]
+            )
+        if rows:
+            print()
+            print(table(["realtime priority", "demos", "passed", "failures (cause)"], rows))
+        idle_rows = []
+        if args.idle_minutes > 0:
+            for v in variants:
+                found = run_idle(args.idle_minutes, v, out / f"idle-rt{v}.log")
+                faults = found["faults"]
+                assert isinstance(faults, list)
+                idle_rows.append(
+                    [
+                        str(v) if v else "off",
+                        f"{args.idle_minutes:g}",
+                        str(len(faults)),
+                        "; ".join(f"{c}: {d}" for c, d in faults[:3]) or "-",
+                        str(found["cleared"]),
+                        str(found["stalls"]),
+                        f"{found['worst_stall_ms']:.1f}",
+                    ]
+                )
+                print(f"idle slave realtime {v}: {found}", flush=True)
+            print()
+            print(
+                table(
+                    [
+                        "realtime priority",
+                        "idle minutes",
+                        "faults",
+                        "causes",
+                        "board timeouts cleared",
+                        "stalls > 50 ms",
+                        "worst stall [ms]",
+                    ],
+                    idle_rows,
+                )
+            )
+        print(f"\nload at the end {_load()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
