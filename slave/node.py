@@ -269,6 +269,26 @@ class Inbox:
             return {name: int(self.counters[name]) for name in COUNTERS}
 
 
+@dataclass(frozen=True, slots=True)
+class ReadTime:
+    """When an encoder read began and ended: the counts were taken in between."""
+
+    before: float
+    after: float
+
+    def since(self, previous: ReadTime) -> float:
+        """The best estimate of the time between two reads (their midpoints).
+
+        The error of one interval is at most half of both reads' durations, and it does not
+        add up: the midpoints' differences telescope over consecutive reads.
+        """
+        return 0.5 * (self.before + self.after - previous.before - previous.after)
+
+    def longest_since(self, previous: ReadTime) -> float:
+        """The longest the time between two reads can have been."""
+        return self.after - previous.before
+
+
 @dataclass
 class LoopStats:
     """Loop timing since the last diagnostics report, and since start."""
@@ -348,7 +368,7 @@ class Slave:
         self.stats = LoopStats()
         self.est: Estimate | None = None
         self.counts: dict[str, int] = {}
-        self.read_t = 0.0
+        self.read_t = ReadTime(0.0, 0.0)
         """When the encoders were last read (loop clock)."""
         self.motion = {role: watchdog.MotionWatch() for role in self.bank.motors}
         self.rps: dict[str, float] = dict.fromkeys(self.bank.motors, 0.0)
@@ -443,8 +463,9 @@ class Slave:
         detail = ""
         try:
             self.bank.configure()
+            before = self.clock()
             self.counts = self.encoders.read()
-            self.read_t = self.clock()
+            self.read_t = ReadTime(before, self.clock())
             missing = set(self.bank.motors) - set(self.counts)
             if missing:
                 raise LookupError(f"no encoder reading for {', '.join(sorted(missing))}")
@@ -526,6 +547,9 @@ class Slave:
             self._drive(now, arrival)
 
     def _sense(self) -> None:
+        # The counts were taken somewhere between the two stamps: a thread can wait for the
+        # GIL or a CPU on either side of the read, for milliseconds on a busy machine.
+        before = self.clock()
         try:
             counts = self.encoders.read()
         except Exception as e:
@@ -533,23 +557,25 @@ class Slave:
                 FaultCause.INTERNAL_ERROR, f"encoders cannot be read: {type(e).__name__}: {e}"
             )
             return
-        read_t = self.clock()
-        dt = read_t - self.read_t if self.counts else 0.0
+        after = self.clock()
+        read = ReadTime(before, after)
+        previous = self.read_t
         state = self.machine.state
         if self.counts and state in (FsmState.IDLE, FsmState.TELEOP):
-            self._check_encoders(counts, dt)
+            self._check_encoders(counts, read.since(previous), read.longest_since(previous))
+        dt = read.since(previous)
         if self.counts and dt > 0:
             for role, m in self.bank.motors.items():
                 delta = counts[role] - self.counts[role]
                 t = m.transmission
                 self.rps[role] = t.direction * delta / t.counts_per_motor_rev / dt
-        self.counts, self.read_t = counts, read_t
+        self.counts, self.read_t = counts, read
         self.est = self._estimate(counts)
         if self.machine.state is FsmState.FAULT:
             return  # the boards are stopped; INIT re-reads them on reset
         address = self.bank.poll()
         if address is not None:
-            self._judge_board(address, read_t)
+            self._judge_board(address, after)
 
     def _judge_board(self, address: int, now: float) -> bool:
         """Act on a board's last status read; True when it showed something to act on."""
@@ -587,11 +613,14 @@ class Slave:
         self.fault(cause, f"board 0x{address:02X}: {detail}")
         return True
 
-    def _check_encoders(self, counts: dict[str, int], dt: float) -> None:
+    def _check_encoders(self, counts: dict[str, int], dt: float, longest_dt: float) -> None:
+        """Jumps over the longest the interval can have been; motion over its best estimate."""
         for role, m in self.bank.motors.items():
             delta = counts[role] - self.counts[role]
             max_rate = m.free_speed_rps * m.transmission.counts_per_motor_rev
-            jump = watchdog.jump_verdict(role, delta, dt, max_rate * self.cfg.encoders.jump_margin)
+            jump = watchdog.jump_verdict(
+                role, delta, longest_dt, max_rate * self.cfg.encoders.jump_margin
+            )
             if jump is not None:
                 self._verdict(jump)
                 return

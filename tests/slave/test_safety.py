@@ -1,0 +1,232 @@
+"""The slave's safety on the emulated bench with a fake clock: honest causes, bounded travel.
+
+Stuck and slipping encoders on every joint at low and high duty, a board timeout that a
+stall latched (cleared in IDLE, a named FAULT in TELEOP), a command waiting in the inbox
+heard before silence is judged, a late tick not blamed on the master, setpoint_js that
+says when nothing is applied, and state requests answered by the loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from flexbridge.common.messages import (
+    Command,
+    SetpointJs,
+    StateCommand,
+    StateCommandReply,
+)
+from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
+from flexbridge.slave.control import tendon_slopes
+from flexbridge.slave.motoron import protocol as p
+from tests.slave.rig import Rig
+
+CFG = SlaveConfig()
+# (role whose encoder fails, joint velocity that drives it: low duty, high duty)
+CASES = {
+    "flexion": ((0.05, 0, 0, 0), (1.5, 0, 0, 0)),
+    "extension": ((0.05, 0, 0, 0), (1.5, 0, 0, 0)),
+    "head": ((0, 0.1, 0, 0), (0, 3.0, 0, 0)),
+    "gripper": ((0, 0, 0.0001, 0), (0, 0, 0.002, 0)),
+    "rod": ((0, 0, 0, -0.1), (0, 0, 0, -3.0)),
+}
+
+
+def bound(role: str) -> float:
+    e = CFG.encoders
+    return e.unseen_travel_deg if role in ROTATION_ROLES else e.unseen_travel_mm
+
+
+def duty_of(rig: Rig, role: str) -> float:
+    m = rig.slave.bank.motors[role]
+    return abs(rig.slave.bank.sent_speed(role)) / 800 * m.direction
+
+
+@pytest.mark.parametrize("role", list(CASES))
+@pytest.mark.parametrize("level", [0, 1], ids=["low-duty", "high-duty"])
+def test_a_stuck_encoder_faults_within_the_documented_travel(role: str, level: int) -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = CASES[role][level]
+    rig.run(0.2)  # moving, at speed
+    assert rig.state == "TELEOP"
+    duty = duty_of(rig, role)
+    assert duty > 0 if level else 0 < duty < 0.1  # low: below the old 0.15 check
+    start = rig.travel(role)
+    rig.bench.inject("stuck", role)
+    while rig.state == "TELEOP":
+        rig.tick()
+        assert rig.clock.t < 1e4
+    assert rig.fault == "encoder_stuck", rig.slave.machine.fault_detail
+    assert role in rig.slave.machine.fault_detail
+    moved = abs(rig.travel(role) - start)
+    # the documented worst case (docs/slave.md): the bound plus one cycle at the joint's speed
+    per_cycle = abs(_travel_rate(rig, role, duty)) * rig.period
+    assert moved <= bound(role) + per_cycle + 1e-9, (moved, bound(role), per_cycle)
+    assert rig.speeds() == [0] * 6
+
+
+def _travel_rate(rig: Rig, role: str, duty: float) -> float:
+    m = rig.slave.bank.motors[role]
+    t = m.transmission
+    return duty * m.free_speed_rps / t.gear_ratio * t.units_per_output_rev
+
+
+@pytest.mark.parametrize("role", ["head", "gripper", "flexion"])
+def test_a_slipping_encoder_faults(role: str) -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = CASES[role][1]
+    rig.run(0.2)
+    rig.bench.inject("slip", role, 0.3)
+    rig.run(1.0)
+    assert rig.fault == "encoder_stuck"
+    assert "stuck or slipping" in rig.slave.machine.fault_detail
+
+
+def test_slow_motion_at_very_low_duty_for_long_is_not_a_fault() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = (0.0, 0.02, 0.0, 0.0)  # about 1 deg/s, a few speed units
+    rig.run(10.0)
+    assert rig.state == "TELEOP"
+    assert rig.travel("head") > 8.0
+
+
+def test_a_board_timeout_latched_by_a_stall_in_idle_is_cleared_and_counted() -> None:
+    rig = Rig()
+    rig.connect()
+    assert rig.state == "IDLE"
+    rig.clock.t += 0.150  # the slave stalled: nothing reached the boards for 150 ms
+    rig.bench.advance()
+    assert any(b.status & p.Status.COMMAND_TIMEOUT_LATCHED for b in rig.bench.boards.values())
+    rig.run(0.2)  # every board's status is read within a round
+    assert rig.state == "IDLE"
+    assert rig.counter("board_timeouts_cleared") >= 1
+    assert not any(b.status & p.Status.COMMAND_TIMEOUT_LATCHED for b in rig.bench.boards.values())
+    reply = rig.command(Command.ENABLE)  # and the instrument is usable again
+    assert reply.accepted, reply.reason
+
+
+def test_a_board_timeout_in_teleop_is_a_fault_that_names_the_stall() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.clock.t += 0.150
+    for _ in range(10):
+        if rig.state != "TELEOP":
+            break
+        rig.clock.t += rig.period
+        rig.send()
+        rig.slave.tick(rig.clock.t, late_s=0.150 if _ == 0 else 0.0)
+    assert rig.fault == "board_timeout", rig.slave.machine.fault_detail
+    detail = rig.slave.machine.fault_detail
+    assert "the slave stalled" in detail
+    assert "simulated bench" in detail  # the sim's boards share the stalled process
+
+
+def test_a_command_waiting_in_the_inbox_is_heard_before_silence_is_judged() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.streaming = False
+    last = rig.clock.t
+    rig.clock.t = last + 0.099
+    rig.send()  # arrives at 99 ms, still waiting when the tick at 101 ms runs
+    rig.clock.t = last + 0.101
+    rig.slave.tick(rig.clock.t)
+    assert rig.state == "TELEOP"
+
+
+def test_a_silence_caused_by_the_slaves_own_late_tick_is_not_the_masters() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.streaming = False
+    rig.run(0.060)  # the master paused for 60 ms: within the timeout
+    assert rig.state == "TELEOP"
+    rig.clock.t += 0.045  # then the slave itself ran 45 ms late: 105 ms since a command
+    rig.slave.tick(rig.clock.t, late_s=0.045)
+    assert rig.state == "TELEOP"  # judged again on the next, on-time tick
+    rig.streaming = True
+    rig.run(0.05)  # the master's commands, delivered after the stall
+    assert rig.state == "TELEOP"
+
+
+def test_a_real_silence_is_named_as_the_masters() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.streaming = False
+    rig.run(0.2)
+    assert rig.fault == "command_timeout"
+    detail = rig.slave.machine.fault_detail
+    assert "master m1" in detail
+    assert "the slave's loop was on time" in detail
+
+
+def _setpoint(rig: Rig) -> SetpointJs:
+    return SetpointJs.decode(rig.slave.setpoint(rig.clock.t).encode())
+
+
+def test_setpoint_says_no_command_is_applied_outside_teleop() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = (0.0, 0.5, 0.0, 0.0)
+    rig.run(0.1)
+    s = _setpoint(rig)
+    assert s.seq is not None
+    assert s.master == "m1"
+    rig.command(Command.DISABLE)
+    s = _setpoint(rig)
+    assert (s.seq, s.cmd_stamp, s.master) == (None, None, None)
+    assert s.velocity == (0.0, 0.0, 0.0, 0.0)
+    rig.command(Command.ENABLE)
+    rig.command(Command.ESTOP)
+    s = _setpoint(rig)
+    assert (s.seq, s.master) == (None, None)
+
+
+def test_after_a_fault_nothing_sent_before_it_is_applied() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = (0.0, 1.0, 0.0, 0.0)
+    rig.run(0.1)
+    rig.streaming = False
+    rig.run(0.2)
+    assert rig.fault == "command_timeout"
+    rig.velocity = (0.0, 0.0, 0.0, 0.0)
+    rig.streaming = True
+    rig.run(0.05)
+    assert rig.command(Command.RESET).accepted
+    rig.run(0.05)
+    assert rig.command(Command.ENABLE).accepted
+    rig.tick()
+    assert rig.speeds() == [0] * 6  # the old velocity is not applied again
+    assert _setpoint(rig).velocity == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_state_request_is_answered_by_the_loop_through_its_responder() -> None:
+    rig = Rig()
+    rig.connect()
+    answers: list[tuple[StateCommandReply | None, str]] = []
+    rig.slave.inbox.submit(
+        StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0),
+        lambda reply, error: answers.append((reply, error)),
+    )
+    assert answers == []  # queued: the Zenoh thread returned at once
+    rig.tick()
+    assert len(answers) == 1
+    reply = answers[0][0]
+    assert reply is not None
+    assert reply.accepted
+    rig.slave.inbox.submit(
+        StateCommand(command=Command.DISABLE, sender="m1", stamp=0.0),
+        lambda reply, error: answers.append((reply, error)),
+    )
+    rig.slave.shutdown()  # a request still waiting when the slave stops is refused
+    assert answers[-1] == (None, "the slave is stopping")
+
+
+def test_the_documented_bend_bound_is_a_few_degrees() -> None:
+    # 0.2 mm of flexion tendon, near straight, is about 3 degrees of bend
+    slope_mm_per_rad, _ = tendon_slopes(0.0, CFG.bending.geometry)
+    assert 2.0 < math.degrees(CFG.encoders.unseen_travel_mm / slope_mm_per_rad) < 5.0
