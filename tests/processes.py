@@ -21,7 +21,12 @@ class Proc:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.args = args
         self.p = subprocess.Popen(
-            args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+            args,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
         )
         self.lines: queue.Queue[str] = queue.Queue()
         self.seen: list[str] = []
@@ -46,6 +51,12 @@ class Proc:
                 return line
         raise AssertionError(f"no {fragment!r} from {self.args}; output:\n" + "\n".join(self.seen))
 
+    def send(self, line: str) -> None:
+        """Write one line to the child's standard input."""
+        assert self.p.stdin is not None
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
+
     def kill(self, sig: int = signal.SIGKILL) -> None:
         if self.p.poll() is None:
             self.p.send_signal(sig)
@@ -54,7 +65,9 @@ class Proc:
 TEST_MASTER = Path(__file__).parent / "slave" / "master_proc.py"
 
 
-def master_command(endpoint: str, *velocity: float, master_id: str = "m1") -> list[str]:
+def master_command(
+    endpoint: str, *velocity: float, master_id: str = "m1", extra: tuple[str, ...] = ()
+) -> list[str]:
     """The command line of the test master process (tests/slave/master_proc.py)."""
     v = [str(x) for x in velocity] if velocity else []
     return [
@@ -65,6 +78,7 @@ def master_command(endpoint: str, *velocity: float, master_id: str = "m1") -> li
         "--id",
         master_id,
         *(["--velocity", *v] if v else []),
+        *extra,
     ]
 
 

@@ -9,13 +9,24 @@ smallest honest one: real session, real token, real payloads.
 from __future__ import annotations
 
 import argparse
+import sys
+import threading
 import time
+from collections.abc import Callable
 
-from flexbridge.common.client import request_state
+from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv
+from flexbridge.common.realtime import make_realtime
 from flexbridge.common.session import command_qos, open_session
+
+
+def stream_forever(send: Callable[[tuple[float, ...]], None], velocity: tuple[float, ...]) -> None:
+    """Send ``velocity`` at 100 Hz until the process ends."""
+    while True:
+        send(velocity)
+        time.sleep(0.01)
 
 
 def main() -> None:
@@ -23,7 +34,12 @@ def main() -> None:
     parser.add_argument("--connect", required=True)
     parser.add_argument("--id", default="m1")
     parser.add_argument("--velocity", type=float, nargs=4, default=[0.0, 0.0, 0.001, 0.0])
+    parser.add_argument("--realtime-priority", type=int, default=0)
+    parser.add_argument(
+        "--commands", action="store_true", help="then read 'enable' lines from stdin"
+    )
     args = parser.parse_args()
+    make_realtime(args.realtime_priority)
     keys = Keys()
     settings = ZenohSettings(connect=(args.connect,), lease_ms=1000)
     with open_session(settings) as session:
@@ -52,10 +68,26 @@ def main() -> None:
                 break
         print("ENABLED" if reply.accepted else f"REFUSED {reply.reason}", flush=True)
         velocity = tuple(args.velocity)
+        if args.commands:
+            threading.Thread(target=stream_forever, args=(send, velocity), daemon=True).start()
+            for line in sys.stdin:  # each 'enable' asks until accepted (up to 10 s)
+                if line.strip() != "enable":
+                    continue
+                deadline = time.monotonic() + 10.0
+                while True:
+                    try:
+                        reply = request_state(session, keys, Command.ENABLE, args.id, timeout_s=0.5)
+                        if reply.accepted or time.monotonic() > deadline:
+                            break
+                    except NoReplyError:
+                        if time.monotonic() > deadline:
+                            break
+                    time.sleep(0.05)
+                print(f"ENABLED {seq}" if reply.accepted else f"REFUSED {reply.reason}", flush=True)
+            token.undeclare()  # type: ignore[no-untyped-call]
+            return
         try:
-            while True:
-                send(velocity)
-                time.sleep(0.01)
+            stream_forever(send, velocity)
         finally:
             token.undeclare()  # type: ignore[no-untyped-call]
 

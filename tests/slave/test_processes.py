@@ -94,11 +94,23 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
 ) -> None:
     sock = str(tmp_path / "bench.sock")
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock))
+    # both under SCHED_FIFO where allowed, as deployed: the bound is the slave's, not the
+    # scheduler's on a busy test machine
+    slave = procs(
+        flexbridge(
+            "slave",
+            "--listen",
+            loopback_endpoint,
+            "--sim-socket",
+            sock,
+            "--realtime-priority",
+            "20",
+        )
+    )
     with open_session(connector(loopback_endpoint)) as session:
         watch = StateWatch(session)
         watch.first("IDLE")
-        master = procs(master_command(loopback_endpoint))
+        master = procs(master_command(loopback_endpoint, extra=("--realtime-priority", "20")))
         master.expect("ENABLED")
         bench = RemoteBench(sock)
         wait_for(
@@ -113,8 +125,8 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
         assert watch.telemetry["measured"][-1].position[2] > 0.0001  # m, the slider opening
         assert watch.telemetry["jaw"][-1].theta_total > 0.01
         assert len(watch.telemetry["setpoint"]) > 20  # about 100 Hz
-        killed = time.monotonic()
         master.kill()
+        killed = time.monotonic()  # gone once the signal is sent
         fault = watch.first("FAULT")
         assert fault.fault in ("command_timeout", "master_lost")
         assert fault.stamp - killed <= TIMEOUT + 2 * PERIOD

@@ -1,0 +1,80 @@
+"""A silent cut of the link between a master and a real slave process, and its recovery.
+
+The master (a process) reaches the slave (a process) through a proxy (a process) that can
+blackhole the link: bytes dropped, nothing closed. All three run under SCHED_FIFO where
+the machine allows it, as deployed, so that a busy test machine cannot fake a cut. The
+slave must fault within the command timeout plus two periods; once the link is back the
+master's session must find the slave again within about a second (flexbridge's reconnect
+period and open timeout), and after reset and enable commands must flow within 2 s, none
+of them sent before the cut.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from flexbridge.common.client import request_state
+from flexbridge.common.messages import Command
+from flexbridge.common.session import open_session
+from tests.conftest import connector
+from tests.processes import Proc, flexbridge, master_command, wait_for
+from tests.slave.test_processes import KEYS, PERIOD, TIMEOUT, StateWatch
+
+PROXY = Path(__file__).parent.parent / "netproxy.py"
+RT = "20"
+
+
+def test_a_silent_cut_faults_in_time_and_commands_flow_again_soon_after_it_ends(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str
+) -> None:
+    procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", RT))
+    port = loopback_endpoint.rsplit(":", 1)[1]
+    proxy = procs([sys.executable, str(PROXY), port, RT])
+    via = f"tcp/127.0.0.1:{proxy.expect('PORT').split()[1]}"
+    with open_session(connector(loopback_endpoint)) as observer:
+        watch = StateWatch(observer)
+        watch.first("IDLE")
+        master = procs(
+            master_command(via, 0, 0, 0, 0, extra=("--realtime-priority", RT, "--commands"))
+        )
+        master.expect("ENABLED")
+        watch.first("TELEOP")
+        time.sleep(0.3)
+        proxy.send("cut")
+        proxy.expect("OK cut")
+        cut = time.monotonic()  # the cut is in force once the proxy says so
+        fault = watch.first("FAULT", timeout=5)
+        assert fault.fault == "command_timeout", fault.fault_detail
+        assert fault.stamp - cut <= TIMEOUT + 2 * PERIOD
+        before = [s.seq for s in watch.telemetry["setpoint"] if s.seq is not None]
+        last_before_cut = max(before)
+        time.sleep(max(0.0, cut + 3.0 - time.monotonic()))
+        proxy.send("restore")
+        proxy.expect("OK restore")
+        restored = time.monotonic()
+        reply = request_state(observer, KEYS, Command.RESET, "ctl")
+        assert reply.accepted, reply.reason
+        wait_for(lambda: watch.states[-1].state == "IDLE", 5, "IDLE after reset")
+        master.send("enable")
+        master.expect("ENABLED", timeout=10)
+        setpoint = wait_for(
+            lambda: next(
+                (s for s in watch.telemetry["setpoint"] if s.master == "m1" and s.stamp > restored),
+                None,
+            ),
+            5,
+            "an applied command after the cut",
+        )
+        flowing = setpoint.stamp - restored
+        assert flowing <= 2.0, f"commands flowed again {flowing:.2f} s after the link returned"
+        applied = [
+            s.seq
+            for s in watch.telemetry["setpoint"]
+            if s.seq is not None and s.stamp > fault.stamp
+        ]
+        assert applied
+        # nothing from before or during the 3 s cut (100 commands a second) is applied
+        assert min(applied) > last_before_cut + 200
