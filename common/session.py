@@ -32,6 +32,7 @@ __all__ = [
     "add_zenoh_arguments",
     "build_config",
     "command_qos",
+    "console_settings_from_args",
     "latest_only",
     "open_session",
     "settings_from_args",
@@ -182,3 +183,23 @@ def settings_from_args(args: argparse.Namespace, base: ZenohSettings) -> ZenohSe
     if args.multicast_scouting:
         changes["multicast_scouting"] = True
     return dataclasses.replace(base, **changes)
+
+
+CONSOLE_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+"""Where a console command (monitor, ctl, record) connects when told nothing: a local slave."""
+
+
+def console_settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    """A console command's settings: its flags, or ``connect`` to a local slave by default.
+
+    The default applies only when none of ``--connect``, ``--listen`` and
+    ``--zenoh-config`` is given: a monitor told to listen somewhere listens there only,
+    and no slave that happens to run on the default port leaks in.
+
+    Raises:
+        ConfigError: an endpoint given on the command line is malformed.
+    """
+    settings = settings_from_args(args, ZenohSettings())
+    if not (settings.connect or settings.listen or settings.config_file):
+        settings = dataclasses.replace(settings, connect=(CONSOLE_DEFAULT_CONNECT,))
+    return settings

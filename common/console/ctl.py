@@ -21,12 +21,16 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.client import NoReplyError, request_state
-from flexbridge.common.config import ZenohSettings, id_problem
+from flexbridge.common.config import id_problem
 from flexbridge.common.console.topics import as_json
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import Command, OperatingState
-from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.session import (
+    add_zenoh_arguments,
+    console_settings_from_args,
+    open_session,
+)
 
 EXIT_REFUSED = 1
 EXIT_NO_ANSWER = 3
@@ -69,7 +73,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
         return 2
     try:
         keys = Keys(instrument=args.instrument, prefix=args.prefix)
-        settings = settings_from_args(args, ZenohSettings(connect=("tcp/127.0.0.1:7447",)))
+        settings = console_settings_from_args(args)
     except (ValueError, ConfigError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

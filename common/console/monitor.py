@@ -17,7 +17,6 @@ from collections.abc import Sequence
 from typing import Any, TextIO
 
 from flexbridge.common.client import NoReplyError, request_info
-from flexbridge.common.config import ZenohSettings
 from flexbridge.common.console.topics import STATE_TOPICS, as_json
 from flexbridge.common.console.watch import InstrumentView, Watch
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
@@ -31,7 +30,11 @@ from flexbridge.common.messages import (
     OperatingState,
     SetpointJs,
 )
-from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.session import (
+    add_zenoh_arguments,
+    console_settings_from_args,
+    open_session,
+)
 from flexbridge.common.signals import stop_on_signals
 
 LOST_AFTER_S = 2.0
@@ -147,10 +150,6 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
-def _default_zenoh() -> ZenohSettings:
-    return ZenohSettings(connect=("tcp/127.0.0.1:7447",))
-
-
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") -> int:  # noqa: PLR0915 - a CLI, read top to bottom
     """Entry point of ``flexbridge monitor``."""
     args = build_parser(prog).parse_args(argv)
@@ -158,7 +157,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
         print(f"{prog}: error: --rate {args.rate}: must be between 0.2 and 30", file=sys.stderr)
         return 2
     try:
-        settings = settings_from_args(args, _default_zenoh())
+        settings = console_settings_from_args(args)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

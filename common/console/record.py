@@ -34,13 +34,16 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from flexbridge.common.config import ZenohSettings
 from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
 from flexbridge.common.messages import Message, OperatingState, ServoJv
-from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.session import (
+    add_zenoh_arguments,
+    console_settings_from_args,
+    open_session,
+)
 from flexbridge.common.signals import stop_on_signals
 
 FLUSH_S = 1.0
@@ -279,7 +282,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         print(f"{prog}: error: --duration {args.duration}: must be > 0", file=sys.stderr)
         return 2
     try:
-        settings = settings_from_args(args, ZenohSettings(connect=("tcp/127.0.0.1:7447",)))
+        settings = console_settings_from_args(args)
         rec = Recorder(args.out)
     except (ConfigError, RecordError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)

@@ -229,3 +229,30 @@ def test_open_session_failure_is_a_session_error() -> None:
         endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
         with pytest.raises(SessionError, match="in use"), open_session(listener(endpoint)):
             pass
+
+
+def test_console_defaults_apply_only_when_no_endpoint_is_given() -> None:
+    from flexbridge.common.session import (
+        CONSOLE_DEFAULT_CONNECT,
+        add_zenoh_arguments,
+        console_settings_from_args,
+    )
+
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    plain = console_settings_from_args(parser.parse_args([]))
+    assert plain.connect == (CONSOLE_DEFAULT_CONNECT,)
+    listening = console_settings_from_args(parser.parse_args(["--listen", "tcp/127.0.0.1:9"]))
+    assert (listening.connect, listening.listen) == ((), ("tcp/127.0.0.1:9",))
+    connecting = console_settings_from_args(parser.parse_args(["-e", "tcp/10.0.0.2:7447"]))
+    assert connecting.connect == ("tcp/10.0.0.2:7447",)
+    from_file = console_settings_from_args(parser.parse_args(["--zenoh-config", "z.json5"]))
+    assert from_file.connect == ()
+
+
+def test_reconnect_settings_reach_zenoh() -> None:
+    conf = build_config(ZenohSettings(reconnect_ms=800))
+    retry = json.loads(conf.get_json("connect/retry"))
+    assert retry["period_max_ms"] == 800
+    assert retry["period_init_ms"] == 200
+    assert json.loads(conf.get_json("transport/unicast/open_timeout")) == 800
