@@ -32,9 +32,11 @@ from bench._timing import table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv, StateCommand
+from flexbridge.common.realtime import leave_realtime
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.slave.config import LoopSettings, SlaveConfig
 from flexbridge.slave.node import Slave
+from flexbridge.slave.schedule import FixedRate
 from flexbridge.slave.sim.bench import SimBench
 
 RATES = (200.0, 500.0, 1000.0)
@@ -47,23 +49,19 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def bare_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
-    """Periods of a loop that only waits on the slave's schedule, and its CPU per cycle."""
-    period = 1.0 / rate_hz
+    """Periods of a loop that only waits on the slave's own schedule, and its CPU per cycle."""
     wake = threading.Event()
     periods: list[float] = []
     cpu0 = time.thread_time()
-    start = last = time.monotonic()
+    schedule = FixedRate(1.0 / rate_hz, time.monotonic())
     n = 0
-    while last - start < seconds:
-        n += 1
-        deadline = start + n * period
-        remaining = deadline - time.monotonic()
+    while time.monotonic() - schedule.start < seconds:
+        remaining = schedule.remaining(time.monotonic())
         if remaining > 0:
             wake.wait(remaining)
-        now = time.monotonic()
-        periods.append(now - last)
-        last = now
-    return periods, (time.thread_time() - cpu0) / n
+        periods.append(schedule.tick(time.monotonic()).period_s)
+        n += 1
+    return periods, (time.thread_time() - cpu0) / max(1, n)
 
 
 def _config(rate_hz: float) -> SlaveConfig:
@@ -187,8 +185,11 @@ def _realtime_allowed() -> bool:
 
 
 def rt_slave_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
-    """The slave loop with ``loop.realtime_priority`` set."""
-    return slave_loop(rate_hz, seconds, priority=RT_PRIORITY)
+    """The slave loop with ``loop.realtime_priority`` set (every thread of this process)."""
+    try:
+        return slave_loop(rate_hz, seconds, priority=RT_PRIORITY)
+    finally:
+        leave_realtime()  # the benchmarks after it run on the default scheduler
 
 
 def loaded(fn: LoopRun) -> LoopRun:
@@ -218,7 +219,10 @@ def _timing_rows() -> list[list[str]]:
         ]
         if _realtime_allowed():
             variants.append(
-                (f"slave loop, SCHED_FIFO {RT_PRIORITY}, {HOGS} CPU hogs", loaded(rt_slave_loop))
+                (
+                    f"slave loop, SCHED_FIFO {RT_PRIORITY} (every thread), {HOGS} CPU hogs",
+                    loaded(rt_slave_loop),
+                )
             )
         for name, fn in variants:
             periods, cpu = fn(rate, SECONDS)

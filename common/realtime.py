@@ -121,3 +121,14 @@ def _priority(text: str) -> int:
     if not 0 <= value <= 99:
         raise argparse.ArgumentTypeError(f"{value}: must be between 0 and 99")
     return value
+
+
+def leave_realtime() -> None:
+    """Put every thread of this process back on the default scheduler (benchmarks)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return
+    for tid in _thread_ids():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            continue

@@ -35,7 +35,6 @@ from flexbridge.common.console.record import read_messages
 from flexbridge.common.console.topics import TOPICS, parse_channel
 from flexbridge.common.console.watch import percentile
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
-from flexbridge.common.realtime import make_realtime
 
 DEMO_PRIORITY = 20
 """SCHED_FIFO priority of the demo's slave and master, where the machine allows it."""
@@ -209,6 +208,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         if not slave.wait_line("INIT -> IDLE", 20):
             raise DemoError("the slave did not reach IDLE (see slave.log)")
         report.append(f"slave on the simulated bench, listening on {endpoint}: IDLE")
+        report.append("slave's " + _realtime_line(out / "slave.log"))
         recorder = start("record", ["record", str(recording), *connect])
         monitor = start("monitor", ["monitor", "--json", *connect])
         threading.Thread(target=lambda: _follow(monitor, observed), daemon=True).start()
@@ -219,6 +219,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         master = start("master", ["master", "--input", f"sim:{script}", "--quiet", *rt, *connect])
         _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed)
         report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
+        report.append("master's " + _realtime_line(out / "master.log"))
         _wait(
             lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)", observed
         )
@@ -312,6 +313,14 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
     _summarize_recording(recording, image, report)
 
 
+def _realtime_line(log: Path) -> str:
+    """What a child logged about its realtime scheduling (its own line, granted or not)."""
+    for line in log.read_text(encoding="utf-8", errors="replace").splitlines():
+        if "realtime scheduling:" in line:
+            return line.split("realtime scheduling:", 1)[1].strip().split(";")[0]
+    return "scheduling: not reported"
+
+
 def _follow(monitor: Child, observed: Observed) -> None:
     while monitor.p.poll() is None or not monitor.lines.empty():
         try:
@@ -372,8 +381,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
         type=int,
         default=DEMO_PRIORITY,
         metavar="N",
-        help="SCHED_FIFO priority for the slave, the master and the demo itself where the "
-        f"machine allows it (0: none; default {DEMO_PRIORITY})",
+        help="SCHED_FIFO priority for the slave and the master where the machine allows it "
+        f"(0: none; default {DEMO_PRIORITY})",
     )
     parser.add_argument(
         "--duration",
@@ -396,8 +405,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     out = Path(args.out)
     report: list[str] = []
     started = time.monotonic()
-    realtime = make_realtime(args.realtime_priority)  # its own timing of the kill, too
-    report.append(realtime.describe())
     try:
         run(out, report, args.duration, args.realtime_priority)
     except DemoError as e:

@@ -17,12 +17,35 @@ from flexbridge.slave.watchdog import MotionCheck, MotionWatch
 
 HEAD = SlaveConfig().motors.head
 CHECK = MotionCheck(bound=3.0, credit=0.5, accel=140, decel=300)
+TIMED_OUT = int(p.Status.COMMAND_TIMEOUT_LATCHED | p.Status.ERROR_ACTIVE)
+
+
+def link(owner: str, *, silent_s: float, tick_late_s: float) -> watchdog.Verdict | None:
+    return watchdog.link_verdict(
+        owner,
+        alive=True,
+        silent_s=silent_s,
+        timeout_s=0.1,
+        tick_late_s=tick_late_s,
+        period_s=0.005,
+    )
+
+
+def board(state: FsmState, *, simulated: bool = False) -> watchdog.Verdict | str | None:
+    return watchdog.board_timeout_action(
+        state,
+        TIMED_OUT,
+        0x10,
+        unfed_s=0.134,
+        board_timeout_s=0.1,
+        last_stall=(0.02, 0.120),
+        simulated=simulated,
+    )
 
 
 def test_silence_within_the_timeout_is_fine_and_beyond_it_names_the_master() -> None:
-    kw = {"alive": True, "timeout_s": 0.1, "period_s": 0.005}
-    assert watchdog.link_verdict("m1", silent_s=0.099, tick_late_s=0.0, **kw) is None
-    v = watchdog.link_verdict("m1", silent_s=0.104, tick_late_s=0.0005, **kw)
+    assert link("m1", silent_s=0.099, tick_late_s=0.0) is None
+    v = link("m1", silent_s=0.104, tick_late_s=0.0005)
     assert v is not None
     assert v.cause is FaultCause.COMMAND_TIMEOUT
     assert v.counter == "watchdog_timeouts"
@@ -31,11 +54,10 @@ def test_silence_within_the_timeout_is_fine_and_beyond_it_names_the_master() -> 
 
 
 def test_a_silence_the_slave_caused_by_running_late_is_judged_on_the_next_tick() -> None:
-    kw = {"alive": True, "timeout_s": 0.1, "period_s": 0.005}
     # 130 ms since the last command, but this tick ran 40 ms late: 90 ms of real silence
-    assert watchdog.link_verdict("m1", silent_s=0.130, tick_late_s=0.040, **kw) is None
+    assert link("m1", silent_s=0.130, tick_late_s=0.040) is None
     # late, but the master was silent for longer than the timeout anyway
-    v = watchdog.link_verdict("m1", silent_s=0.200, tick_late_s=0.040, **kw)
+    v = link("m1", silent_s=0.200, tick_late_s=0.040)
     assert v is not None
     assert v.cause is FaultCause.COMMAND_TIMEOUT
 
@@ -59,23 +81,16 @@ def test_an_overrun_faults_only_while_the_instrument_moves() -> None:
         assert watchdog.overrun_verdict(0.5, 0.05, state) is None
 
 
-TIMED_OUT = int(p.Status.COMMAND_TIMEOUT_LATCHED | p.Status.ERROR_ACTIVE)
-
-
 def test_a_board_timeout_is_cleared_in_idle_and_a_named_fault_in_teleop() -> None:
-    kw = {"unfed_s": 0.134, "board_timeout_s": 0.1, "last_stall": (0.02, 0.120)}
-    assert (
-        watchdog.board_timeout_action(FsmState.IDLE, TIMED_OUT, 0x10, simulated=False, **kw)
-        == "clear"
-    )
-    v = watchdog.board_timeout_action(FsmState.TELEOP, TIMED_OUT, 0x10, simulated=False, **kw)
+    assert board(FsmState.IDLE) == "clear"
+    v = board(FsmState.TELEOP)
     assert isinstance(v, watchdog.Verdict)
     assert v.cause is FaultCause.BOARD_TIMEOUT
     assert "board 0x10" in v.detail
     assert "nothing for 134 ms: the slave stalled" in v.detail
     assert "120 ms late" in v.detail
     assert "simulated" not in v.detail
-    sim = watchdog.board_timeout_action(FsmState.TELEOP, TIMED_OUT, 0x10, simulated=True, **kw)
+    sim = board(FsmState.TELEOP, simulated=True)
     assert isinstance(sim, watchdog.Verdict)
     assert "simulated bench" in sim.detail
 
@@ -241,7 +256,8 @@ def test_the_schedule_is_absolute_and_skips_what_cannot_be_caught_up() -> None:
     s = FixedRate(0.005, 100.0)
     assert s.remaining(100.0) == pytest.approx(0.005)
     t = s.tick(100.0052)
-    assert (t.skipped, t.late_s) == (0, pytest.approx(0.0002))
+    assert t.skipped == 0
+    assert t.late_s == pytest.approx(0.0002)
     assert s.deadline == pytest.approx(100.010)  # no drift from the late tick
     t = s.tick(100.0321)  # 22 ms late: four ticks cannot be caught up
     assert t.skipped == 4
