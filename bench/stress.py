@@ -68,6 +68,13 @@ def run_demo(out: Path, priority: int) -> tuple[bool, str, float]:
         return True, "", seconds
     failed = [line for line in done.stderr.splitlines() if "FAILED:" in line]
     why = failed[-1].split("FAILED:", 1)[1].strip() if failed else done.stderr.strip()[-200:]
+    why = why.split(" (logs in ")[0]
+    slave_log = out / "slave.log"
+    if slave_log.exists():  # the slave's own word on who was silent, once it knew
+        for line in slave_log.read_text(encoding="utf-8", errors="replace").splitlines():
+            if "command_timeout explained:" in line:
+                why += "; " + line.split("command_timeout explained:", 1)[1].strip()
+                break
     return False, why, seconds
 
 

@@ -101,6 +101,8 @@ COUNTERS = (
     "faults",
     "publish_errors",
     "board_timeouts_cleared",
+    "silences_master_side",
+    "silences_link_side",
 )
 """Every counter in ``diagnostics.counters`` (documented in docs/protocol.md)."""
 
@@ -385,6 +387,8 @@ class Slave:
         self._publishers: dict[str, Any] = {}
         self._publish_changed = True
         self._info: bytes | None = None
+        self._silence: tuple[Arrival, float] | None = None
+        """The owner's last command before a command_timeout, and when the fault was."""
 
     @property
     def applied(self) -> Vector:
@@ -545,6 +549,26 @@ class Slave:
             self._sense()
             self._watchdog(now, arrival, late_s)
             self._drive(now, arrival)
+        if self._silence is not None:
+            self._explain_silence(now)
+
+    def _explain_silence(self, now: float) -> None:
+        """After a command_timeout: once the master is heard again, say which side was silent."""
+        assert self._silence is not None
+        before, when = self._silence
+        latest = self.inbox.latest(before.command.master)
+        if latest is None or latest.t <= before.t:
+            if now - when > STALL_MEMORY_S * 5:
+                self._silence = None  # it never came back: nothing more to tell
+            return
+        self._silence = None
+        side, text = watchdog.explain_silence(
+            before.command.master,
+            latest.command.stamp - before.command.stamp,
+            latest.t - before.t,
+        )
+        self.inbox.count(f"silences_{side}_side")
+        log.warning("command_timeout explained: %s", text)
 
     def _sense(self) -> None:
         # The counts were taken somewhere between the two stamps: a thread can wait for the
@@ -670,6 +694,9 @@ class Slave:
             period_s=self.period_s,
         )
         if verdict is not None:
+            if verdict.cause is FaultCause.COMMAND_TIMEOUT:
+                last = self.inbox.latest(owner)
+                self._silence = (last, now) if last is not None else None
             self._verdict(verdict)
 
     def _drive(self, now: float, arrival: Arrival | None) -> None:

@@ -86,6 +86,28 @@ def link_verdict(
     )
 
 
+def explain_silence(master: str, stamp_gap_s: float, arrival_gap_s: float) -> tuple[str, str]:
+    """Who was silent, once the master's next command arrives after a ``command_timeout``.
+
+    ``stamp_gap_s`` is the gap between the two commands' stamps (the master's own clock:
+    a difference, so clock offsets cancel), ``arrival_gap_s`` the gap between their
+    arrivals at the slave. Returns ``("master", text)`` when the master itself sent
+    nothing for most of the gap, ``("link", text)`` when it kept sending and the
+    commands were held up on the way (the network, or Zenoh's threads in this process).
+    """
+    if stamp_gap_s >= 0.5 * arrival_gap_s:
+        return "master", (
+            f"master {master} resumed: its own stamps show it sent nothing for "
+            f"{stamp_gap_s * 1000:.0f} ms (it stalled or stopped), the slave heard nothing "
+            f"for {arrival_gap_s * 1000:.0f} ms"
+        )
+    return "link", (
+        f"master {master} resumed: it kept sending (its stamps {stamp_gap_s * 1000:.0f} ms "
+        f"apart) but its commands arrived {arrival_gap_s * 1000:.0f} ms apart: the link or "
+        "the slave's receiving side held them up"
+    )
+
+
 # --- slave stall ---
 
 

@@ -14,6 +14,7 @@ import pytest
 
 from flexbridge.common.messages import (
     Command,
+    ServoJv,
     SetpointJs,
     StateCommand,
     StateCommandReply,
@@ -230,3 +231,31 @@ def test_the_documented_bend_bound_is_a_few_degrees() -> None:
     # 0.2 mm of flexion tendon, near straight, is about 3 degrees of bend
     slope_mm_per_rad, _ = tendon_slopes(0.0, CFG.bending.geometry)
     assert 2.0 < math.degrees(CFG.encoders.unseen_travel_mm / slope_mm_per_rad) < 5.0
+
+
+def test_after_a_timeout_the_masters_next_command_tells_who_was_silent() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.streaming = False
+    rig.run(0.2)
+    assert rig.fault == "command_timeout"
+    rig.streaming = True  # the master comes back, stamping its commands with its clock
+    rig.run(0.05)
+    assert rig.counter("silences_master_side") == 1
+    assert rig.counter("silences_link_side") == 0
+
+
+def test_commands_held_up_on_the_way_are_the_links_fault() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.streaming = False
+    sent = rig.clock.t
+    rig.run(0.2)
+    assert rig.fault == "command_timeout"
+    # the master had kept sending: its next command carries a stamp from just after the
+    # last one that arrived, but it arrives only now
+    rig.seq += 1
+    late = ServoJv(seq=rig.seq, stamp=sent + 0.01, master="m1", velocity=(0, 0, 0, 0), deadman=True)
+    rig.slave.inbox.on_servo_jv(late.encode())
+    rig.tick()
+    assert rig.counter("silences_link_side") == 1

@@ -265,3 +265,12 @@ def test_the_schedule_is_absolute_and_skips_what_cannot_be_caught_up() -> None:
     assert s.deadline == pytest.approx(100.035)
     with pytest.raises(ValueError, match="period"):
         FixedRate(0.0, 0.0)
+
+
+def test_the_side_that_was_silent_is_told_by_the_masters_own_stamps() -> None:
+    side, text = watchdog.explain_silence("m1", stamp_gap_s=0.140, arrival_gap_s=0.142)
+    assert side == "master"
+    assert "sent nothing for 140 ms" in text
+    side, text = watchdog.explain_silence("m1", stamp_gap_s=0.010, arrival_gap_s=0.130)
+    assert side == "link"
+    assert "arrived 130 ms apart" in text
