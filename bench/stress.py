@@ -79,6 +79,19 @@ def run_demo(out: Path, priority: int) -> tuple[bool, str, float]:
 
 
 _FAULT = re.compile(r"FAULT: (\w+) \((.*)\)")
+_DEMO_FAULT = re.compile(r"FAULT (\w+)")
+
+
+def _cause(why: str) -> str:
+    """A failure's cause name, for counting (the full text is printed per run)."""
+    m = _DEMO_FAULT.search(why)
+    if m is None:
+        return why[:60]
+    side = " (master side)" if "master m" in why and "sent nothing" in why else ""
+    side = side or (" (link side)" if "kept sending" in why else "")
+    return m.group(1) + side
+
+
 _STALL = re.compile(r"a cycle ran ([\d.]+) ms late")
 
 
@@ -151,7 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
         rows = []
         for v, runs in results.items():
-            causes = collections.Counter(why for ok, why, _ in runs if not ok)
+            causes = collections.Counter(_cause(why) for ok, why, _ in runs if not ok)
             rows.append(
                 [
                     str(v) if v else "off",
