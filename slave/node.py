@@ -62,7 +62,7 @@ from flexbridge.common.realtime import make_realtime
 from flexbridge.common.session import is_put, state_qos
 from flexbridge.slave import control, fsm, watchdog
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
-from flexbridge.slave.encoders import EncoderSource
+from flexbridge.slave.encoders import EncoderError, EncoderSource
 from flexbridge.slave.estimate import (
     Estimate,
     efforts,
@@ -437,12 +437,15 @@ class Slave:
 
     @contextlib.contextmanager
     def _faults_named(self, where: str) -> Iterator[None]:
-        """The one place an exception becomes a named FAULT: I2C errors, and anything else."""
+        """The one place an exception becomes a named FAULT: I2C, encoders, anything else."""
         try:
             yield
         except MotorBusError as e:
             self.inbox.count("i2c_errors")
             self.fault(FaultCause.I2C_ERROR, str(e))
+        except EncoderError as e:
+            log.error("%s", e)
+            self.fault(FaultCause.INTERNAL_ERROR, str(e))
         except Exception as e:
             log.error("internal error in %s:\n%s", where, traceback.format_exc())
             self.fault(FaultCause.INTERNAL_ERROR, f"{where}: {type(e).__name__}: {e}")
@@ -577,10 +580,7 @@ class Slave:
         try:
             counts = self.encoders.read()
         except Exception as e:
-            self.fault(
-                FaultCause.INTERNAL_ERROR, f"encoders cannot be read: {type(e).__name__}: {e}"
-            )
-            return
+            raise EncoderError(f"encoders cannot be read: {type(e).__name__}: {e}") from e
         after = self.clock()
         read = ReadTime(before, after)
         previous = self.read_t
