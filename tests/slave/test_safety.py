@@ -22,6 +22,7 @@ from flexbridge.common.messages import (
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.control import tendon_slopes
 from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.node import Slave
 from tests.slave.rig import Rig
 
 CFG = SlaveConfig()
@@ -259,3 +260,38 @@ def test_commands_held_up_on_the_way_are_the_links_fault() -> None:
     rig.slave.inbox.on_servo_jv(late.encode())
     rig.tick()
     assert rig.counter("silences_link_side") == 1
+
+
+class FailingEncoders:
+    """The bench's encoder source, until told to fail (a GPIO chip that went away)."""
+
+    def __init__(self, bench: object) -> None:
+        self.bench = bench
+        self.fail = False
+
+    def read(self) -> dict[str, int]:
+        if self.fail:
+            raise OSError(19, "No such device")
+        return self.bench.read()  # type: ignore[attr-defined,no-any-return]
+
+    def errors(self) -> int:
+        return 0
+
+    def close(self) -> None:
+        pass
+
+
+def test_encoders_that_cannot_be_read_fault_with_the_reason_and_stop_the_motors() -> None:
+    rig = Rig()
+    encoders = FailingEncoders(rig.bench)
+    rig.slave = Slave(rig.cfg, rig.bench, encoders, clock=rig.clock)
+    rig.enable()
+    rig.velocity = (0.0, 1.0, 0.0, 0.0)
+    rig.run(0.1)
+    assert max(map(abs, rig.speeds())) > 0
+    encoders.fail = True
+    rig.tick()
+    assert rig.fault == "internal_error"
+    assert "encoders cannot be read: OSError" in rig.slave.machine.fault_detail
+    rig.run(0.05)
+    assert rig.speeds() == [0] * 6
