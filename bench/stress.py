@@ -53,16 +53,21 @@ def _load() -> str:
 def run_demo(out: Path, priority: int) -> tuple[bool, str, float]:
     """One demo: (passed, the failure's cause or '', seconds)."""
     started = time.monotonic()
+    demo = subprocess.Popen(
+        [*FLEXBRIDGE, "demo", "--out", str(out), "--realtime-priority", str(priority)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        done = subprocess.run(
-            [*FLEXBRIDGE, "demo", "--out", str(out), "--realtime-priority", str(priority)],
-            capture_output=True,
-            text=True,
-            timeout=180,
-            check=False,
-        )
+        stdout, stderr = demo.communicate(timeout=180)
     except subprocess.TimeoutExpired:
+        _end(demo)
         return False, "the demo did not finish in 180 s", time.monotonic() - started
+    except BaseException:
+        _end(demo)  # SIGTERM first: the demo stops its own children
+        raise
+    done = subprocess.CompletedProcess(demo.args, demo.returncode, stdout, stderr)
     seconds = time.monotonic() - started
     if done.returncode == 0:
         return True, "", seconds
@@ -76,6 +81,15 @@ def run_demo(out: Path, priority: int) -> tuple[bool, str, float]:
                 why += "; " + line.split("command_timeout explained:", 1)[1].strip()
                 break
     return False, why, seconds
+
+
+def _end(proc: subprocess.Popen[str]) -> None:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 _FAULT = re.compile(r"FAULT: (\w+) \((.*)\)")
@@ -134,6 +148,10 @@ def run_idle(minutes: float, priority: int, log: Path) -> dict[str, object]:
     }
 
 
+def _interrupted(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the stress series and print the tables."""
     parser = argparse.ArgumentParser(prog="python -m bench.stress", description=__doc__)
@@ -145,6 +163,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--out", default="out/stress", help="where the logs go")
     args = parser.parse_args(argv)
+    for sig in (signal.SIGTERM, signal.SIGHUP):  # through the cleanup: hogs and demos end
+        signal.signal(sig, _interrupted)
     variants = [int(x) for x in args.realtime.split(",") if x.strip()]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -313,6 +313,10 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
     _summarize_recording(recording, image, report)
 
 
+def _interrupted(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def _realtime_line(log: Path) -> str:
     """What a child logged about its realtime scheduling (its own line, granted or not)."""
     for line in log.read_text(encoding="utf-8", errors="replace").splitlines():
@@ -405,6 +409,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     out = Path(args.out)
     report: list[str] = []
     started = time.monotonic()
+    # SIGTERM and SIGHUP end the demo like Ctrl-C: through run()'s cleanup, which stops
+    # every child process (without it they would outlive the demo)
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _interrupted)
     try:
         run(out, report, args.duration, args.realtime_priority)
     except DemoError as e:
