@@ -238,6 +238,52 @@ def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert "every step behaved" in done.stdout
     assert "FAULT master_lost" in done.stdout or "FAULT command_timeout" in done.stdout
     assert (tmp_path / "demo" / "demo.png").is_file()
+    assert "slave's SCHED_FIFO priority 20" in done.stdout  # asked for, granted or not
+
+
+def _children_of(pid: int) -> list[int]:
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == pid:
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_a_terminated_demo_leaves_no_process_behind(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    demo = subprocess.Popen(
+        flexbridge("demo", "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    deadline = time.monotonic() + 60
+    log = out / "master.log"
+    while not (log.exists() and "up:" in log.read_text()):  # every child started
+        assert time.monotonic() < deadline, "the demo's master never started"
+        assert demo.poll() is None
+        time.sleep(0.1)
+    children = _children_of(demo.pid)
+    assert len(children) == 4  # slave, recorder, monitor, master
+    demo.send_signal(signal.SIGTERM)
+    assert demo.wait(timeout=30) == 128 + signal.SIGTERM
+    deadline = time.monotonic() + 10
+    while any(_alive(c) for c in children):
+        left = [c for c in children if _alive(c)]
+        assert time.monotonic() < deadline, f"left running: {left}"
+        time.sleep(0.1)
 
 
 def test_the_monitor_view_shows_state_limits_and_boards(
