@@ -28,6 +28,7 @@ import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from bench._timing import table
 
@@ -83,7 +84,7 @@ def run_demo(out: Path, priority: int) -> tuple[bool, str, float]:
     return False, why, seconds
 
 
-def _end(proc: subprocess.Popen[str]) -> None:
+def _end(proc: subprocess.Popen[Any]) -> None:
     proc.send_signal(signal.SIGTERM)
     try:
         proc.wait(timeout=20)
@@ -130,12 +131,7 @@ def run_idle(minutes: float, priority: int, log: Path) -> dict[str, object]:
         try:
             time.sleep(minutes * 60)
         finally:
-            slave.send_signal(signal.SIGTERM)
-            try:
-                slave.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                slave.kill()
-                slave.wait()
+            _end(slave)
     text = log.read_text(encoding="utf-8", errors="replace")
     faults = [m.groups() for m in _FAULT.finditer(text)]
     stalls = [float(x) for x in _STALL.findall(text)]

@@ -9,6 +9,7 @@ callbacks deliver them (the bytes of a real payload), so nothing of flexbridge i
 from __future__ import annotations
 
 import dataclasses
+import time
 from typing import Any
 
 from flexbridge.common.messages import Command, ServoJv, StateCommand, StateCommandReply
@@ -25,6 +26,32 @@ class FakeClock:
 
     def __call__(self) -> float:
         return self.t
+
+
+class TroubledEncoders:
+    """A bench's encoder source that can stall once (a starved process) or fail to read.
+
+    ``delay_s``: the next read sleeps that long first. ``fail``: every read raises, as a
+    GPIO chip that went away.
+    """
+
+    def __init__(self, bench: SimBench) -> None:
+        self.bench = bench
+        self.delay_s = 0.0
+        self.fail = False
+
+    def read(self) -> dict[str, int]:
+        delay, self.delay_s = self.delay_s, 0.0
+        time.sleep(delay)
+        if self.fail:
+            raise OSError(19, "No such device")
+        return self.bench.read()
+
+    def errors(self) -> int:
+        return 0
+
+    def close(self) -> None:
+        pass
 
 
 class Rig:

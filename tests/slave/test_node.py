@@ -29,7 +29,7 @@ from flexbridge.common.messages import (
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.node import Slave
 from flexbridge.slave.sim.bench import SimBench
-from tests.slave.rig import Rig
+from tests.slave.rig import Rig, TroubledEncoders
 
 OPEN = (0.0, 0.0, 0.001, 0.0)  # open the gripper at 1 mm/s
 BEND = (0.5, 0.0, 0.0, 0.0)
@@ -325,29 +325,10 @@ def test_an_encoder_jump_faults() -> None:
     assert rig.fault == "encoder_jump"
 
 
-class SlowOnce:
-    """The bench's encoder source, but one read takes ``delay_s`` (a stalled process)."""
-
-    def __init__(self, bench: object) -> None:
-        self.bench = bench
-        self.delay_s = 0.0
-
-    def read(self) -> dict[str, int]:
-        delay, self.delay_s = self.delay_s, 0.0
-        time.sleep(delay)
-        return self.bench.read()  # type: ignore[attr-defined,no-any-return]
-
-    def errors(self) -> int:
-        return 0
-
-    def close(self) -> None:
-        pass
-
-
 def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
     cfg = SlaveConfig()
     bench = SimBench(cfg)
-    encoders = SlowOnce(bench)
+    encoders = TroubledEncoders(bench)
     slave = Slave(cfg, bench, encoders)
     stop = threading.Event()
     loop = threading.Thread(target=slave.run, args=(stop,))

@@ -23,7 +23,7 @@ from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.control import tendon_slopes
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.node import Slave
-from tests.slave.rig import Rig
+from tests.slave.rig import Rig, TroubledEncoders
 
 CFG = SlaveConfig()
 # (role whose encoder fails, joint velocity that drives it: low duty, high duty)
@@ -262,28 +262,9 @@ def test_commands_held_up_on_the_way_are_the_links_fault() -> None:
     assert rig.counter("silences_link_side") == 1
 
 
-class FailingEncoders:
-    """The bench's encoder source, until told to fail (a GPIO chip that went away)."""
-
-    def __init__(self, bench: object) -> None:
-        self.bench = bench
-        self.fail = False
-
-    def read(self) -> dict[str, int]:
-        if self.fail:
-            raise OSError(19, "No such device")
-        return self.bench.read()  # type: ignore[attr-defined,no-any-return]
-
-    def errors(self) -> int:
-        return 0
-
-    def close(self) -> None:
-        pass
-
-
 def test_encoders_that_cannot_be_read_fault_with_the_reason_and_stop_the_motors() -> None:
     rig = Rig()
-    encoders = FailingEncoders(rig.bench)
+    encoders = TroubledEncoders(rig.bench)
     rig.slave = Slave(rig.cfg, rig.bench, encoders, clock=rig.clock)
     rig.enable()
     rig.velocity = (0.0, 1.0, 0.0, 0.0)
