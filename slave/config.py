@@ -28,7 +28,7 @@ ROTATION_ROLES = ("head", "rod")
 
 @dataclass(frozen=True, slots=True)
 class WatchdogSettings:
-    """The software watchdog (safety layer 2 in design.md)."""
+    """The software watchdog: the slave's own check that the master is still there."""
 
     command_timeout_ms: int = setting(
         100,

@@ -1,6 +1,6 @@
 """The control law, as small pure functions: limits, the antagonistic map, motor commands.
 
-Each cycle in TELEOP the loop runs, in order (design.md):
+Each cycle in TELEOP the loop runs, in order:
 
 1. :func:`limit_velocities`: the commanded joint velocities, capped at each joint's speed
    limit and zeroed where they would push a joint past its position limit (the joint

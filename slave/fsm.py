@@ -1,4 +1,4 @@
-"""The slave's state machine (paper Sec. IV-C, design.md) as a pure transition function.
+"""The slave's state machine (paper Sec. IV-C) as a pure transition function.
 
 States INIT, IDLE, TELEOP, FAULT. :func:`step` takes the current :class:`Machine` and one
 event and returns the next machine and an :class:`Outcome`: whether a command was
