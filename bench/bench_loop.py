@@ -28,7 +28,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from bench._timing import table
+import msgpack
+
+from bench._timing import per_call_s, table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv, StateCommand
@@ -314,6 +316,51 @@ def latency(
     return baseline, zenoh, apply, total
 
 
+def callback_rows() -> list[list[str]]:
+    """The work each Zenoh callback of the slave does (the GIL is held for that long)."""
+    cfg = SlaveConfig()
+    bench = SimBench(cfg)
+    slave = Slave(cfg, bench, bench)
+    slave.initialize()
+    inbox = slave.inbox
+    inbox.on_liveliness("m1", True)
+    seq = iter(range(1, 10**9))
+    payload = ServoJv(
+        seq=1, stamp=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
+    ).encode()
+    request = StateCommand(command=Command.DISABLE, sender="m1", stamp=0.0).encode()
+
+    def on_servo() -> None:
+        cmd = ServoJv(
+            seq=next(seq), stamp=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
+        )
+        inbox.on_servo_jv(cmd.encode())
+
+    def encode_only() -> None:
+        ServoJv(
+            seq=next(seq), stamp=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
+        ).encode()
+
+    def on_state_command() -> None:
+        inbox.submit(StateCommand.decode(request), lambda reply, error: None)
+        inbox.take_events()
+
+    baseline = per_call_s(lambda: msgpack.unpackb(payload))
+    servo = per_call_s(on_servo) - per_call_s(encode_only)  # the test's own encode removed
+    rows = [
+        ["baseline: msgpack.unpackb(servo_jv)", f"{baseline * 1e6:.2f}", "1.0x"],
+        ["servo_jv: validate, mailbox, wake", f"{servo * 1e6:.2f}", f"{servo / baseline:.1f}x"],
+    ]
+    for name, fn in (
+        ("liveliness: token appears", lambda: inbox.on_liveliness("m2", True)),
+        ("state_command: validate and queue", on_state_command),
+        ("info: the cached reply", slave.info_payload),
+    ):
+        t = per_call_s(fn)
+        rows.append([name, f"{t * 1e6:.2f}", f"{t / baseline:.1f}x"])
+    return rows
+
+
 def _ms(values: list[float]) -> list[str]:
     if not values:
         return ["-", "-", "-"]
@@ -344,6 +391,8 @@ def run() -> str:
             _timing_rows(),
         )
     )
+    out += ["", "### Work on Zenoh's callback threads (the GIL is held this long)", ""]
+    out.append(table(["callback", "per call [us]", "vs baseline"], callback_rows()))
     out += ["", "### Command arrival to I2C frame (real Zenoh on loopback, one process)", ""]
     rows = []
     for rate in (200.0, 1000.0):
