@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import gc
 import os
 import resource
 from dataclasses import dataclass
@@ -132,3 +133,16 @@ def leave_realtime() -> None:
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             continue
+
+
+def settle_heap() -> None:
+    """Collect once and freeze what exists, so that later collections skip it.
+
+    A full collection walks every tracked object: in a slave process after start-up that
+    held the GIL for about 18 ms on an idle 2-core machine (more under load), a stall of
+    every thread. Everything created during start-up (modules, configuration, Zenoh
+    entities) lives as long as the process, so it is moved out of the collector's sight;
+    what the loop allocates later is still collected.
+    """
+    gc.collect()
+    gc.freeze()

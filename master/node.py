@@ -28,7 +28,7 @@ from typing import Any
 from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import Command, OperatingState, ServoJv, SetpointJs
-from flexbridge.common.realtime import make_realtime
+from flexbridge.common.realtime import make_realtime, settle_heap
 from flexbridge.common.session import command_qos
 from flexbridge.master.config import MasterConfig, button_bit
 from flexbridge.master.filters import dead_zone, low_pass
@@ -218,6 +218,7 @@ class Master:
         (log.info if outcome.granted or outcome.priority <= 0 else log.warning)(
             "%s", outcome.describe()
         )
+        settle_heap()
         worker_stop = threading.Event()
         worker = threading.Thread(
             target=self._worker, args=(worker_stop,), name="master-requests", daemon=True

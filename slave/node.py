@@ -58,7 +58,7 @@ from flexbridge.common.messages import (
     StateCommandReply,
     crtk_view,
 )
-from flexbridge.common.realtime import make_realtime
+from flexbridge.common.realtime import make_realtime, settle_heap
 from flexbridge.common.session import is_put, state_qos
 from flexbridge.slave import control, fsm, watchdog
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
@@ -974,6 +974,7 @@ class Slave:
         start = self.clock()
         self.tick(start)  # INIT's checks: as long as the boards take, before the schedule
         self.publish(start)
+        settle_heap()
         schedule = FixedRate(self.period_s, self.clock())
         try:
             while not stop.is_set():
