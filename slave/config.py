@@ -133,12 +133,12 @@ class MotorSettings:
         0.1, "current drawn free-running, not turned into output torque", unit="A", range=(0, 20)
     )
     gear_efficiency: float = setting(0.6, "gearbox efficiency", range=(0.01, 1))
-    stalled_above_a: float = setting(
-        0.8,
-        "sensed current above which a driven motor that does not turn is stalled (a grasp), "
-        "not an encoder fault",
+    stall_current_a: float = setting(
+        1.6,
+        "current the motor draws with its shaft held, at full duty and nominal_vin_v; a "
+        "driven motor drawing a good part of that at its present duty is held (a grasp)",
         unit="A",
-        range=(0, 20),
+        range=(0.01, 50),
     )
     encoder_a: int = setting(5, "GPIO line of encoder channel A", range=(0, 511))
     encoder_b: int = setting(6, "GPIO line of encoder channel B", range=(0, 511))
@@ -295,6 +295,12 @@ class EncoderSettings:
         "bend or of jaw angle)",
         unit="mm",
         range=(0.01, 5),
+    )
+    held_fraction: float = setting(
+        0.5,
+        "a driven motor drawing (above its no-load current) this fraction of what it would "
+        "draw held at its present duty is held (a grasp, a stop): not expected to move",
+        range=(0.05, 1),
     )
     speed_credit: float = setting(
         0.5,

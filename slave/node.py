@@ -78,6 +78,8 @@ log = logging.getLogger("flexbridge.slave")
 
 MAX_MASTERS = 32
 """Masters whose latest input the slave tracks; more are dropped and counted."""
+GRASP_DIRECTION = {"gripper": -1}
+"""Motors that close on what they hold, and which way: the gripper closes as dL shrinks."""
 STALL_MEMORY_S = 2.0
 """How long the slave remembers its worst late tick, to explain a board timeout."""
 
@@ -658,7 +660,14 @@ class Slave:
                 vin_v=board.vin,
                 motor=m,
                 limits=self.motion_limits[role],
-                stalled=self.bank.current_a.get(role, 0.0) >= m.stalled_above_a,
+                stalled=watchdog.is_held(
+                    self.bank.current_a.get(role, 0.0),
+                    self.motion[role].speed,
+                    board.vin,
+                    m,
+                    fraction=self.cfg.encoders.held_fraction,
+                ),
+                grasp_direction=GRASP_DIRECTION.get(role, 0),
             )
             if unseen is not None:
                 self._implausible(role, unseen)

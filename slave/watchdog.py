@@ -211,6 +211,32 @@ def travel_rate(board_speed: float, m: MotorSettings, vin_v: float | None) -> fl
     return rps / t.gear_ratio * t.units_per_output_rev
 
 
+def is_held(
+    current_a: float,
+    board_speed: float,
+    vin_v: float | None,
+    m: MotorSettings,
+    *,
+    fraction: float,
+    resolution_a: float = p.CURRENT_MA_PER_COUNT / 1000,
+) -> bool:
+    """Whether a driven motor is held still (a grasp, a hard stop), judged by its current.
+
+    A DC motor held still at duty d draws about ``d * stall_current_a`` (scaled by the
+    supply); turning freely, little more than its no-load current. So a motor drawing,
+    above its no-load current, at least ``fraction`` of what it would draw held, and at
+    least one step of the current sense (``resolution_a``: less is not a measurement), is
+    held. At a duty so low that holding it would not raise the current by a step, a hold
+    cannot be told from free running: it counts as free.
+    """
+    duty = abs(board_speed) / p.SPEED_MAX
+    if duty == 0.0:
+        return False
+    supply = vin_v if vin_v and vin_v > 1.0 else m.nominal_vin_v
+    held_a = duty * m.stall_current_a * supply / m.nominal_vin_v
+    return abs(current_a) - m.no_load_current_a >= max(fraction * held_a, resolution_a)
+
+
 @dataclass(frozen=True, slots=True)
 class MotionWatch:
     """One motor's plausibility state.
@@ -253,13 +279,18 @@ def check_motion(
     motor: MotorSettings,
     limits: MotionCheck,
     stalled: bool,
+    grasp_direction: int = 0,
 ) -> tuple[MotionWatch, float | None]:
     """One step: the next watch and, when the unseen travel reached the bound, that travel.
 
     ``target_speed`` is the speed the slave last sent the motor's board, ``dt`` the time
     between the two encoder reads, ``measured`` the travel the encoder reported between
     them. A motor that draws stall current (``stalled``: held by an object or a stop) is
-    not expected to move.
+    not expected to move. ``grasp_direction`` (+1, -1; 0: none) is the direction of travel
+    in which the motor closes on what it holds (the gripper closing): travel commanded
+    that way is never counted as unseen, because a gentle grasp at low duty cannot be
+    told from a stuck encoder by the current; a stuck encoder there closes the jaws as
+    the operator asks, and the next opening finds it.
     """
     if dt <= 0:
         return watch, None
@@ -272,7 +303,7 @@ def check_motion(
         decel=(limits.decel, limits.decel),
     )
     expected = 0.5 * (travel_rate(before, motor, vin_v) + travel_rate(after, motor, vin_v)) * dt
-    if stalled:
+    if stalled or (grasp_direction and expected * grasp_direction > 0):
         return MotionWatch(after, watch.unseen), None
     # with nothing commanded, motion is the lag catching up (coasting on)
     along = (measured if expected > 0 else -measured) if expected != 0.0 else abs(measured)

@@ -276,3 +276,35 @@ def test_encoders_that_cannot_be_read_fault_with_the_reason_and_stop_the_motors(
     assert "encoders cannot be read: OSError" in rig.slave.machine.fault_detail
     rig.run(0.05)
     assert rig.speeds() == [0] * 6
+
+
+@pytest.mark.parametrize("speed_m_s", [0.00005, 0.0002, 0.001])
+def test_a_slow_gentle_grasp_is_not_a_stuck_encoder(speed_m_s: float) -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = (0.0, 0.0, 0.001, 0.0)
+    rig.run(1.0)
+    grip = rig.bench.plant.channels["gripper"]
+    grip.travel_min = grip.travel - 0.02  # an object between the jaws, just closer
+    rig.velocity = (0.0, 0.0, -speed_m_s, 0.0)
+    rig.run(5.0)  # squeezing it all that time, at a low duty for the slow ones
+    assert rig.state == "TELEOP", rig.slave.machine.fault_detail
+    assert grip.travel == pytest.approx(grip.travel_min)
+
+
+def test_a_gripper_encoder_stuck_while_closing_is_found_at_the_next_opening() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = (0.0, 0.0, 0.001, 0.0)
+    rig.run(1.5)  # open about 1.5 mm
+    rig.bench.inject("stuck", "gripper")
+    rig.velocity = (0.0, 0.0, -0.001, 0.0)
+    rig.run(1.0)  # closing: the jaws do what the operator asks, the estimate stays
+    assert rig.state == "TELEOP"
+    start = rig.travel("gripper")
+    rig.velocity = (0.0, 0.0, 0.001, 0.0)
+    while rig.state == "TELEOP":
+        rig.tick()
+        assert rig.clock.t < 1e4
+    assert rig.fault == "encoder_stuck"
+    assert rig.travel("gripper") - start <= CFG.encoders.unseen_travel_mm + 0.01

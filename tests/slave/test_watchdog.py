@@ -274,3 +274,20 @@ def test_the_side_that_was_silent_is_told_by_the_masters_own_stamps() -> None:
     side, text = watchdog.explain_silence("m1", stamp_gap_s=0.010, arrival_gap_s=0.130)
     assert side == "link"
     assert "arrived 130 ms apart" in text
+
+
+def test_a_motor_is_held_when_its_current_says_so_and_the_sense_can_tell() -> None:
+    m = HEAD  # stall current 1.6 A, no-load 0.1 A; the sense reads in steps of 0.161 A
+    step = p.CURRENT_MA_PER_COUNT / 1000
+
+    def held(counts: int, speed: int) -> bool:
+        return watchdog.is_held(counts * step, speed, 12.0, m, fraction=0.5)
+
+    assert held(6, 400)  # held at half duty: 0.9 A reads 6 steps
+    assert not held(1, 400)  # turning freely: the no-load current, one step
+    assert not held(3, 400)  # loaded, but well under what holding it would draw
+    assert held(2, 80)  # held at 10 % duty: 0.26 A reads 2 steps
+    assert not held(1, 80)
+    # at 2 % duty holding it would add 0.03 A, under one step: it cannot be told, so free
+    assert not held(1, 16)
+    assert not held(6, 0)  # not driven: nothing to hold
