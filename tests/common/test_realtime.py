@@ -52,7 +52,8 @@ def _child(priority: int, *, drop: bool = False) -> dict[str, Any]:
 def _may_realtime() -> bool:
     """Whether a process here may use SCHED_FIFO 20 (tried in a child, not assumed)."""
     probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))"
-    return subprocess.run([sys.executable, "-c", probe], check=False).returncode == 0
+    done = subprocess.run([sys.executable, "-c", probe], check=False, stderr=subprocess.DEVNULL)
+    return done.returncode == 0
 
 
 @pytest.mark.skipif(not _may_realtime(), reason="this machine allows no SCHED_FIFO 20")
