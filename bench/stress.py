@@ -102,9 +102,16 @@ def _cause(why: str) -> str:
     m = _DEMO_FAULT.search(why)
     if m is None:
         return why[:60]
-    side = " (master side)" if "master m" in why and "sent nothing" in why else ""
-    side = side or (" (link side)" if "kept sending" in why else "")
-    return m.group(1) + side
+    who = {
+        "sent nothing": "the master stalled",
+        "kept sending": "the link held commands up",
+        "the machine paused": "the machine paused",
+        "other programs": "other programs took the CPUs",
+        "hypervisor": "hypervisor steal",
+        "the slave itself": "the slave itself was busy",
+    }
+    found = [name for fragment, name in who.items() if fragment in why]
+    return m.group(1) + (f" ({found[0]})" if found else "")
 
 
 _STALL = re.compile(r"a cycle ran ([\d.]+) ms late")

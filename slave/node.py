@@ -40,6 +40,7 @@ from typing import Any
 
 from flexbridge.common import __version__
 from flexbridge.common.config import to_dict
+from flexbridge.common.cpustat import CpuClock
 from flexbridge.common.errors import BoardCheckError, MotorBusError, ProtocolError
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
 from flexbridge.common.messages import (
@@ -984,6 +985,8 @@ class Slave:
         self.tick(start)  # INIT's checks: as long as the boards take, before the schedule
         self.publish(start)
         settle_heap()
+        cpu = CpuClock()
+        cpu_before = cpu.sample()
         schedule = FixedRate(self.period_s, self.clock())
         try:
             while not stop.is_set():
@@ -997,26 +1000,32 @@ class Slave:
                 if stop.is_set():
                     break
                 tick = schedule.tick(self.clock())
+                cpu_now = cpu.sample()
                 self.stats.periods.append(tick.period_s)
                 if tick.late_s > self.period_s:
                     self.stats.overruns += 1
                     self.stats.late(tick.now, tick.late_s)
                     if tick.late_s > overrun_s:
+                        lost = cpu_now - cpu_before if cpu_now and cpu_before else None
+                        cause = watchdog.stall_cause(lost, tick.period_s, cpu.cpus)
                         verdict = watchdog.overrun_verdict(
-                            tick.late_s, overrun_s, self.machine.state
+                            tick.late_s, overrun_s, self.machine.state, cause
                         )
                         if verdict is not None:
                             self._verdict(verdict)
                         else:
                             log.warning(
-                                "the slave stalled: a cycle ran %.1f ms late in %s (every "
+                                "the slave stalled: a cycle ran %.1f ms late in %s: %s (every "
                                 "speed is zero there: counted, not a fault)",
                                 tick.late_s * 1000,
                                 self.machine.state,
+                                cause,
                             )
+                cpu_before = cpu_now
                 self.tick(tick.now, tick.late_s)
                 self.publish(tick.now)
         finally:
+            cpu.close()
             self.shutdown()
 
     def _early(self) -> None:

@@ -11,7 +11,8 @@ measures and carries out. Each judgment returns a :class:`Verdict` naming the tr
   master's: it is judged again on the next, on-time tick.
 * **Slave stall** (:func:`overrun_verdict`): a tick that ran later than the bound is a
   ``loop_overrun`` while the instrument moves (TELEOP); in other states every speed is
-  already zero, so it is counted and reported only.
+  already zero, so it is counted and reported only. :func:`stall_cause` says who took
+  the time: other programs, the hypervisor, or nobody here (the machine paused).
 * **The boards' own timeout** (:func:`board_timeout_action`): a board whose command
   timeout latched was not fed by the slave. In TELEOP that is a FAULT ``board_timeout``
   naming the gap; in IDLE, where every speed is zero already, it is cleared and counted.
@@ -30,6 +31,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from flexbridge.common.cpustat import CpuTimes
 from flexbridge.common.messages import FaultCause, FsmState
 from flexbridge.slave.config import MotorSettings
 from flexbridge.slave.motoron import protocol as p
@@ -111,13 +113,44 @@ def explain_silence(master: str, stamp_gap_s: float, arrival_gap_s: float) -> tu
 # --- slave stall ---
 
 
-def overrun_verdict(late_s: float, bound_s: float, state: FsmState) -> Verdict | None:
+def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int) -> str:
+    """Who took the time a late tick lost, from the CPU accounting over its window.
+
+    ``lost`` is the machine's CPU time between the previous tick and this one (summed over
+    ``cpus`` CPUs), ``window_s`` that interval. The accounting counts in 10 ms steps, so
+    only shares of a long window mean something.
+    """
+    if lost is None or window_s <= 0:
+        return "no CPU accounting to tell who took the time"
+    capacity = window_s * cpus
+    others = max(0.0, lost.busy - lost.own)
+    if lost.steal >= 0.3 * capacity:
+        return f"the hypervisor took the CPUs (steal {lost.steal * 1000:.0f} ms)"
+    if lost.idle >= 0.5 * capacity:
+        return (
+            f"the machine paused: its CPUs were idle {lost.idle / capacity:.0%} of the "
+            "time while the slave was due (the host or hypervisor held it back)"
+        )
+    if others >= 0.5 * capacity:
+        return f"other programs kept the CPUs busy ({others / capacity:.0%} of them)"
+    if lost.own >= 0.5 * window_s:
+        return f"the slave itself was busy ({lost.own * 1000:.0f} ms of CPU)"
+    return (
+        f"unclear (CPUs {lost.busy / capacity:.0%} busy, {lost.idle / capacity:.0%} idle, "
+        f"slave {lost.own * 1000:.0f} ms)"
+    )
+
+
+def overrun_verdict(
+    late_s: float, bound_s: float, state: FsmState, cause: str = ""
+) -> Verdict | None:
     """A tick that ran ``late_s`` after its deadline: a FAULT only while the instrument moves."""
     if late_s <= bound_s or state is not FsmState.TELEOP:
         return None
     return Verdict(
         FaultCause.LOOP_OVERRUN,
-        f"the slave stalled: a cycle ran {late_s * 1000:.1f} ms late (bound {bound_s * 1000:g} ms)",
+        f"the slave stalled: a cycle ran {late_s * 1000:.1f} ms late "
+        f"(bound {bound_s * 1000:g} ms)" + (f": {cause}" if cause else ""),
     )
 
 

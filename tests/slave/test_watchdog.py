@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from flexbridge.common.cpustat import CpuClock, CpuTimes
 from flexbridge.common.messages import FaultCause, FsmState
 from flexbridge.slave import control, watchdog
 from flexbridge.slave.config import MotorSettings, SlaveConfig
@@ -291,3 +292,35 @@ def test_a_motor_is_held_when_its_current_says_so_and_the_sense_can_tell() -> No
     # at 2 % duty holding it would add 0.03 A, under one step: it cannot be told, so free
     assert not held(1, 16)
     assert not held(6, 0)  # not driven: nothing to hold
+
+
+def test_a_stall_is_blamed_on_whoever_took_the_time() -> None:
+    window, cpus = 0.100, 2  # a 100 ms tick window on two CPUs: 200 ms of CPU time
+
+    def cause(busy: float, idle: float, steal: float, own: float) -> str:
+        return watchdog.stall_cause(CpuTimes(busy, idle, steal, own), window, cpus)
+
+    assert cause(0.01, 0.19, 0.0, 0.005).startswith("the machine paused")
+    assert "other programs kept the CPUs busy (92%" in cause(0.195, 0.005, 0.0, 0.01)
+    assert "hypervisor" in cause(0.05, 0.05, 0.10, 0.0)
+    assert "the slave itself was busy" in cause(0.08, 0.06, 0.0, 0.07)
+    assert watchdog.stall_cause(None, window, cpus).startswith("no CPU accounting")
+    v = watchdog.overrun_verdict(0.08, 0.05, FsmState.TELEOP, "the machine paused")
+    assert v is not None
+    assert v.detail.endswith("(bound 50 ms): the machine paused")
+
+
+def test_the_cpu_clock_reads_this_machines_accounting() -> None:
+    clock = CpuClock()
+    first = clock.sample()
+    sum(range(2_000_000))  # some CPU time of our own
+    second = clock.sample()
+    clock.close()
+    assert first is not None
+    assert second is not None
+    lost = second - first
+    assert lost.own > 0
+    assert lost.busy >= 0
+    assert lost.idle >= 0
+    assert clock.sample() is None  # closed
+    assert CpuClock("/nonexistent/stat").sample() is None
