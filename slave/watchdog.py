@@ -122,7 +122,10 @@ def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int) -> str:
     """
     if lost is None or window_s <= 0:
         return "no CPU accounting to tell who took the time"
-    capacity = window_s * cpus
+    # shares of the time the accounting has caught up with (it lags by up to a tick
+    # per CPU), or of the window's capacity when it has caught nothing yet
+    accounted = lost.busy + lost.idle + lost.steal
+    capacity = accounted if accounted > 0 else window_s * cpus
     others = max(0.0, lost.busy - lost.own)
     if lost.steal >= 0.3 * capacity:
         return f"the hypervisor took the CPUs (steal {lost.steal * 1000:.0f} ms)"
@@ -137,7 +140,7 @@ def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int) -> str:
         return f"the slave itself was busy ({lost.own * 1000:.0f} ms of CPU)"
     return (
         f"unclear (CPUs {lost.busy / capacity:.0%} busy, {lost.idle / capacity:.0%} idle, "
-        f"slave {lost.own * 1000:.0f} ms)"
+        f"{lost.steal / capacity:.0%} stolen, slave {lost.own * 1000:.0f} ms)"
     )
 
 
