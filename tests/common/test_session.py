@@ -125,20 +125,23 @@ def test_command_subscriber_keeps_only_the_latest(loopback_endpoint: str) -> Non
         open_session(connector(loopback_endpoint)) as b,
     ):
         sub = b.declare_subscriber(KEYS.servo_jv, latest_only())
+        seen: list[int] = []  # a second subscriber on the same session sees every sample
+        probe = b.declare_subscriber(
+            KEYS.servo_jv, lambda s: seen.append(ServoJv.decode(s.payload.to_bytes()).seq)
+        )
         pub = a.declare_publisher(KEYS.servo_jv, **command_qos())
         wait_for(lambda: has_subscribers(pub))
         for seq in range(1, 51):
             pub.put(servo(seq).encode())
-        last: list[int] = []
-
-        def drained() -> bool:
-            sample = sub.try_recv()
-            if sample is not None:
-                last.append(ServoJv.decode(sample.payload.to_bytes()).seq)
-            return bool(last) and last[-1] == 50
-
-        wait_for(drained)
-        assert len(last) <= 2  # the ring held at most the newest (plus one in flight)
+        # only once all 50 have reached session b is the ring looked at, however slowly a
+        # busy machine delivers them
+        wait_for(lambda: bool(seen) and seen[-1] == 50)
+        time.sleep(0.05)
+        sample = sub.try_recv()
+        assert sample is not None
+        assert ServoJv.decode(sample.payload.to_bytes()).seq == 50  # only the newest is kept
+        assert sub.try_recv() is None
+        probe.undeclare()  # type: ignore[no-untyped-call]
 
 
 def test_session_is_closed_after_the_block(loopback_endpoint: str) -> None:
