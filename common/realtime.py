@@ -98,11 +98,6 @@ def make_realtime(priority: int) -> RealtimeOutcome:
     return RealtimeOutcome(priority, True, done)
 
 
-def current_policy(tid: int = 0) -> tuple[int, int]:
-    """(policy, priority) of a thread of this process (0: the calling thread)."""
-    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
-
-
 def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
     """Add ``--realtime-priority N``, which overrides the configuration's priority."""
     parser.add_argument(

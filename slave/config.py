@@ -144,6 +144,10 @@ class MotorSettings:
     encoder_b: int = setting(6, "GPIO line of encoder channel B", range=(0, 511))
     transmission: Transmission = section(Transmission, "encoder counts -> joint travel")
 
+    def supply_scale(self, vin_v: float | None) -> float:
+        """The measured supply over ``nominal_vin_v`` (1 without a usable reading)."""
+        return vin_v / self.nominal_vin_v if vin_v and vin_v > 1.0 else 1.0
+
     def output_torque_nm(self, current_a: float) -> float:
         """Torque at the gearbox output for a sensed current (never negative)."""
         useful = max(0.0, abs(current_a) - self.no_load_current_a)

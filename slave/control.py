@@ -153,8 +153,7 @@ def feedforward_duty(travel_rate: float, m: MotorSettings, vin_v: float | None) 
     """
     if travel_rate == 0.0:
         return 0.0
-    supply = vin_v if vin_v and vin_v > 1.0 else m.nominal_vin_v
-    duty = shaft_rps(travel_rate, m) / m.free_speed_rps * m.nominal_vin_v / supply
+    duty = shaft_rps(travel_rate, m) / m.free_speed_rps / m.supply_scale(vin_v)
     duty += math.copysign(m.static_duty, duty)
     return max(-1.0, min(1.0, duty))
 
@@ -226,14 +225,16 @@ class Controller:
         self.antagonistic = antagonistic
         self.velocity_loop = velocity_loop
         self.period_s = period_s
-        self._pi = {role: VelocityPI() for role in motors}
+        self._cleared = dict.fromkeys(motors, VelocityPI())
+        self._pi = self._cleared
+        self._rest = ControlOutput(
+            {}, (0.0, 0.0, 0.0, 0.0), (False, False, False, False), dict.fromkeys(motors, 0.0)
+        )
 
     def reset(self) -> ControlOutput:
-        """Forget the PIs' integrals; the output of a controller at rest."""
-        self._pi = {role: VelocityPI() for role in self.motors}
-        return ControlOutput(
-            {}, (0.0, 0.0, 0.0, 0.0), (False, False, False, False), dict.fromkeys(self.motors, 0.0)
-        )
+        """Forget the PIs' integrals; the output of a controller at rest (shared, unchanging)."""
+        self._pi = self._cleared
+        return self._rest
 
     def step(
         self,
@@ -260,6 +261,8 @@ class Controller:
             tendons = (slope_f * applied[0], 0.0)
         rates = joint_travel_rates(applied, tendons)
         vl = self.velocity_loop
+        if vl.enabled and self._pi is self._cleared:
+            self._pi = dict(self._cleared)  # the integrals start from zero
         speeds: dict[str, int] = {}
         duties: dict[str, float] = {}
         for role, m in self.motors.items():

@@ -83,6 +83,8 @@ GRASP_DIRECTION = {"gripper": -1}
 """Motors that close on what they hold, and which way: the gripper closes as dL shrinks."""
 STALL_MEMORY_S = 2.0
 """How long the slave remembers its worst late tick, to explain a board timeout."""
+SILENCE_MEMORY_S = 10.0
+"""How long after a command_timeout the slave waits for the master, to say who was silent."""
 
 COUNTERS = (
     "rejected_malformed",
@@ -367,8 +369,12 @@ class Slave:
                 credit=e.speed_credit,
                 accel=b.accel,
                 decel=b.decel,
+                jump_counts_per_s=m.free_speed_rps
+                * m.transmission.counts_per_motor_rev
+                * e.jump_margin,
+                grasp_direction=GRASP_DIRECTION.get(role, 0),
             )
-            for role in self.bank.motors
+            for role, m in self.bank.motors.items()
         }
         self.stats = LoopStats()
         self.est: Estimate | None = None
@@ -564,7 +570,7 @@ class Slave:
         before, when = self._silence
         latest = self.inbox.latest(before.command.master)
         if latest is None or latest.t <= before.t:
-            if now - when > STALL_MEMORY_S * 5:
+            if now - when > SILENCE_MEMORY_S:
                 self._silence = None  # it never came back: nothing more to tell
             return
         self._silence = None
@@ -587,10 +593,9 @@ class Slave:
         after = self.clock()
         read = ReadTime(before, after)
         previous = self.read_t
-        state = self.machine.state
-        if self.counts and state in (FsmState.IDLE, FsmState.TELEOP):
-            self._check_encoders(counts, read.since(previous), read.longest_since(previous))
         dt = read.since(previous)
+        if self.counts and self.machine.state in (FsmState.IDLE, FsmState.TELEOP):
+            self._check_encoders(counts, dt, read.longest_since(previous))
         if self.counts and dt > 0:
             for role, m in self.bank.motors.items():
                 delta = counts[role] - self.counts[role]
@@ -607,17 +612,17 @@ class Slave:
     def _judge_board(self, address: int, now: float) -> bool:
         """Act on a board's last status read; True when it showed something to act on."""
         board = self.bank.boards[address]
+        unfed = board.unfed_s(now)
         action = watchdog.board_timeout_action(
             self.machine.state,
             board.flags,
             address,
-            unfed_s=board.unfed_s(now),
+            unfed_s=unfed,
             board_timeout_s=self.cfg.boards.command_timeout_ms / 1000.0,
             last_stall=self.stats.last_stall(now),
             simulated=self.hardware == "sim",
         )
         if action == "clear":
-            unfed = board.unfed_s(now)
             self.bank.rearm(address)
             for role, m in self.bank.motors.items():
                 if m.board == address:  # it stopped: the prediction starts again from rest
@@ -644,10 +649,8 @@ class Slave:
         """Jumps over the longest the interval can have been; motion over its best estimate."""
         for role, m in self.bank.motors.items():
             delta = counts[role] - self.counts[role]
-            max_rate = m.free_speed_rps * m.transmission.counts_per_motor_rev
-            jump = watchdog.jump_verdict(
-                role, delta, longest_dt, max_rate * self.cfg.encoders.jump_margin
-            )
+            limits = self.motion_limits[role]
+            jump = watchdog.jump_verdict(role, delta, longest_dt, limits.jump_counts_per_s)
             if jump is not None:
                 self._verdict(jump)
                 return
@@ -656,19 +659,17 @@ class Slave:
                 self.motion[role],
                 target_speed=self.bank.sent_speed(role),
                 dt=dt,
-                measured=m.transmission.travel(counts[role])
-                - m.transmission.travel(self.counts[role]),
+                measured=m.transmission.rate(delta),  # the travel of delta counts
                 vin_v=board.vin,
                 motor=m,
-                limits=self.motion_limits[role],
-                stalled=watchdog.is_held(
+                limits=limits,
+                held=watchdog.is_held(
                     self.bank.current_a.get(role, 0.0),
                     self.motion[role].speed,
                     board.vin,
                     m,
                     fraction=self.cfg.encoders.held_fraction,
                 ),
-                grasp_direction=GRASP_DIRECTION.get(role, 0),
             )
             if unseen is not None:
                 self._implausible(role, unseen)
@@ -768,8 +769,8 @@ class Slave:
 
         Outside TELEOP no command is applied: seq, cmd_stamp and master are then None.
         """
-        applying = self.machine.state is FsmState.TELEOP and self.last_cmd is not None
-        cmd = self.last_cmd.command if applying and self.last_cmd else None
+        teleop = self.machine.state is FsmState.TELEOP
+        cmd = self.last_cmd.command if teleop and self.last_cmd is not None else None
         return SetpointJs(
             stamp=now,
             name=JOINT_NAMES,

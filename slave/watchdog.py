@@ -28,8 +28,8 @@ measures and carries out. Each judgment returns a :class:`Verdict` naming the tr
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 from flexbridge.common.cpustat import CpuTimes
 from flexbridge.common.messages import FaultCause, FsmState
@@ -159,7 +159,6 @@ def overrun_verdict(
 
 # --- the boards' own command timeout ---
 
-_TIMEOUT_BITS = int(p.Status.COMMAND_TIMEOUT_LATCHED | p.Status.COMMAND_TIMEOUT)
 _OTHER_ERRORS = int(
     p.Status.PROTOCOL_ERROR
     | p.Status.CRC_ERROR
@@ -185,7 +184,7 @@ def board_timeout_action(
     board_timeout_s: float,
     last_stall: tuple[float, float] | None,
     simulated: bool,
-) -> Verdict | str | None:
+) -> Verdict | Literal["clear"] | None:
     """What to do about a board that reports ``flags``: None, ``"clear"`` or a FAULT.
 
     Only a latched command timeout with no other error is judged here (every other flag
@@ -221,11 +220,9 @@ def board_timeout_action(
 # --- the keep-alive rule ---
 
 
-def frame_due(
-    target: Sequence[int], sent: Sequence[int], since_sent_s: float, keepalive_s: float
-) -> bool:
+def frame_due(target: list[int], sent: list[int], since_sent_s: float, keepalive_s: float) -> bool:
     """A board's speeds are sent when they changed or the keep-alive interval has passed."""
-    return list(target) != list(sent) or since_sent_s >= keepalive_s
+    return target != sent or since_sent_s >= keepalive_s
 
 
 # --- encoder plausibility ---
@@ -241,8 +238,7 @@ def travel_rate(board_speed: float, m: MotorSettings, vin_v: float | None) -> fl
     magnitude = abs(duty) - m.static_duty
     if magnitude <= 0:
         return 0.0
-    supply = vin_v if vin_v and vin_v > 1.0 else m.nominal_vin_v
-    rps = math.copysign(magnitude, duty) * m.free_speed_rps * supply / m.nominal_vin_v
+    rps = math.copysign(magnitude, duty) * m.free_speed_rps * m.supply_scale(vin_v)
     t = m.transmission
     return rps / t.gear_ratio * t.units_per_output_rev
 
@@ -268,8 +264,7 @@ def is_held(
     duty = abs(board_speed) / p.SPEED_MAX
     if duty == 0.0:
         return False
-    supply = vin_v if vin_v and vin_v > 1.0 else m.nominal_vin_v
-    held_a = duty * m.stall_current_a * supply / m.nominal_vin_v
+    held_a = duty * m.stall_current_a * m.supply_scale(vin_v)
     return abs(current_a) - m.no_load_current_a >= max(fraction * held_a, resolution_a)
 
 
@@ -297,12 +292,17 @@ class MotionCheck:
             so a motor running as slowly as ``credit`` of its model's speed (load,
             friction, a low supply) never accumulates; below that it does.
         accel: the board's acceleration limit; decel its deceleration limit.
+        jump_counts_per_s: a count rate no motor reaches (:func:`jump_verdict`).
+        grasp_direction: +1 or -1, the direction of travel in which the motor closes on
+            what it holds (the gripper closing); 0 for none.
     """
 
     bound: float
     credit: float
     accel: int
     decel: int
+    jump_counts_per_s: float = math.inf
+    grasp_direction: int = 0
 
 
 def check_motion(
@@ -314,19 +314,17 @@ def check_motion(
     vin_v: float | None,
     motor: MotorSettings,
     limits: MotionCheck,
-    stalled: bool,
-    grasp_direction: int = 0,
+    held: bool,
 ) -> tuple[MotionWatch, float | None]:
     """One step: the next watch and, when the unseen travel reached the bound, that travel.
 
     ``target_speed`` is the speed the slave last sent the motor's board, ``dt`` the time
     between the two encoder reads, ``measured`` the travel the encoder reported between
-    them. A motor that draws stall current (``stalled``: held by an object or a stop) is
-    not expected to move. ``grasp_direction`` (+1, -1; 0: none) is the direction of travel
-    in which the motor closes on what it holds (the gripper closing): travel commanded
-    that way is never counted as unseen, because a gentle grasp at low duty cannot be
-    told from a stuck encoder by the current; a stuck encoder there closes the jaws as
-    the operator asks, and the next opening finds it.
+    them. A ``held`` motor (:func:`is_held`: by an object or a stop) is not expected to
+    move. Travel commanded in ``limits.grasp_direction`` (the gripper closing) is never
+    counted as unseen, because a gentle grasp at low duty cannot be told from a stuck
+    encoder by the current; a stuck encoder there closes the jaws as the operator asks,
+    and the next opening finds it.
     """
     if dt <= 0:
         return watch, None
@@ -339,7 +337,7 @@ def check_motion(
         decel=(limits.decel, limits.decel),
     )
     expected = 0.5 * (travel_rate(before, motor, vin_v) + travel_rate(after, motor, vin_v)) * dt
-    if stalled or (grasp_direction and expected * grasp_direction > 0):
+    if held or expected * limits.grasp_direction > 0:
         return MotionWatch(after, watch.unseen), None
     # with nothing commanded, motion is the lag catching up (coasting on)
     along = (measured if expected > 0 else -measured) if expected != 0.0 else abs(measured)

@@ -355,7 +355,11 @@ def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
         deadline = time.monotonic() + 2.0
         while slave.machine.state is FsmState.TELEOP and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert slave.machine.fault is FaultCause.LOOP_OVERRUN
+        # the stall is inside a tick's encoder read: the next tick runs late (loop_overrun),
+        # or, when the read stalled the boards past their own timeout, the board reads in
+        # the same tick find it first (board_timeout); both must name the slave's stall
+        assert slave.machine.fault in (FaultCause.LOOP_OVERRUN, FaultCause.BOARD_TIMEOUT)
+        assert "the slave stalled" in slave.machine.fault_detail
         assert slave.stats.overruns >= 1
     finally:
         stop.set()

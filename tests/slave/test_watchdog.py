@@ -206,7 +206,7 @@ def _run(
             vin_v=12.0,
             motor=motor,
             limits=CHECK,
-            stalled=stalled,
+            held=stalled,
         )
         if unseen is not None:
             return true, unseen, true
@@ -326,3 +326,35 @@ def test_the_cpu_clock_reads_this_machines_accounting() -> None:
     assert lost.idle >= 0
     assert clock.sample() is None  # closed
     assert CpuClock("/nonexistent/stat").sample() is None
+
+
+def test_travel_in_the_grasp_direction_is_never_unseen() -> None:
+    closing = dataclasses.replace(CHECK, grasp_direction=1)  # +speed closes here
+    w = MotionWatch()
+    for _ in range(1000):
+        w, unseen = watchdog.check_motion(
+            w,
+            target_speed=400,
+            dt=0.005,
+            measured=0.0,
+            vin_v=12.0,
+            motor=HEAD,
+            limits=closing,
+            held=False,
+        )
+        assert unseen is None
+    w = MotionWatch()  # the other way the same encoder is judged as ever
+    for _ in range(1000):
+        w, unseen = watchdog.check_motion(
+            w,
+            target_speed=-400,
+            dt=0.005,
+            measured=0.0,
+            vin_v=12.0,
+            motor=HEAD,
+            limits=closing,
+            held=False,
+        )
+        if unseen is not None:
+            break
+    assert unseen is not None
