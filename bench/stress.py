@@ -108,7 +108,7 @@ def _cause(why: str) -> str:
         "the machine paused": "the machine paused",
         "other programs": "other programs took the CPUs",
         "hypervisor": "hypervisor steal",
-        "the slave itself": "the slave itself was busy",
+        "the slave's own threads": "the slave's own threads held the CPU",
     }
     found = [name for fragment, name in who.items() if fragment in why]
     return m.group(1) + (f" ({found[0]})" if found else "")

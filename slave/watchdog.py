@@ -137,7 +137,11 @@ def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int) -> str:
     if others >= 0.5 * capacity:
         return f"other programs kept the CPUs busy ({others / capacity:.0%} of them)"
     if lost.own >= 0.5 * window_s:
-        return f"the slave itself was busy ({lost.own * 1000:.0f} ms of CPU)"
+        # a pause of the whole machine is booked to whichever thread was on the CPU
+        return (
+            f"the slave's own threads held the CPU ({lost.own * 1000:.0f} ms): its own "
+            "work, or the machine pausing while they ran"
+        )
     return (
         f"unclear (CPUs {lost.busy / capacity:.0%} busy, {lost.idle / capacity:.0%} idle, "
         f"{lost.steal / capacity:.0%} stolen, slave {lost.own * 1000:.0f} ms)"

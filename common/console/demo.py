@@ -246,7 +246,8 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             "the second enable",
             observed,
         )
-        time.sleep(motion_s)  # mid-motion
+        until = time.monotonic() + motion_s  # mid-motion; a FAULT before the kill is named
+        _wait(lambda: time.monotonic() >= until, motion_s + 1, "the kill, mid-motion", observed)
         master.p.send_signal(signal.SIGKILL)
         killed = time.monotonic()  # the master is gone once the signal is sent
         master.stop(signal.SIGKILL)

@@ -303,7 +303,7 @@ def test_a_stall_is_blamed_on_whoever_took_the_time() -> None:
     assert cause(0.01, 0.19, 0.0, 0.005).startswith("the machine paused")
     assert "other programs kept the CPUs busy (92%" in cause(0.195, 0.005, 0.0, 0.01)
     assert "hypervisor" in cause(0.05, 0.05, 0.10, 0.0)
-    assert "the slave itself was busy" in cause(0.08, 0.06, 0.0, 0.07)
+    assert "the slave's own threads held the CPU (70 ms)" in cause(0.08, 0.06, 0.0, 0.07)
     # the accounting lags: only half the window counted yet, all of it busy elsewhere
     assert "other programs kept the CPUs busy (97%" in cause(0.098, 0.0, 0.0, 0.003)
     assert watchdog.stall_cause(None, window, cpus).startswith("no CPU accounting")
