@@ -23,6 +23,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "config": ("flexbridge.common.configcli:main", "show the effective master or slave config"),
     "router": ("flexbridge.common.router:main", "run an embedded Zenoh router"),
+    "certs": ("flexbridge.common.certs:main", "make the CA and certificates for mutual TLS"),
+    "list": ("flexbridge.common.console.listing:main", "instruments, masters, monitors seen"),
     "slave": (
         "flexbridge.slave.cli:slave_main",
         "run the instrument (Motoron boards or the sim bench)",

@@ -1,4 +1,7 @@
-"""Asking the slave: the ``state_command`` and ``info`` queryables, from any process.
+"""Asking the slave: the state-command and ``info`` queryables, from any process.
+
+A state command goes to the key of its kind with the sender's id last
+(:meth:`Keys.command_key`): the slave refuses one whose payload names another sender.
 
 These take an open Zenoh session (from :func:`flexbridge.common.session.open_session`)
 and never import zenoh themselves.
@@ -38,8 +41,9 @@ def request_state(
         NoReplyError: no slave answered within ``timeout_s``.
         ProtocolError: the answer is not a valid reply.
     """
-    request = StateCommand(command=command, sender=sender, stamp=time.time())
-    replies = session.get(keys.state_command, payload=request.encode(), timeout=timeout_s)
+    request = StateCommand(command=command, sender=sender, stamp_epoch=time.time())
+    key = keys.command_key(command, sender)
+    replies = session.get(key, payload=request.encode(), timeout=timeout_s)
     return StateCommandReply.decode(_first_payload(replies, f"state_command {command}"))
 
 

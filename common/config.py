@@ -337,10 +337,28 @@ ZENOH_MODES = ("peer", "client", "router")
 class ZenohSettings:
     """How a process joins the Zenoh network (``docs/network.md``)."""
 
-    mode: str = setting("peer", "Zenoh mode", choices=ZENOH_MODES)
-    connect: tuple[str, ...] = setting((), "endpoints to connect to", check=endpoint_problem)
-    listen: tuple[str, ...] = setting((), "endpoints to listen on", check=endpoint_problem)
-    config_file: str = setting("", "a Zenoh JSON5 configuration applied first (empty: none)")
+    mode: str = setting(
+        "",
+        "Zenoh mode; empty: the Zenoh file's, else the role's (peer)",
+        choices=("", *ZENOH_MODES),
+    )
+    connect: tuple[str, ...] = setting(
+        (),
+        "endpoints to connect to; empty: the Zenoh file's, else the role's "
+        "(masters and consoles: tcp/127.0.0.1:7447)",
+        check=endpoint_problem,
+    )
+    listen: tuple[str, ...] = setting(
+        (),
+        "endpoints to listen on; empty: the Zenoh file's, else the role's (the slave: "
+        "tcp/127.0.0.1:7447; every other role: none)",
+        check=endpoint_problem,
+    )
+    config_file: str = setting(
+        "",
+        "a Zenoh JSON5 configuration (empty: $ZENOH_CONFIG, else none); what it sets is "
+        "never overridden by a default",
+    )
     multicast_scouting: bool = setting(
         False, "discover peers by multicast; off so that only named endpoints are reached"
     )

@@ -34,6 +34,10 @@ class SessionError(FlexbridgeError, OSError):
     """A Zenoh session that could not be opened (an endpoint in use, unreachable, ...)."""
 
 
+class IdentityInUseError(FlexbridgeError, RuntimeError):
+    """An id that a live process already holds (a master, a slave for one instrument)."""
+
+
 class MotorBusError(FlexbridgeError, OSError):
     """An I2C transfer with a motor controller failed, or its reply failed its CRC.
 

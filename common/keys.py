@@ -1,7 +1,11 @@
 """Every Zenoh key expression flexbridge uses, built from the prefix and the instrument id.
 
 Layout (``docs/protocol.md``): ``<prefix>/<instrument>/<name>``, default prefix
-``flexbridge``. Nothing else in the code spells a key.
+``flexbridge``. Everything a sender says on its own behalf carries the sender's id as the
+key's last chunk (``servo_jv/<master>``, ``state_command/<sender>``,
+``safety/<command>/<sender>``, ``alive/<role>/<id>``), so an access rule can bind a key
+to one certificate, and the slave refuses a payload whose id is not the key's. Nothing
+else in the code spells a key.
 """
 
 from __future__ import annotations
@@ -9,10 +13,12 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from flexbridge.common.messages import ID_PATTERN
+from flexbridge.common.messages import CRTK_COMMANDS, ID_PATTERN, Command
 
 DEFAULT_PREFIX = "flexbridge"
 DEFAULT_INSTRUMENT = "lap1"
+ROLES = ("slave", "master", "monitor")
+"""The roles that declare a liveliness token (``alive/<role>/<id>``)."""
 
 _PREFIX_PATTERN = re.compile(r"[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*")
 
@@ -49,15 +55,50 @@ class Keys:
     def _key(self, name: str) -> str:
         return f"{self.base}/{name}"
 
-    @property
-    def servo_jv(self) -> str:
-        """Joint-velocity commands, master -> slave."""
-        return self._key("servo_jv")
+    def servo_jv(self, master: str) -> str:
+        """Joint-velocity commands of one master, master -> slave."""
+        _check_chunk("master id", master)
+        return self._key(f"servo_jv/{master}")
 
     @property
-    def state_command(self) -> str:
-        """The slave's state-command queryable."""
-        return self._key("state_command")
+    def servo_jv_all(self) -> str:
+        """Selector matching every master's command key (the slave's subscription)."""
+        return self._key("servo_jv/*")
+
+    def command_key(self, command: Command, sender: str) -> str:
+        """Where ``sender`` sends ``command``.
+
+        CRTK's four go to ``state_command/<sender>``, the safety extensions each to
+        ``safety/<command>/<sender>``, so that a rule can grant estop without reset or enable.
+        """
+        _check_chunk("sender id", sender)
+        if command in CRTK_COMMANDS:
+            return self._key(f"state_command/{sender}")
+        return self._key(f"safety/{command.value}/{sender}")
+
+    @property
+    def state_commands(self) -> str:
+        """Selector of every CRTK state-command key (the slave's queryable)."""
+        return self._key("state_command/*")
+
+    @property
+    def safety_commands(self) -> str:
+        """Selector of every safety-command key (the slave's queryable)."""
+        return self._key("safety/*/*")
+
+    def commands_allowed_on(self, key: str) -> tuple[frozenset[Command], str] | None:
+        """The commands a command key may carry and the sender it names, or None."""
+        name = self.name_of(key)
+        if name is None:
+            return None
+        parts = name.split("/")
+        if ID_PATTERN.fullmatch(parts[-1]) is None:
+            return None
+        if len(parts) == 2 and parts[0] == "state_command":
+            return frozenset(CRTK_COMMANDS), parts[1]
+        if len(parts) == 3 and parts[0] == "safety" and parts[1] in ("reset", "estop"):
+            return frozenset({Command(parts[1])}), parts[2]
+        return None
 
     @property
     def operating_state(self) -> str:
@@ -75,6 +116,11 @@ class Keys:
         return self._key("jaw/measured_js")
 
     @property
+    def jaw_scissor(self) -> str:
+        """The scissor linkage's details behind the jaw estimate."""
+        return self._key("jaw/scissor")
+
+    @property
     def setpoint_js(self) -> str:
         """The velocities applied after limits."""
         return self._key("setpoint_js")
@@ -85,24 +131,51 @@ class Keys:
         return self._key("diagnostics")
 
     @property
+    def audit(self) -> str:
+        """One message per state command accepted or refused."""
+        return self._key("diagnostics/audit")
+
+    @property
     def info(self) -> str:
         """The slave's info queryable."""
         return self._key("info")
 
-    @property
-    def alive_slave(self) -> str:
-        """The slave's liveliness token."""
-        return self._key("alive/slave")
+    def alive(self, role: str, ident: str) -> str:
+        """The liveliness token of one process: ``alive/<role>/<id>``."""
+        if role not in ROLES:
+            raise ValueError(f"role = {role!r}: must be one of {', '.join(ROLES)}")
+        _check_chunk(f"{role} id", ident)
+        return self._key(f"alive/{role}/{ident}")
+
+    def alive_slave(self, session_id: str) -> str:
+        """The slave's liveliness token (its Zenoh session id: a twin has another)."""
+        return self.alive("slave", session_id)
 
     def alive_master(self, master_id: str) -> str:
         """The liveliness token of one master."""
-        _check_chunk("master id", master_id)
-        return self._key(f"alive/master/{master_id}")
+        return self.alive("master", master_id)
+
+    def alive_all(self, role: str) -> str:
+        """Selector matching every token of ``role``."""
+        return self._key(f"alive/{role}/*")
 
     @property
     def alive_masters(self) -> str:
         """Selector matching every master's liveliness token."""
-        return self._key("alive/master/*")
+        return self.alive_all("master")
+
+    @property
+    def alive_slaves(self) -> str:
+        """Selector matching every slave token of this instrument (one, unless a twin)."""
+        return self.alive_all("slave")
+
+    def last_chunk(self, key: str, head: str) -> str | None:
+        """The id after ``<base>/<head>/`` in ``key`` (exactly one chunk), or None."""
+        start = self._key(head) + "/"
+        if not key.startswith(start):
+            return None
+        rest = key[len(start) :]
+        return rest if ID_PATTERN.fullmatch(rest) else None
 
     @property
     def everything(self) -> str:

@@ -25,8 +25,13 @@ import msgpack
 
 from flexbridge.common.errors import ProtocolError
 
-SCHEMA_VERSION = 1
-"""The ``v`` every payload carries; a receiver rejects any other."""
+SCHEMA_VERSION = 2
+"""The wire version ``v`` every payload carries; a receiver rejects any other.
+
+v2: the CRTK operating state in ``state`` (the paper's state in ``fsm_state``), pause and
+resume, a one-joint ``jaw/measured_js`` with the scissor details on ``jaw/scissor``,
+every stamp named for its clock, the sender's id in every command key.
+"""
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,7 +89,7 @@ class CrtkState(StrEnum):
 CRTK_VIEW: Mapping[FsmState, frozenset[CrtkState]] = {
     FsmState.INIT: frozenset({CrtkState.DISABLED}),
     FsmState.IDLE: frozenset({CrtkState.DISABLED}),
-    # PAUSED: in TELEOP but not moving because the deadman is released.
+    # PAUSED: in TELEOP after the owner's explicit ``pause``, until its ``resume``.
     FsmState.TELEOP: frozenset({CrtkState.ENABLED, CrtkState.PAUSED}),
     FsmState.FAULT: frozenset({CrtkState.FAULT}),
 }
@@ -92,12 +97,20 @@ CRTK_VIEW: Mapping[FsmState, frozenset[CrtkState]] = {
 
 
 class Command(StrEnum):
-    """Requests the ``state_command`` queryable takes."""
+    """State commands: CRTK's four on ``state_command``, flexbridge's two on ``safety/*``."""
 
     ENABLE = "enable"
     DISABLE = "disable"
+    PAUSE = "pause"
+    RESUME = "resume"
     RESET = "reset"
     ESTOP = "estop"
+
+
+CRTK_COMMANDS = frozenset({Command.ENABLE, Command.DISABLE, Command.PAUSE, Command.RESUME})
+"""The commands CRTK defines; they travel on ``state_command/<sender>``."""
+SAFETY_COMMANDS = frozenset({Command.RESET, Command.ESTOP})
+"""flexbridge's safety extensions; each travels on its own key, ``safety/<command>/<sender>``."""
 
 
 class FaultCause(StrEnum):
@@ -118,6 +131,7 @@ class FaultCause(StrEnum):
     ENCODER_JUMP = "encoder_jump"
     LOOP_OVERRUN = "loop_overrun"
     ESTOP = "estop"
+    TWIN_SLAVE = "twin_slave"
     INTERNAL_ERROR = "internal_error"
 
 
@@ -350,9 +364,18 @@ class Message:
                 f"{cls.KEY}: payload must be a msgpack map, got {type(data).__name__}"
             )
         version = data.get("v")
-        if isinstance(version, bool) or version != SCHEMA_VERSION:
+        if type(version) is not int or version != SCHEMA_VERSION:
+            shown = repr(version)[:40]
             raise ProtocolError(
-                f"{cls.KEY}: schema version v = {version!r}: this build speaks v = {SCHEMA_VERSION}"
+                f"{cls.KEY}: wire version v = {shown}: this build speaks wire v{SCHEMA_VERSION} "
+                "only (the integer "
+                + str(SCHEMA_VERSION)
+                + "); "
+                + (
+                    f"v{version} is an older or newer flexbridge: run the same version on both ends"
+                    if type(version) is int
+                    else "the version must be that integer"
+                )
             )
         names = _field_names(cls)
         given = set(data) - {"v"}
@@ -385,7 +408,13 @@ class Message:
             raise ProtocolError(
                 f"{cls.KEY}: not a msgpack payload ({type(e).__name__}: {e})"
             ) from None
-        return cls.from_wire(data)
+        try:
+            return cls.from_wire(data)
+        except ProtocolError:
+            raise
+        except (RecursionError, MemoryError, ValueError, TypeError, OverflowError) as e:
+            # a hostile shape (nesting a thousand deep, ...) fails somewhere inside the checks
+            raise ProtocolError(f"{cls.KEY}: unusable payload ({type(e).__name__})") from None
 
 
 _CHECKS: dict[type[Message], tuple[tuple[str, Check], ...]] = {}
@@ -421,19 +450,20 @@ def _plain(value: Any) -> Any:
 
 @dataclass(frozen=True, slots=True)
 class ServoJv(Message):
-    """Joint-velocity command, master -> slave (key ``servo_jv``).
+    """Joint-velocity command, master -> slave (key ``servo_jv/<master>``).
 
     Attributes:
         seq: the master's message counter, strictly increasing within one master run.
-        stamp: seconds on the master's clock when the input was read (echoed back).
-        master: id of the sending master.
+        stamp_mono: seconds on the master's monotonic clock when the input was read
+            (echoed back in ``setpoint_js.cmd_stamp_mono``).
+        master: id of the sending master; must equal the last chunk of the key.
         velocity: q1..q4 velocities: rad/s, rad/s, m/s, rad/s.
         deadman: the operator's enable/deadman flag; the slave moves only while True.
     """
 
     KEY: ClassVar[str] = "servo_jv"
     seq: int = spec(_uint64)
-    stamp: float = spec(_stamp)
+    stamp_mono: float = spec(_stamp)
     master: str = spec(_ident)
     velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=False))
     deadman: bool = spec(_bool)
@@ -446,18 +476,19 @@ class ServoJv(Message):
 
 @dataclass(frozen=True, slots=True)
 class StateCommand(Message):
-    """Request to the ``state_command`` queryable.
+    """Request to a state-command queryable (``state_command/<sender>`` or ``safety/...``).
 
     Attributes:
-        command: enable, disable, reset or estop.
-        sender: id of the requester (a master, or a monitor for estop).
-        stamp: seconds on the sender's clock.
+        command: enable, disable, pause, resume (CRTK), reset or estop (flexbridge).
+        sender: id of the requester; must equal the last chunk of the key.
+        stamp_epoch: seconds since the Unix epoch on the sender's wall clock (for the
+            audit trail only: nothing is timed by it).
     """
 
     KEY: ClassVar[str] = "state_command"
     command: Command = spec(_enum(Command))
     sender: str = spec(_ident)
-    stamp: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
 
 
 @dataclass(frozen=True, slots=True)
@@ -467,19 +498,23 @@ class StateCommandReply(Message):
     Attributes:
         command: the command answered.
         accepted: whether it was carried out.
-        state: the FSM state after handling it.
+        state: the CRTK state after handling it.
+        fsm_state: the slave's own state after handling it.
         reason: why not, when not accepted (empty when accepted).
     """
 
     KEY: ClassVar[str] = "state_command"
     command: Command = spec(_enum(Command))
     accepted: bool = spec(_bool)
-    state: FsmState = spec(_enum(FsmState))
+    state: CrtkState = spec(_enum(CrtkState))
+    fsm_state: FsmState = spec(_enum(FsmState))
     reason: str = spec(_text())
 
     def _check_consistency(self) -> None:
         if not self.accepted and not self.reason:
             raise ProtocolError("reason = '': a refused command must say why")
+        if self.state not in CRTK_VIEW[self.fsm_state]:
+            raise ProtocolError(f"state = {self.state} contradicts fsm_state = {self.fsm_state}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -487,36 +522,38 @@ class OperatingState(Message):
     """The slave's state, on every change and periodically (key ``operating_state``).
 
     Attributes:
-        stamp: seconds on the slave's clock.
+        stamp_mono: seconds on the slave's monotonic clock.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
         seq: publication counter.
-        state: INIT, IDLE, TELEOP or FAULT.
-        crtk_state: the CRTK view, consistent with ``state`` (see ``CRTK_VIEW``).
+        state: the CRTK state: DISABLED, ENABLED, PAUSED or FAULT.
         is_homed: whether the joint estimates have a known zero.
         is_busy: True while initializing.
+        fsm_state: the slave's own state machine (the paper's): INIT, IDLE, TELEOP, FAULT.
         fault: the named cause while in FAULT, else nil.
         fault_detail: free text about the fault (board, value), empty otherwise.
         owner: id of the master that owns the instrument, else nil.
     """
 
     KEY: ClassVar[str] = "operating_state"
-    stamp: float = spec(_stamp)
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
     seq: int = spec(_uint64)
-    state: FsmState = spec(_enum(FsmState))
-    crtk_state: CrtkState = spec(_enum(CrtkState))
+    state: CrtkState = spec(_enum(CrtkState))
     is_homed: bool = spec(_bool)
     is_busy: bool = spec(_bool)
+    fsm_state: FsmState = spec(_enum(FsmState))
     fault: FaultCause | None = spec(_optional(_enum(FaultCause)))
     fault_detail: str = spec(_text())
     owner: str | None = spec(_optional(_ident))
 
     def _check_consistency(self) -> None:
-        if self.crtk_state not in CRTK_VIEW[self.state]:
-            raise ProtocolError(f"crtk_state = {self.crtk_state} contradicts state = {self.state}")
-        if self.is_busy != (self.state is FsmState.INIT):
+        if self.state not in CRTK_VIEW[self.fsm_state]:
+            raise ProtocolError(f"state = {self.state} contradicts fsm_state = {self.fsm_state}")
+        if self.is_busy != (self.fsm_state is FsmState.INIT):
             raise ProtocolError(f"is_busy = {self.is_busy}: true in INIT and only there")
-        if (self.fault is None) == (self.state is FsmState.FAULT):
+        if (self.fault is None) == (self.fsm_state is FsmState.FAULT):
             raise ProtocolError(f"fault = {self.fault}: set in FAULT and only there")
-        if self.state is FsmState.TELEOP and self.owner is None:
+        if self.fsm_state is FsmState.TELEOP and self.owner is None:
             raise ProtocolError("owner = None: TELEOP always has an owning master")
 
 
@@ -525,7 +562,8 @@ class MeasuredJs(Message):
     """Joint state from the encoders (key ``measured_js``); CRTK's rules for vectors.
 
     Attributes:
-        stamp: seconds on the slave's clock; 0 means the data is invalid.
+        stamp_mono: seconds on the slave's monotonic clock; 0 means the data is invalid.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
         name: the joint names, always ``JOINT_NAMES``.
         position: q1..q4 (rad, rad, m, rad), or empty when unavailable.
         velocity: their rates, or empty.
@@ -533,19 +571,65 @@ class MeasuredJs(Message):
     """
 
     KEY: ClassVar[str] = "measured_js"
-    stamp: float = spec(_stamp)
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
     name: tuple[str, ...] = spec(_joint_names)
     position: tuple[float, ...] = spec(_joint_vector("position", allow_empty=True))
     velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=True))
     effort: tuple[float, ...] = spec(_joint_vector("effort", allow_empty=True))
 
 
+JAW_NAME = "jaw"
+"""The one joint of ``jaw/measured_js``."""
+
+
+def _jaw_name(name: str, value: Any) -> tuple[str, ...]:
+    if tuple(_seq(name, value, 1)) != (JAW_NAME,):
+        raise _fail(name, value, f"must be [{JAW_NAME!r}]")
+    return (JAW_NAME,)
+
+
+def _one(lo: float, hi: float) -> Check:
+    """One number within [lo, hi], or empty (unavailable, CRTK's rule)."""
+    inner = _float(lo, hi)
+
+    def check(name: str, value: Any) -> tuple[float, ...]:
+        items = _seq(name, value, 1)
+        return tuple(inner(f"{name}[0]", x) for x in items)
+
+    return check
+
+
 @dataclass(frozen=True, slots=True)
 class JawMeasuredJs(Message):
-    """The jaw estimate from the gripper encoder and the linkage model (key ``jaw/measured_js``).
+    """The jaw as CRTK's one-joint JointState (key ``jaw/measured_js``).
 
     Attributes:
-        stamp: seconds on the slave's clock; 0 means the data is invalid.
+        stamp_mono: seconds on the slave's monotonic clock; 0 means the data is invalid.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
+        name: always ``["jaw"]``.
+        position: the jaw angle: the angle between the two jaws, theta_total (rad).
+        velocity: its rate (rad/s), or empty.
+        effort: the estimated total grasp force (N), or empty until the gripper's
+            current has been read.
+    """
+
+    KEY: ClassVar[str] = "jaw/measured_js"
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
+    name: tuple[str, ...] = spec(_jaw_name)
+    position: tuple[float, ...] = spec(_one(-math.pi, 2 * math.pi))
+    velocity: tuple[float, ...] = spec(_one(-100.0, 100.0))
+    effort: tuple[float, ...] = spec(_one(-1000.0, 1000.0))
+
+
+@dataclass(frozen=True, slots=True)
+class JawScissor(Message):
+    """The scissor linkage's details behind the jaw estimate (key ``jaw/scissor``).
+
+    Attributes:
+        stamp_mono: seconds on the slave's monotonic clock; 0 means the data is invalid.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
         delta_l: slider displacement dL (m).
         theta_total: angle between the jaws (rad).
         theta_jaw: angle of each jaw (rad).
@@ -553,8 +637,9 @@ class JawMeasuredJs(Message):
         grasp_force: estimated total grasp force (N), nil where current is not sensed.
     """
 
-    KEY: ClassVar[str] = "jaw/measured_js"
-    stamp: float = spec(_stamp)
+    KEY: ClassVar[str] = "jaw/scissor"
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
     delta_l: float = spec(_float(-0.05, 0.05))
     theta_total: float = spec(_float(-math.pi, 2 * math.pi))
     theta_jaw: float = spec(_float(-math.pi / 2, math.pi))
@@ -567,28 +652,60 @@ class SetpointJs(Message):
     """The velocities actually applied after limits (key ``setpoint_js``).
 
     Attributes:
-        stamp: seconds on the slave's clock.
+        stamp_mono: seconds on the slave's monotonic clock.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
         name: the joint names, always ``JOINT_NAMES``.
         velocity: applied q1..q4 velocities (rad/s, rad/s, m/s, rad/s).
         limited: per joint, True where a limit zeroed or cut the command.
         seq: the ``seq`` of the command applied, nil before the first.
-        cmd_stamp: that command's ``stamp``, echoed for the master's latency figure.
+        cmd_stamp_mono: that command's ``stamp_mono`` (the master's clock), echoed for
+            the master's round-trip figure.
         master: that command's master.
     """
 
     KEY: ClassVar[str] = "setpoint_js"
-    stamp: float = spec(_stamp)
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
     name: tuple[str, ...] = spec(_joint_names)
     velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=False))
     limited: tuple[bool, ...] = spec(_bool_vector)
     seq: int | None = spec(_optional(_uint64))
-    cmd_stamp: float | None = spec(_optional(_stamp))
+    cmd_stamp_mono: float | None = spec(_optional(_stamp))
     master: str | None = spec(_optional(_ident))
 
     def _check_consistency(self) -> None:
-        echoed = (self.seq is None, self.cmd_stamp is None, self.master is None)
+        echoed = (self.seq is None, self.cmd_stamp_mono is None, self.master is None)
         if len(set(echoed)) != 1:
-            raise ProtocolError("seq, cmd_stamp and master are echoed together or not at all")
+            raise ProtocolError("seq, cmd_stamp_mono and master are echoed together or not at all")
+
+
+@dataclass(frozen=True, slots=True)
+class AuditEntry(Message):
+    """One state command the slave accepted or refused (key ``diagnostics/audit``).
+
+    Attributes:
+        stamp_mono: seconds on the slave's monotonic clock.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
+        seq: the slave's audit counter.
+        command: the command.
+        sender: the id in the key it came on (equal to the payload's).
+        identity: under the secure profile, the certificate name the access rules bind
+            to that key (no other certificate can use it); nil without TLS.
+        accepted: whether it was carried out.
+        fsm_state: the slave's state after it.
+        reason: why it was refused; empty when accepted.
+    """
+
+    KEY: ClassVar[str] = "diagnostics/audit"
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
+    seq: int = spec(_uint64)
+    command: Command = spec(_enum(Command))
+    sender: str = spec(_ident)
+    identity: str | None = spec(_optional(_text(128)))
+    accepted: bool = spec(_bool)
+    fsm_state: FsmState = spec(_enum(FsmState))
+    reason: str = spec(_text())
 
 
 @dataclass(frozen=True, slots=True)
@@ -630,7 +747,8 @@ class Diagnostics(Message):
     """Health of the slave (key ``diagnostics``).
 
     Attributes:
-        stamp: seconds on the slave's clock.
+        stamp_mono: seconds on the slave's monotonic clock.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
         loop_rate_hz: the control loop's configured rate.
         loop_period_mean_ms: mean measured period since the last report.
         loop_period_max_ms: longest measured period since the last report.
@@ -642,7 +760,8 @@ class Diagnostics(Message):
 
     KEY: ClassVar[str] = "diagnostics"
     MAX_BYTES: ClassVar[int] = 16384
-    stamp: float = spec(_stamp)
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
     loop_rate_hz: float = spec(_float(0.0, 100_000.0))
     loop_period_mean_ms: float = spec(_float(0.0, 60_000.0))
     loop_period_max_ms: float = spec(_float(0.0, 60_000.0))
@@ -677,15 +796,17 @@ PAYLOADS: tuple[type[Message], ...] = (
     OperatingState,
     MeasuredJs,
     JawMeasuredJs,
+    JawScissor,
     SetpointJs,
     Diagnostics,
+    AuditEntry,
     Info,
 )
 """Every message type that travels as a payload of its own."""
 
 
 def crtk_view(state: FsmState, *, paused: bool = False) -> tuple[CrtkState, bool]:
-    """The CRTK state and ``is_busy`` reported for an FSM state."""
+    """The CRTK state and ``is_busy`` reported for an FSM state (``paused``: by ``pause``)."""
     if state is FsmState.TELEOP:
         return (CrtkState.PAUSED if paused else CrtkState.ENABLED), False
     (only,) = CRTK_VIEW[state]

@@ -1,7 +1,10 @@
 """``flexbridge router``: an embedded Zenoh router, for when no ``zenohd`` is at hand.
 
 It listens where told, forwards between every session that connects, and on SIGINT or
-SIGTERM closes its session and exits 0.
+SIGTERM closes its session and exits 0. With the security profile (``--certs`` or
+``[security] enabled`` in the ``--config`` file, the slave's TOML) it runs mutual TLS and
+enforces the access rules of that file's roster for its instrument: behind a router the
+rules live on the router, which every process reaches.
 """
 
 from __future__ import annotations
@@ -12,12 +15,20 @@ import sys
 import threading
 from collections.abc import Sequence
 
-from flexbridge.common.config import ZenohSettings
+from flexbridge.common.config import InstrumentSettings, ZenohSettings, load_section
 from flexbridge.common.errors import ConfigError, SessionError
-from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.security import Profile, SlaveSecuritySettings, profile_for
+from flexbridge.common.session import (
+    LOCAL_ENDPOINT,
+    add_security_arguments,
+    add_zenoh_arguments,
+    open_session,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.signals import stop_on_signals
 
-DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
+DEFAULT_LISTEN = f"tcp/{LOCAL_ENDPOINT}"
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
@@ -25,15 +36,23 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog,
         description="Run an embedded Zenoh router until SIGINT or SIGTERM.",
-        epilog=f"Without --listen the router listens on {DEFAULT_LISTEN}.",
+        epilog=f"Without --listen the router listens on {DEFAULT_LISTEN} (tls/ with "
+        "--certs); beyond loopback it needs the security profile or --insecure.",
     )
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="the slave's TOML: its [instrument] and [security] roster give the rules",
+    )
+    parser.add_argument("--name", default="router", help="certificate router.<name> (default)")
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
-def run(settings: ZenohSettings, stop: threading.Event) -> None:
+def run(settings: ZenohSettings, stop: threading.Event, profile: Profile | None = None) -> None:
     """Serve as a router with ``settings`` until ``stop`` is set."""
-    with open_session(settings) as session:
+    with open_session(settings, "router", profile) as session:
         endpoints = ", ".join(settings.listen) or "(none)"
         print(f"router {session.zid()} listening on {endpoints}", flush=True)
         while not stop.wait(0.5):
@@ -48,15 +67,22 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
         print(f"{prog}: error: --mode must be router here, not {args.mode}", file=sys.stderr)
         return 2
     try:
+        instrument, security = InstrumentSettings(), SlaveSecuritySettings()
+        if args.config:  # the slave's file: only the two tables the rules need are read
+            instrument = load_section(InstrumentSettings, args.config, "instrument")
+            security = load_section(SlaveSecuritySettings, args.config, "security")
         settings = settings_from_args(args, ZenohSettings(mode="router"))
-    except ConfigError as e:
+        sec = security_from_args(args, security)
+        profile = profile_for(sec, "router", args.name, instrument.keys, sec.roster)
+    except (ConfigError, ValueError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     if not settings.listen:
-        settings = dataclasses.replace(settings, listen=(DEFAULT_LISTEN,))
+        listen = "tls/" + LOCAL_ENDPOINT if sec.enabled else DEFAULT_LISTEN
+        settings = dataclasses.replace(settings, listen=(listen,))
     try:
         with stop_on_signals() as stop:
-            run(settings, stop)
+            run(settings, stop, profile)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

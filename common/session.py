@@ -5,11 +5,12 @@ flags ``--mode --connect --listen --zenoh-config --multicast-scouting``) into a
 ``zenoh.Config`` and opens sessions, and it names the quality of service each stream
 gets. Everything else talks to the objects it returns.
 
-Precedence when building a config: a Zenoh JSON5 file first (``config_file``), then the
-mode, the endpoints, the lease, the reconnect period and open timeout, then multicast
-scouting, which flexbridge turns off unless
-``multicast_scouting`` is set or the JSON5 file itself sets
-``scouting/multicast/enabled``.
+Precedence when building a config (``docs/network.md``): what the user set with a flag
+or in the TOML, over the user's Zenoh JSON5 file (``--zenoh-config``, ``config_file`` or
+the ``ZENOH_CONFIG`` environment variable, as Zenoh's own tools read it), over the role's
+defaults. A value the file sets is never replaced by a default. Then the role's rules
+(only the slave and the router listen; gossip off; the slave caps message size) and the
+security profile (mutual TLS, the access rules), which refuse to contradict the file.
 """
 
 from __future__ import annotations
@@ -17,24 +18,36 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
 
 from flexbridge.common.config import ZENOH_MODES, ZenohSettings, endpoint_problem
 from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.security import (
+    Profile,
+    SecuritySettings,
+    endpoint_is_secure,
+    exposed_plain,
+    tls_section,
+)
 
 __all__ = [
     "ZenohSettings",
+    "add_security_arguments",
     "add_zenoh_arguments",
     "build_config",
     "command_qos",
+    "console_profile",
     "console_settings_from_args",
     "latest_only",
     "open_session",
+    "security_from_args",
     "settings_from_args",
     "state_qos",
 ]
@@ -47,46 +60,224 @@ def _insert(conf: zenoh.Config, key: str, value: Any, what: str) -> None:
         raise ConfigError(f"zenoh {what} = {value!r}: rejected by Zenoh: {e}") from None
 
 
-def build_config(settings: ZenohSettings) -> zenoh.Config:
-    """The ``zenoh.Config`` for ``settings``.
+@dataclass(frozen=True, slots=True)
+class Role:
+    """What a kind of process needs from the network, where its user said nothing."""
+
+    name: str
+    mode: str
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+
+
+LOCAL_ENDPOINT = "127.0.0.1:7447"
+ROLES: dict[str, Role] = {
+    "slave": Role("slave", "peer", listen=(f"tcp/{LOCAL_ENDPOINT}",)),
+    "router": Role("router", "router", listen=(f"tcp/{LOCAL_ENDPOINT}",)),
+    "master": Role("master", "peer", connect=(f"tcp/{LOCAL_ENDPOINT}",)),
+    "console": Role("console", "peer", connect=(f"tcp/{LOCAL_ENDPOINT}",)),
+    "replay": Role("replay", "peer", listen=(f"tcp/{LOCAL_ENDPOINT}",)),
+}
+"""Each role's defaults: they apply only where neither a flag, the TOML nor the user's
+Zenoh file says otherwise. With security on, their tcp/ endpoints become tls/. Only the
+slave, the router and a replay (which stands in for a slave) listen by default; no role
+may listen beyond loopback without TLS unless told ``insecure``."""
+
+SLAVE_MAX_MESSAGE_BYTES = 65_536
+"""The largest message the slave's links reassemble: 16x the largest payload it accepts,
+so a 200 MB put is dropped by Zenoh before it is copied into Python."""
+
+
+def _file_sets(conf: zenoh.Config, fresh: zenoh.Config, key: str) -> bool:
+    return bool(conf.get_json(key) != fresh.get_json(key))
+
+
+def _secure(endpoints: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple("tls/" + e.split("/", 1)[1] if e.startswith("tcp/") else e for e in endpoints)
+
+
+def build_config(
+    settings: ZenohSettings, role: str = "console", security: Profile | None = None
+) -> zenoh.Config:
+    """The ``zenoh.Config`` for ``settings`` in ``role``.
+
+    Precedence: what the user set (flags and TOML) over the user's Zenoh JSON5 file over
+    the role's defaults; a value the file sets is never overridden by a default. Then the
+    role's rules: only the slave and the router listen, gossip is off, the slave's links
+    cap message size and do without shared memory; with ``security``, mutual TLS and (on
+    the enforcing process) the access rules.
 
     Raises:
-        ConfigError: the JSON5 file is unreadable or invalid, or Zenoh rejects a value.
+        ConfigError: the JSON5 file is unreadable or invalid, Zenoh rejects a value, the
+            security profile contradicts the endpoints, or the slave or router would listen
+            beyond loopback without TLS (unless ``security.insecure``).
     """
-    if settings.config_file:
-        path = Path(settings.config_file)
+    r = ROLES[role]
+    fresh = zenoh.Config()
+    path_text = settings.config_file or os.environ.get("ZENOH_CONFIG", "")
+    if path_text:
+        path = Path(path_text)
         if not path.is_file():
             raise ConfigError(f"zenoh config_file = {str(path)!r}: no such file")
         try:
             conf = zenoh.Config.from_file(str(path))
         except zenoh.ZError as e:
             raise ConfigError(f"{path}: not a valid Zenoh JSON5 configuration: {e}") from None
-        file_sets_multicast = conf.get_json("scouting/multicast/enabled") != "null"
     else:
         conf = zenoh.Config()
-        file_sets_multicast = False
-    _insert(conf, "mode", settings.mode, "mode")
-    if settings.connect:
-        _insert(conf, "connect/endpoints", list(settings.connect), "connect")
-    if settings.listen:
-        _insert(conf, "listen/endpoints", list(settings.listen), "listen")
-    _insert(conf, "transport/link/tx/lease", settings.lease_ms, "lease_ms")
-    # a link that comes back is found again within about reconnect_ms: the retry period
-    # starts at a quarter of it, and one attempt (Zenoh's open timeout) lasts at most that
-    retry = {
-        "period_init_ms": max(50, settings.reconnect_ms // 4),
-        "period_max_ms": settings.reconnect_ms,
-        "period_increase_factor": 2,
-    }
-    _insert(conf, "connect/retry", retry, "reconnect_ms")
-    _insert(conf, "transport/unicast/open_timeout", settings.reconnect_ms, "reconnect_ms")
-    if settings.multicast_scouting or not file_sets_multicast:
-        _insert(conf, "scouting/multicast/enabled", settings.multicast_scouting, "multicast")
+
+    def unset(key: str) -> bool:
+        return not _file_sets(conf, fresh, key)
+
+    on = security is not None and security.settings.enabled
+    _apply_network(conf, settings, r, on, unset)
+    _apply_links(conf, settings, r, unset)
+    if on:
+        assert security is not None
+        _apply_security(conf, fresh, security)
+    _check_exposure(conf, r, security)
     return conf
 
 
+def _apply_network(
+    conf: zenoh.Config, settings: ZenohSettings, r: Role, on: bool, unset: Any
+) -> None:
+    """Mode and endpoints: the user's, else the file's, else the role's."""
+    if settings.mode:
+        _insert(conf, "mode", settings.mode, "mode")
+    elif unset("mode"):
+        _insert(conf, "mode", r.mode, "mode")
+    told = {
+        name: bool(getattr(settings, name)) or not unset(f"{name}/endpoints")
+        for name in ("listen", "connect")
+    }
+    for name in ("listen", "connect"):
+        mine: tuple[str, ...] = getattr(settings, name)
+        if mine:
+            _insert(conf, f"{name}/endpoints", list(mine), name)
+        elif unset(f"{name}/endpoints"):
+            if name == "connect" and told["listen"]:
+                continue  # a process told where to listen connects nowhere it was not told
+            if name == "listen" and told["connect"] and r.name == "replay":
+                _insert(conf, "listen/endpoints", [], name)  # told where to connect: no listener
+                continue
+            default: tuple[str, ...] = getattr(r, name)
+            # an empty listen list: no listener (Zenoh's peer default opens one everywhere)
+            _insert(conf, f"{name}/endpoints", list(_secure(default) if on else default), name)
+
+
+def _apply_links(conf: zenoh.Config, settings: ZenohSettings, r: Role, unset: Any) -> None:
+    """Lease, reconnection, scouting, and the slave's limits on what it receives."""
+    if unset("transport/link/tx/lease"):
+        _insert(conf, "transport/link/tx/lease", settings.lease_ms, "lease_ms")
+    # a link that comes back is found again within about reconnect_ms: the retry period
+    # starts at a quarter of it, and one attempt (Zenoh's open timeout) lasts at most that
+    if unset("connect/retry"):
+        retry = {
+            "period_init_ms": max(50, settings.reconnect_ms // 4),
+            "period_max_ms": settings.reconnect_ms,
+            "period_increase_factor": 2,
+        }
+        _insert(conf, "connect/retry", retry, "reconnect_ms")
+    if unset("transport/unicast/open_timeout"):
+        _insert(conf, "transport/unicast/open_timeout", settings.reconnect_ms, "reconnect_ms")
+    if settings.multicast_scouting or unset("scouting/multicast/enabled"):
+        _insert(conf, "scouting/multicast/enabled", settings.multicast_scouting, "multicast")
+    if r.name != "router" and unset("scouting/gossip/enabled"):
+        _insert(conf, "scouting/gossip/enabled", False, "gossip")
+    if r.name == "slave":
+        _insert(conf, "transport/link/rx/max_message_size", SLAVE_MAX_MESSAGE_BYTES, "rx")
+        _insert(conf, "transport/shared_memory/enabled", False, "shared memory")
+
+
+SHOWN = (
+    "mode",
+    "connect/endpoints",
+    "connect/retry",
+    "listen/endpoints",
+    "scouting/multicast/enabled",
+    "scouting/gossip/enabled",
+    "transport/link/tx/lease",
+    "transport/unicast/open_timeout",
+    "transport/link/rx/max_message_size",
+    "transport/shared_memory/enabled",
+    "transport/link/tls",
+    "access_control",
+)
+"""What flexbridge decides in a Zenoh configuration (everything else is Zenoh's default)."""
+
+
+def config_overlay(conf: zenoh.Config) -> dict[str, Any]:
+    """The parts of ``conf`` that flexbridge decides, as nested plain data.
+
+    Unset values (nulls) and Zenoh's defaults are left out, so the result is a Zenoh
+    configuration file of its own: ``zenohd -c`` or ``--zenoh-config`` read it.
+    """
+    fresh = zenoh.Config()
+    out: dict[str, Any] = {}
+    for path in SHOWN:
+        if not _file_sets(conf, fresh, path):
+            continue
+        value = json.loads(conf.get_json(path))
+        if isinstance(value, dict):
+            value = {k: v for k, v in value.items() if v is not None}
+        node = out
+        *parents, leaf = path.split("/")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def _endpoints(conf: zenoh.Config, name: str) -> list[str]:
+    value = json.loads(conf.get_json(f"{name}/endpoints"))
+    if isinstance(value, dict):  # Zenoh's mode-dependent default
+        mode = json.loads(conf.get_json("mode")) or "peer"
+        value = value.get(mode, [])
+    return [str(e) for e in value]
+
+
+def _apply_security(conf: zenoh.Config, fresh: zenoh.Config, security: Profile) -> None:
+    if _file_sets(conf, fresh, "transport/link/tls/root_ca_certificate"):
+        raise ConfigError(
+            "security.enabled = true and the Zenoh file sets transport.link.tls too: "
+            "set TLS in one place"
+        )
+    for name in ("connect", "listen"):
+        plain = [e for e in _endpoints(conf, name) if not endpoint_is_secure(e)]
+        if plain:
+            raise ConfigError(
+                f"security.enabled = true but {name} endpoint {plain[0]} is not TLS: "
+                f"use tls/{plain[0].split('/', 1)[-1]}"
+            )
+    tls = tls_section(security.settings, security.identity, check_files=security.check_files)
+    _insert(conf, "transport/link/tls", tls, "tls")
+    if security.acl is not None:
+        if _file_sets(conf, fresh, "access_control/enabled"):
+            raise ConfigError(
+                "security.enabled = true builds the access rules from the roster, and the "
+                "Zenoh file sets access_control too: set them in one place"
+            )
+        _insert(conf, "access_control", security.acl, "access_control")
+
+
+def _check_exposure(conf: zenoh.Config, r: Role, security: Profile | None) -> None:
+    listen = _endpoints(conf, "listen")
+    insecure = security is not None and security.settings.insecure
+    exposed = exposed_plain(listen)
+    if exposed and not insecure:
+        raise ConfigError(
+            f"the {r.name} would listen on {exposed[0]} without TLS: anyone who reaches it "
+            "could reach the instrument through it. Make certificates with 'flexbridge certs' and "
+            "set [security] enabled = true (endpoints tls/...), or, on an isolated bench "
+            "network only, pass --insecure"
+        )
+
+
 @contextmanager
-def open_session(settings: ZenohSettings) -> Iterator[zenoh.Session]:
+def open_session(
+    settings: ZenohSettings, role: str = "console", security: Profile | None = None
+) -> Iterator[zenoh.Session]:
     """Open a Zenoh session and close it on the way out, whatever happens.
 
     Raises:
@@ -96,7 +287,7 @@ def open_session(settings: ZenohSettings) -> Iterator[zenoh.Session]:
     A session left open keeps non-daemon threads alive and hangs the interpreter at exit,
     so every session in flexbridge is opened here, inside a ``with``.
     """
-    conf = build_config(settings)
+    conf = build_config(settings, role, security)
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
@@ -185,21 +376,80 @@ def settings_from_args(args: argparse.Namespace, base: ZenohSettings) -> ZenohSe
     return dataclasses.replace(base, **changes)
 
 
-CONSOLE_DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+CONSOLE_DEFAULT_CONNECT = f"tcp/{LOCAL_ENDPOINT}"
 """Where a console command (monitor, ctl, record) connects when told nothing: a local slave."""
 
 
 def console_settings_from_args(args: argparse.Namespace) -> ZenohSettings:
-    """A console command's settings: its flags, or ``connect`` to a local slave by default.
+    """A console command's settings: its flags over nothing.
 
-    The default applies only when none of ``--connect``, ``--listen`` and
-    ``--zenoh-config`` is given: a monitor told to listen somewhere listens there only,
+    The console role's default (connect to a local slave, ``CONSOLE_DEFAULT_CONNECT``)
+    is applied by :func:`build_config` only when none of ``--connect``, ``--listen`` and a
+    Zenoh file says where to go: a monitor told to listen somewhere listens there only,
     and no slave that happens to run on the default port leaks in.
 
     Raises:
         ConfigError: an endpoint given on the command line is malformed.
     """
-    settings = settings_from_args(args, ZenohSettings())
-    if not (settings.connect or settings.listen or settings.config_file):
-        settings = dataclasses.replace(settings, connect=(CONSOLE_DEFAULT_CONNECT,))
-    return settings
+    return settings_from_args(args, ZenohSettings())
+
+
+# --- the security flags ---
+
+
+def add_security_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--certs --identity --insecure``."""
+    group = parser.add_argument_group("security (docs/network.md)")
+    group.add_argument(
+        "--certs",
+        metavar="DIR",
+        help="turn the security profile on: mutual TLS with the certificates in DIR "
+        "(made by 'flexbridge certs'); endpoints must then be tls/...",
+    )
+    group.add_argument(
+        "--identity",
+        metavar="NAME",
+        help="the certificate to present, e.g. master.m1, operator.or1, monitor.nurse",
+    )
+    group.add_argument(
+        "--insecure",
+        action="store_true",
+        default=None,
+        help="allow a listener beyond loopback without TLS (an isolated bench network only)",
+    )
+
+
+S = TypeVar("S", bound=SecuritySettings)
+
+
+def security_from_args(args: argparse.Namespace, base: S) -> S:
+    """``base`` with ``--certs --identity --insecure`` applied over it."""
+    changes: dict[str, Any] = {}
+    if getattr(args, "certs", None):
+        changes.update(enabled=True, certs_dir=args.certs)
+    if getattr(args, "identity", None):
+        changes["identity"] = args.identity
+    if getattr(args, "insecure", None):
+        changes["insecure"] = True
+    return dataclasses.replace(base, **changes)
+
+
+def console_profile(args: argparse.Namespace) -> Profile:
+    """A console command's profile from its flags.
+
+    Raises:
+        ConfigError: ``--certs`` without ``--identity`` (a console has no role of its own
+            to name its certificate after).
+    """
+    settings = security_from_args(args, SecuritySettings())
+    if settings.enabled and not settings.identity:
+        raise ConfigError(
+            "--certs needs --identity NAME: the certificate to present (monitor.<name>, "
+            "operator.<name> or master.<id>)"
+        )
+    return Profile(settings, settings.identity)
+
+
+def identity_id(identity: str) -> str:
+    """The id part of a certificate name (``operator.or1`` -> ``or1``)."""
+    return identity.split(".", 1)[1] if "." in identity else identity

@@ -13,10 +13,17 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from flexbridge.common.config import load
-from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.errors import ConfigError, IdentityInUseError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
-from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.security import profile_for
+from flexbridge.common.session import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    open_session,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.master.config import MasterConfig
 from flexbridge.master.device import (
@@ -97,6 +104,7 @@ def build_master_parser(prog: str) -> argparse.ArgumentParser:
     add_realtime_argument(parser)
     add_log_argument(parser)
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
@@ -106,7 +114,11 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
     setup_logging(args.log_level)
     try:
         cfg = load(MasterConfig, args.config)
-        cfg = dataclasses.replace(cfg, zenoh=settings_from_args(args, cfg.zenoh))
+        cfg = dataclasses.replace(
+            cfg,
+            zenoh=settings_from_args(args, cfg.zenoh),
+            security=security_from_args(args, cfg.security),
+        )
         if args.device is not None:
             cfg = dataclasses.replace(
                 cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
@@ -148,7 +160,9 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
     try:
         with (
             stop_on_signals() as stop,
-            open_session(cfg.zenoh) as session,
+            open_session(
+                cfg.zenoh, "master", profile_for(cfg.security, "master", cfg.master.id)
+            ) as session,
             master.attached(session),
         ):
             logging.getLogger("flexbridge.master").info(
@@ -160,6 +174,9 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
             )
             master.run(stop, show)
     except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except IdentityInUseError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except SessionError as e:

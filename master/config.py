@@ -17,6 +17,7 @@ from flexbridge.common.config import (
     section,
     setting,
 )
+from flexbridge.common.security import SecuritySettings
 
 AXIS_CHOICES = ("tx", "ty", "tz", "rx", "ry", "rz", "")
 BACKENDS = ("auto", "hidraw", "libusb")
@@ -180,9 +181,9 @@ class MasterConfig:
 
     instrument: InstrumentSettings = section(InstrumentSettings, "which instrument to drive")
     zenoh: ZenohSettings = section(
-        lambda: ZenohSettings(connect=("tcp/127.0.0.1:7447",)),
-        "Zenoh network; the default reaches a slave on this machine",
+        ZenohSettings, "Zenoh network; by default the master reaches a slave on this machine"
     )
+    security: SecuritySettings = section(SecuritySettings, "mutual TLS (docs/network.md)")
     master: MasterSettings = section(MasterSettings)
     spacemouse: SpaceMouseSettings = section(SpaceMouseSettings)
     filter: FilterSettings = section(FilterSettings, "per-axis dead zone and low-pass")

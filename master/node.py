@@ -3,7 +3,10 @@
 The loop waits for a HID report (up to the next fixed-rate slot), drains the device, and
 publishes one command per batch of new reports, or one at ``publish_rate_hz`` when none
 arrives, so the slave's watchdog is fed while the puck rests. Every command carries seq
-(strictly increasing), stamp (``time.monotonic()``), the master id and the deadman flag.
+(strictly increasing), stamp_mono (``time.monotonic()``), the master id and the deadman
+flag, on ``servo_jv/<id>``; the master's token is ``alive/master/<id>``. A master refuses to
+start under an id whose token is alive, and while it sees two slaves for its instrument it
+neither enables nor moves.
 
 Buttons: the enable button, pressed while the filtered input is at neutral, asks the
 slave to ``enable``; the disable button asks ``disable``. Requests run on a worker thread
@@ -26,10 +29,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flexbridge.common.client import NoReplyError, request_state
-from flexbridge.common.errors import ProtocolError
+from flexbridge.common.errors import IdentityInUseError, ProtocolError
 from flexbridge.common.messages import Command, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.session import command_qos
+from flexbridge.common.session import command_qos, is_put
 from flexbridge.master.config import MasterConfig, button_bit
 from flexbridge.master.filters import dead_zone, low_pass
 from flexbridge.master.input import SpaceMouseInput
@@ -47,11 +50,21 @@ class SlaveView:
     """What the master knows of the slave (written by Zenoh callbacks)."""
 
     state: str = "?"
+    """The slave's own state (INIT, IDLE, TELEOP, FAULT)."""
+    crtk: str = "?"
+    """Its CRTK state."""
     fault: str | None = None
     fault_detail: str = ""
     owner: str | None = None
     rtt_s: deque[float] = field(default_factory=lambda: deque(maxlen=200))
     last_reply: str = ""
+    slaves: set[str] = field(default_factory=set)
+    """The slave tokens seen for the instrument: more than one is a twin."""
+
+    @property
+    def twin(self) -> bool:
+        """Two slaves answer for one instrument: never enable, never move."""
+        return len(self.slaves) > 1
 
 
 class Master:
@@ -142,6 +155,13 @@ class Master:
 
     def request(self, command: Command) -> None:
         """Ask the slave for a state change, from the worker thread."""
+        if command is Command.ENABLE and self.slave.twin:
+            self.slave.last_reply = (
+                f"enable: refused here: {len(self.slave.slaves)} slaves declare instrument "
+                f"{self.keys.instrument} ({', '.join(sorted(self.slave.slaves))}); stop one"
+            )
+            log.error("%s", self.slave.last_reply)
+            return
         self._requests.append(command)
         self._wake.set()
 
@@ -170,7 +190,8 @@ class Master:
             s = OperatingState.decode(bytes(sample.payload.to_bytes()))
         except ProtocolError:
             return
-        self.slave.state, self.slave.fault = str(s.state), None if s.fault is None else str(s.fault)
+        self.slave.state, self.slave.crtk = str(s.fsm_state), str(s.state)
+        self.slave.fault = None if s.fault is None else str(s.fault)
         self.slave.fault_detail, self.slave.owner = s.fault_detail, s.owner
 
     def _on_setpoint(self, sample: Any) -> None:
@@ -178,18 +199,47 @@ class Master:
             s = SetpointJs.decode(bytes(sample.payload.to_bytes()))
         except ProtocolError:
             return
-        if s.master == self.id and s.cmd_stamp is not None:
-            self.slave.rtt_s.append(self.clock() - s.cmd_stamp)
+        if s.master == self.id and s.cmd_stamp_mono is not None:
+            self.slave.rtt_s.append(self.clock() - s.cmd_stamp_mono)
+
+    def _on_slave_token(self, sample: Any) -> None:
+        key = str(sample.key_expr)
+        if is_put(sample):
+            self.slave.slaves.add(key)
+            if self.slave.twin:
+                log.error(
+                    "two slaves declare instrument %s: %s; holding still until one is stopped",
+                    self.keys.instrument,
+                    ", ".join(sorted(self.slave.slaves)),
+                )
+        else:
+            self.slave.slaves.discard(key)
 
     @contextlib.contextmanager
-    def attached(self, session: Any) -> Iterator[None]:
-        """Declare the publisher, the liveliness token and the state subscribers."""
+    def attached(self, session: Any, identity_check_s: float = 0.5) -> Iterator[None]:
+        """Declare the publisher, the liveliness token and the state subscribers.
+
+        Raises:
+            IdentityInUseError: a live master already holds this id (its token answers
+                within ``identity_check_s``).
+        """
         k = self.keys
         declared: list[Any] = []
+        token = k.alive_master(self.id)
+        live = session.liveliness()
+        holders = [r for r in live.get(token, timeout=identity_check_s) if r.ok is not None]
+        if holders:
+            raise IdentityInUseError(
+                f"master id {self.id!r} is in use: a live master holds {token}; give this "
+                "one another id (--id or [master] id)"
+            )
         try:
-            self._publisher = session.declare_publisher(k.servo_jv, **command_qos())
+            self._publisher = session.declare_publisher(k.servo_jv(self.id), **command_qos())
             declared.append(self._publisher)
-            declared.append(session.liveliness().declare_token(k.alive_master(self.id)))
+            declared.append(live.declare_token(token))
+            declared.append(
+                live.declare_subscriber(k.alive_slaves, self._on_slave_token, history=True)
+            )
             declared.append(session.declare_subscriber(k.operating_state, self._on_state))
             declared.append(session.declare_subscriber(k.setpoint_js, self._on_setpoint))
             self._session = session
@@ -204,8 +254,14 @@ class Master:
     def publish(self, velocity: Vector, deadman: bool) -> None:
         """Put one servo_jv."""
         self.seq += 1
+        if self.slave.twin:
+            velocity, deadman = ZERO, False
         msg = ServoJv(
-            seq=self.seq, stamp=self.clock(), master=self.id, velocity=velocity, deadman=deadman
+            seq=self.seq,
+            stamp_mono=self.clock(),
+            master=self.id,
+            velocity=velocity,
+            deadman=deadman,
         )
         if self._publisher is not None:
             self._publisher.put(msg.encode())
@@ -263,6 +319,6 @@ class Master:
         )
         v = " ".join(f"{x:+.3f}" for x in self.velocity)
         dm = "deadman" if self.deadman else "released"
-        return (
-            f"slave {s.state}{fault}{owner} | {rtt_text} | {device} | {dm} v [{v}] | {s.last_reply}"
-        )
+        twin = f" TWO SLAVES ({len(s.slaves)}): holding still" if s.twin else ""
+        state = f"slave {s.state}{twin}{fault}{owner}"
+        return f"{state} | {rtt_text} | {device} | {dm} v [{v}] | {s.last_reply}"

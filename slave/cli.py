@@ -11,10 +11,24 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.config import load
-from flexbridge.common.errors import ConfigError, FlexbridgeError, MotorBusError, SessionError
+from flexbridge.common.errors import (
+    ConfigError,
+    FlexbridgeError,
+    IdentityInUseError,
+    MotorBusError,
+    SessionError,
+)
 from flexbridge.common.logs import add_log_argument, setup_logging
+from flexbridge.common.messages import Command
 from flexbridge.common.realtime import add_realtime_argument
-from flexbridge.common.session import add_zenoh_arguments, open_session, settings_from_args
+from flexbridge.common.security import key_holders, profile_for
+from flexbridge.common.session import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    open_session,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.hardware import BACKENDS, HardwareError, open_hardware
@@ -62,6 +76,7 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
     add_realtime_argument(parser)
     add_log_argument(parser)
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
@@ -73,7 +88,11 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
     if cfg is None:
         return 2
     try:
-        cfg = dataclasses.replace(cfg, zenoh=settings_from_args(args, cfg.zenoh))
+        cfg = dataclasses.replace(
+            cfg,
+            zenoh=settings_from_args(args, cfg.zenoh),
+            security=security_from_args(args, cfg.security),
+        )
         if args.realtime_priority is not None:
             cfg = dataclasses.replace(
                 cfg, loop=dataclasses.replace(cfg.loop, realtime_priority=args.realtime_priority)
@@ -90,9 +109,24 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                 cfg, args.hardware, sim_socket=args.sim_socket, i2c_log=args.i2c_log
             ) as hw,
         ):
-            slave = Slave(cfg, hw.bus, hw.encoders, hardware=args.hardware)
+            sec = cfg.security
+            profile = profile_for(sec, "slave", cfg.instrument.id, cfg.instrument.keys, sec.roster)
+
+            def identity_of(command: Command, sender: str) -> str | None:
+                return " or ".join(key_holders(sec.roster, command, sender)) or None
+
+            slave = Slave(
+                cfg,
+                hw.bus,
+                hw.encoders,
+                hardware=args.hardware,
+                identity_of=identity_of if sec.enabled else None,
+            )
             try:
-                with open_session(cfg.zenoh) as session, slave.attached(session):
+                with (
+                    open_session(cfg.zenoh, "slave", profile) as session,
+                    slave.attached(session),
+                ):
                     logging.getLogger("flexbridge.slave").info(
                         "slave %s up: %s on %s, loop %g Hz",
                         cfg.instrument.id,
@@ -104,6 +138,9 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
             finally:
                 slave.shutdown()  # motors first, whatever happened
     except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except IdentityInUseError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except (SessionError, HardwareError) as e:

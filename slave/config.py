@@ -14,6 +14,7 @@ from flexbridge.common.config import InstrumentSettings, ZenohSettings, section,
 from flexbridge.common.kinematics.bending import BendingGeometry
 from flexbridge.common.kinematics.gripper import GripperGeometry
 from flexbridge.common.kinematics.transmission import Transmission
+from flexbridge.common.security import SlaveSecuritySettings
 
 SPOOL_RADIUS_MM = 3.0
 """Default tendon spool radius: the tendon moves 2 pi r per spool turn."""
@@ -350,8 +351,10 @@ class SlaveConfig:
 
     instrument: InstrumentSettings = section(InstrumentSettings, "which instrument this is")
     zenoh: ZenohSettings = section(
-        lambda: ZenohSettings(listen=("tcp/127.0.0.1:7447",)),
-        "Zenoh network; the default listens on loopback only",
+        ZenohSettings, "Zenoh network; by default the slave listens on loopback only"
+    )
+    security: SlaveSecuritySettings = section(
+        SlaveSecuritySettings, "mutual TLS and access control (docs/network.md)"
     )
     watchdog: WatchdogSettings = section(WatchdogSettings)
     loop: LoopSettings = section(LoopSettings)

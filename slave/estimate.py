@@ -96,6 +96,29 @@ def grasp_force_n(
     return slider_force_n(current_a, m) * jaw.force_ratio
 
 
+JAW_RATE_STEP_MM = 1e-3
+"""The central difference that gives d(theta_total)/d(dL) for the jaw's rate."""
+
+
+def jaw_rate(
+    jaw: GripperPose, slider_m_per_s: float | None, geometry: GripperGeometry
+) -> float | None:
+    """The jaw angle's rate (rad/s): d(theta_total)/d(dL) times the slider's rate.
+
+    None when the slider's rate is unknown or dL sits at the edge of the linkage's reach
+    (no two-sided difference there).
+    """
+    if slider_m_per_s is None:
+        return None
+    h = JAW_RATE_STEP_MM
+    try:
+        ahead = forward(jaw.delta_l_mm + h, geometry).theta_total_rad
+        behind = forward(jaw.delta_l_mm - h, geometry).theta_total_rad
+    except ModelRangeError:
+        return None
+    return (ahead - behind) / (2 * h) * slider_m_per_s * 1000.0
+
+
 def joint_velocities(
     rps: Mapping[str, float], motors: MotorTable, q1_rad: float, bending: BendingGeometry
 ) -> tuple[float, float, float, float]:

@@ -13,6 +13,10 @@ The rules:
   the instrument until ``disable`` or a fault.
 * TELEOP -> IDLE on ``disable`` from the owner; commands from any other master are
   refused.
+* In TELEOP, ``pause`` from the owner holds every joint still (CRTK PAUSED) until its
+  ``resume``, which has the same conditions as ``enable`` (live, streaming, at neutral):
+  a resume never starts with a velocity already commanded. Releasing the deadman is not a
+  pause: the instrument stays ENABLED, holding still while the deadman is up.
 * Any state -> FAULT on ``estop`` (from anyone) or a detected fault; every motor stops.
   A second fault keeps the first cause: it is the one that explains what happened.
 * FAULT -> INIT on ``reset`` with the input at neutral, so the checks run again before
@@ -35,6 +39,8 @@ class Machine:
     owner: str | None = None
     fault: FaultCause | None = None
     fault_detail: str = ""
+    paused: bool = False
+    """TELEOP held still by the owner's ``pause`` (CRTK PAUSED); False in every other state."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +48,7 @@ class CommandEvent:
     """A state command from ``sender``.
 
     Attributes:
-        command: enable, disable, reset or estop.
+        command: enable, disable, pause, resume, reset or estop.
         sender: the requester's id.
         neutral: the sender's latest input is at neutral (every velocity zero).
         alive: the sender's liveliness token is present.
@@ -131,20 +137,36 @@ def _command(m: Machine, e: CommandEvent) -> tuple[Machine, Outcome]:  # noqa: P
     if m.state is FsmState.IDLE:
         if e.command is Command.DISABLE:
             return m, Outcome()
-        if not e.streaming:
-            return _refuse(
-                m,
-                f"no servo_jv from {e.sender} within the command timeout: stream commands "
-                "(zeros at rest), then enable",
-            )
-        if not e.alive:
-            return _refuse(m, f"master {e.sender} has no liveliness token")
-        if not e.neutral:
-            return _refuse(m, "input not at neutral: release the SpaceMouse, then enable")
+        if e.command in (Command.PAUSE, Command.RESUME):
+            return _refuse(m, f"{e.command}: not enabled (the slave is in IDLE): enable first")
+        why = _not_ready(e)
+        if why:
+            return _refuse(m, f"{why}, then enable")
         return dataclasses.replace(m, state=FsmState.TELEOP, owner=e.sender), Outcome()
     # TELEOP
     if e.sender != m.owner:
         return _refuse(m, f"the instrument is owned by master {m.owner}")
     if e.command is Command.DISABLE:
         return Machine(FsmState.IDLE), Outcome(stop_motors=True)
-    return m, Outcome()  # enable from the owner: already enabled
+    if e.command is Command.PAUSE:
+        return dataclasses.replace(m, paused=True), Outcome()
+    if e.command is Command.RESUME and m.paused:
+        why = _not_ready(e)
+        if why:
+            return _refuse(m, f"{why}, then resume")
+        return dataclasses.replace(m, paused=False), Outcome()
+    return m, Outcome()  # enable while enabled, resume while not paused: nothing to do
+
+
+def _not_ready(e: CommandEvent) -> str:
+    """Why ``e.sender`` may not take the instrument into motion now; empty when it may."""
+    if not e.streaming:
+        return (
+            f"no servo_jv from {e.sender} within the command timeout: stream commands "
+            "(zeros at rest)"
+        )
+    if not e.alive:
+        return f"master {e.sender} has no liveliness token"
+    if not e.neutral:
+        return "input not at neutral: release the SpaceMouse"
+    return ""

@@ -41,16 +41,24 @@ from typing import Any
 from flexbridge.common import __version__
 from flexbridge.common.config import to_dict
 from flexbridge.common.cpustat import CpuClock
-from flexbridge.common.errors import BoardCheckError, MotorBusError, ProtocolError
+from flexbridge.common.errors import (
+    BoardCheckError,
+    IdentityInUseError,
+    MotorBusError,
+    ProtocolError,
+)
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
 from flexbridge.common.messages import (
+    JAW_NAME,
     JOINT_NAMES,
+    AuditEntry,
     Command,
     Diagnostics,
     FaultCause,
     FsmState,
     Info,
     JawMeasuredJs,
+    JawScissor,
     MeasuredJs,
     OperatingState,
     ServoJv,
@@ -69,6 +77,7 @@ from flexbridge.slave.estimate import (
     efforts,
     estimate,
     grasp_force_n,
+    jaw_rate,
     joint_velocities,
 )
 from flexbridge.slave.i2c import I2CBus
@@ -78,7 +87,12 @@ from flexbridge.slave.schedule import FixedRate
 log = logging.getLogger("flexbridge.slave")
 
 MAX_MASTERS = 32
-"""Masters whose latest input the slave tracks; more are dropped and counted."""
+"""Masters whose latest input the slave tracks; more are dropped and counted. A slot is
+held only by a master whose liveliness token is present, and freed when it goes."""
+SEQ_RATE_MAX_HZ = 2000.0
+"""A master's seq may not run ahead of its own stamps faster than this (plus SEQ_SLACK):
+a seq far ahead of the last one is a forgery or a corruption, never a gap in the link."""
+SEQ_SLACK = 64
 GRASP_DIRECTION = {"gripper": -1}
 """Motors that close on what they hold, and which way: the gripper closes as dL shrinks."""
 STALL_MEMORY_S = 2.0
@@ -91,6 +105,9 @@ COUNTERS = (
     "rejected_stale_seq",
     "rejected_not_owner",
     "rejected_too_many_masters",
+    "rejected_identity",
+    "rejected_no_token",
+    "rejected_seq_jump",
     "rejected_state_command",
     "commands_applied",
     "commands_early",
@@ -108,6 +125,7 @@ COUNTERS = (
     "board_timeouts_cleared",
     "silences_master_side",
     "silences_link_side",
+    "twin_slaves",
 )
 """Every counter in ``diagnostics.counters`` (documented in docs/protocol.md)."""
 
@@ -128,6 +146,8 @@ class StateRequest:
     """A state command waiting for the loop; ``respond`` answers its Zenoh query."""
 
     command: StateCommand
+    identity: str | None = None
+    """The certificate name the access rules bind to the key it came on (None: no TLS)."""
     reply: Future[StateCommandReply] = field(default_factory=Future)
     respond: Callable[[StateCommandReply | None, str], None] | None = None
 
@@ -151,7 +171,14 @@ class OwnerLost:
     master: str
 
 
-Event = StateRequest | OwnerLost
+@dataclass(frozen=True, slots=True)
+class TwinSeen:
+    """Another slave declared itself for this instrument."""
+
+    token: str
+
+
+Event = StateRequest | OwnerLost | TwinSeen
 
 
 class Inbox:
@@ -177,8 +204,11 @@ class Inbox:
 
     # --- from Zenoh ---
 
-    def on_servo_jv(self, payload: bytes) -> None:
-        """Validate one servo_jv; keep it as its master's latest, wake the loop for the owner's."""
+    def on_servo_jv(self, key_id: str | None, payload: bytes) -> None:
+        """Validate one servo_jv; keep it as its master's latest, wake the loop for the owner's.
+
+        ``key_id`` is the id the key ends in: a payload that claims another master is refused.
+        """
         t = self._clock()
         try:
             cmd = ServoJv.decode(payload)
@@ -186,12 +216,9 @@ class Inbox:
             self.count("rejected_malformed")
             return
         with self._lock:
-            if cmd.master not in self._latest and len(self._latest) >= MAX_MASTERS:
-                self.counters["rejected_too_many_masters"] += 1
-                return
-            last = self._last_seq.get(cmd.master)
-            if last is not None and cmd.seq <= last:
-                self.counters["rejected_stale_seq"] += 1
+            refused = self._refusal(cmd, key_id)
+            if refused:
+                self.counters[refused] += 1
                 return
             self._last_seq[cmd.master] = cmd.seq
             arrival = Arrival(cmd, t)
@@ -204,8 +231,27 @@ class Inbox:
             self._pending = arrival
         self.wake.set()
 
+    def _refusal(self, cmd: ServoJv, key_id: str | None) -> str | None:  # noqa: PLR0911 - one return per rule
+        """The counter of the rule ``cmd`` breaks, or None (call with the lock held)."""
+        if cmd.master != key_id:
+            return "rejected_identity"
+        if cmd.master not in self._alive:
+            return "rejected_no_token"
+        if cmd.master not in self._latest and len(self._latest) >= MAX_MASTERS:
+            return "rejected_too_many_masters"
+        last = self._last_seq.get(cmd.master)
+        if last is None:
+            return None
+        if cmd.seq <= last:
+            return "rejected_stale_seq"
+        before = self._latest.get(cmd.master)
+        span = max(0.0, cmd.stamp_mono - before.command.stamp_mono) if before else 0.0
+        if cmd.seq - last > SEQ_SLACK + span * SEQ_RATE_MAX_HZ:
+            return "rejected_seq_jump"
+        return None
+
     def on_liveliness(self, master: str, alive: bool) -> None:
-        """A master's token appeared or went away."""
+        """A master's token appeared or went away (its slot is freed with it)."""
         with self._lock:
             if alive:
                 self._alive.add(master)
@@ -213,18 +259,27 @@ class Inbox:
             else:
                 self._alive.discard(master)
                 self._latest.pop(master, None)
+                self._last_seq.pop(master, None)
                 if master == self._owner:
                     self._events.append(OwnerLost(master))
         if not alive:
             self.wake.set()
 
+    def on_twin(self, token: str) -> None:
+        """Another slave's token for this instrument appeared."""
+        with self._lock:
+            self.counters["twin_slaves"] += 1
+            self._events.append(TwinSeen(token))
+        self.wake.set()
+
     def submit(
         self,
         command: StateCommand,
         respond: Callable[[StateCommandReply | None, str], None] | None = None,
+        identity: str | None = None,
     ) -> Future[StateCommandReply]:
         """Queue a state command for the loop; its reply arrives in the future (and ``respond``)."""
-        request = StateRequest(command, respond=respond)
+        request = StateRequest(command, identity, respond=respond)
         with self._lock:
             self._events.append(request)
         self.wake.set()
@@ -335,12 +390,23 @@ class Slave:
         encoders: EncoderSource,
         *,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
         hardware: str = "sim",
+        identity_of: Callable[[Command, str], str | None] | None = None,
     ) -> None:
-        """A slave on ``bus`` and ``encoders``; nothing happens until :meth:`run`."""
+        """A slave on ``bus`` and ``encoders``; nothing happens until :meth:`run`.
+
+        ``clock`` times everything (the watchdog, the loop, ``stamp_mono``); ``wall_clock``
+        only stamps ``stamp_epoch`` for consumers that need an epoch. ``identity_of``
+        names the certificate the access rules bind to a command key (the audit trail).
+        """
         self.cfg = cfg
         self.keys = cfg.instrument.keys
         self.clock = clock
+        self.wall_clock = wall_clock
+        self.identity_of = identity_of
+        self.session_id = ""
+        """This slave's Zenoh session id, once attached (its token is alive/slave/<id>)."""
         self.hardware = hardware
         self.inbox = Inbox(clock, collections.Counter())
         self.bank = MotorBank(bus, cfg)
@@ -387,9 +453,8 @@ class Slave:
         self.last_cmd: Arrival | None = None
         self.last_cmd_t = 0.0
         self.homed = False
-        self.paused = False
-        """TELEOP with the owner's deadman released (CRTK PAUSED)."""
         self._state_seq = 0
+        self._audit_seq = 0
         self._last_state_pub = -1e9
         self._last_telemetry = -1e9
         self._last_diag = -1e9
@@ -427,8 +492,7 @@ class Slave:
         if self.machine != before:
             self.inbox.set_owner(self.machine.owner)
             self._publish_changed = True
-            self.paused = False
-            self.last_cmd = None  # a new state applies nothing from before it
+            self.last_cmd = None  # a new state (or a pause, a resume) applies nothing from before
             if self.machine.state is FsmState.TELEOP:
                 latest = self.inbox.latest(self.machine.owner or "")
                 self.last_cmd_t = latest.t if latest else self.clock()
@@ -513,7 +577,7 @@ class Slave:
         cmd = request.command
         now = self.clock()
         alive = self.inbox.is_alive(cmd.sender)
-        if cmd.command is Command.ENABLE:
+        if cmd.command in (Command.ENABLE, Command.RESUME):
             latest = self.inbox.latest(cmd.sender)
             streaming = latest is not None and now - latest.t <= self.timeout_s
             neutral = latest is not None and latest.command.is_neutral
@@ -526,19 +590,58 @@ class Slave:
         )
         if outcome.reinitialize:
             self.initialize()
+        crtk, _ = crtk_view(self.machine.state, paused=self.machine.paused)
+        self._audit(request, outcome)
         request.answer(
             StateCommandReply(
                 command=cmd.command,
                 accepted=outcome.accepted,
-                state=self.machine.state,
+                state=crtk,
+                fsm_state=self.machine.state,
                 reason=outcome.reason,
             )
         )
+
+    def _audit(self, request: StateRequest, outcome: fsm.Outcome) -> None:
+        """One line in the journal and one message on diagnostics/audit, per state command."""
+        cmd = request.command
+        who = cmd.sender + (f" (certificate {request.identity})" if request.identity else "")
+        verdict = "accepted" if outcome.accepted else f"refused: {outcome.reason}"
+        (log.info if outcome.accepted else log.warning)(
+            "audit: %s from %s %s; now %s", cmd.command, who, verdict, self.machine.state
+        )
+        self._audit_seq += 1
+        entry = AuditEntry(
+            stamp_mono=self.clock(),
+            stamp_epoch=self.wall_clock(),
+            seq=self._audit_seq,
+            command=cmd.command,
+            sender=cmd.sender,
+            identity=request.identity,
+            accepted=outcome.accepted,
+            fsm_state=self.machine.state,
+            reason=outcome.reason[:256],
+        )
+        pub = self._publishers.get(self.keys.audit)
+        if pub is None:
+            return
+        try:
+            pub.put(entry.encode())
+        except Exception:  # a publication must never stop the loop
+            self.inbox.count("publish_errors")
+            log.exception("publishing the audit entry failed")
 
     def _events(self) -> None:
         for event in self.inbox.take_events():
             if isinstance(event, StateRequest):
                 self._handle(event)
+            elif isinstance(event, TwinSeen):
+                log.error("another slave declared itself for %s: %s", self.keys.base, event.token)
+                self.fault(
+                    FaultCause.TWIN_SLAVE,
+                    f"another slave declared itself for instrument {self.keys.instrument} "
+                    f"({event.token}): two slaves must never answer one master",
+                )
             elif self.machine.state is FsmState.TELEOP and event.master == self.machine.owner:
                 self._verdict(
                     watchdog.Verdict(
@@ -576,7 +679,7 @@ class Slave:
         self._silence = None
         side, text = watchdog.explain_silence(
             before.command.master,
-            latest.command.stamp - before.command.stamp,
+            latest.command.stamp_mono - before.command.stamp_mono,
             latest.t - before.t,
         )
         self.inbox.count(f"silences_{side}_side")
@@ -722,11 +825,10 @@ class Slave:
             if not arrival.command.deadman:
                 self.inbox.count("deadman_released")
         velocity: Vector = ZERO
-        paused = self.last_cmd is not None and not self.last_cmd.command.deadman
-        if paused != self.paused:
-            self.paused = paused
-            self._publish_changed = True
-        if state is FsmState.TELEOP and self.last_cmd is not None and not paused:
+        held = self.machine.paused or (
+            self.last_cmd is not None and not self.last_cmd.command.deadman
+        )
+        if state is FsmState.TELEOP and self.last_cmd is not None and not held:
             v = self.last_cmd.command.velocity
             velocity = (v[0], v[1], v[2], v[3])
         est = self.est
@@ -743,22 +845,23 @@ class Slave:
             self.inbox.count("limit_hits")
         sent = self.bank.command(self.output.speeds, now)
         if arrival is not None and sent:
-            self.stats.latencies.append((arrival.command.stamp, arrival.t, self.clock()))
+            self.stats.latencies.append((arrival.command.stamp_mono, arrival.t, self.clock()))
 
     # --- publishing ---
 
     def operating_state(self, now: float) -> OperatingState:
         """The operating_state message for now."""
         m = self.machine
-        crtk, busy = crtk_view(m.state, paused=self.paused)
+        crtk, busy = crtk_view(m.state, paused=m.paused)
         self._state_seq += 1
         return OperatingState(
-            stamp=now,
+            stamp_mono=now,
+            stamp_epoch=self.wall_clock(),
             seq=self._state_seq,
-            state=m.state,
-            crtk_state=crtk,
+            state=crtk,
             is_homed=self.homed,
             is_busy=busy,
+            fsm_state=m.state,
             fault=m.fault,
             fault_detail=m.fault_detail[:200],
             owner=m.owner,
@@ -767,22 +870,24 @@ class Slave:
     def setpoint(self, now: float) -> SetpointJs:
         """The velocities applied now, with the applied command's seq, stamp and master.
 
-        Outside TELEOP no command is applied: seq, cmd_stamp and master are then None.
+        Outside TELEOP no command is applied: seq, cmd_stamp_mono and master are then None.
         """
         teleop = self.machine.state is FsmState.TELEOP
         cmd = self.last_cmd.command if teleop and self.last_cmd is not None else None
         return SetpointJs(
-            stamp=now,
+            stamp_mono=now,
+            stamp_epoch=self.wall_clock(),
             name=JOINT_NAMES,
             velocity=self.applied,
             limited=self.output.limited,
             seq=cmd.seq if cmd else None,
-            cmd_stamp=cmd.stamp if cmd else None,
+            cmd_stamp_mono=cmd.stamp_mono if cmd else None,
             master=cmd.master if cmd else None,
         )
 
     def telemetry(self, now: float) -> list[tuple[str, bytes]]:
-        """setpoint_js (first), measured_js and jaw/measured_js for now."""
+        """setpoint_js (first), measured_js, jaw/measured_js and jaw/scissor for now."""
+        epoch = self.wall_clock()
         out: list[tuple[str, bytes]] = [(self.keys.setpoint_js, self.setpoint(now).encode())]
         est = self.est
         if est is None:
@@ -792,7 +897,12 @@ class Slave:
         effort = efforts(self.bank.current_a, self.duty, c.motors, c.bending.geometry)
         try:
             measured = MeasuredJs(
-                stamp=now, name=JOINT_NAMES, position=est.position, velocity=velocity, effort=effort
+                stamp_mono=now,
+                stamp_epoch=epoch,
+                name=JOINT_NAMES,
+                position=est.position,
+                velocity=velocity,
+                effort=effort,
             )
             out.append((self.keys.measured_js, measured.encode()))
         except ProtocolError:
@@ -803,16 +913,27 @@ class Slave:
             force = None
             if current is not None:
                 force = grasp_force_n(current, self.duty.get("gripper", 0.0) < 0, est.jaw, gripper)
+            rate = jaw_rate(est.jaw, velocity[2] if velocity else None, c.gripper.geometry)
             try:
                 jaw = JawMeasuredJs(
-                    stamp=now,
+                    stamp_mono=now,
+                    stamp_epoch=epoch,
+                    name=(JAW_NAME,),
+                    position=(est.jaw.theta_total_rad,),
+                    velocity=() if rate is None else (rate,),
+                    effort=() if force is None else (force,),
+                )
+                out.append((self.keys.jaw_measured_js, jaw.encode()))
+                scissor = JawScissor(
+                    stamp_mono=now,
+                    stamp_epoch=epoch,
                     delta_l=est.jaw.delta_l_mm / 1000.0,
                     theta_total=est.jaw.theta_total_rad,
                     theta_jaw=est.jaw.theta_jaw_rad,
                     width=est.jaw.width_mm / 1000.0,
                     grasp_force=force,
                 )
-                out.append((self.keys.jaw_measured_js, jaw.encode()))
+                out.append((self.keys.jaw_scissor, scissor.encode()))
             except ProtocolError:
                 self.inbox.count("publish_errors")
         return out
@@ -827,7 +948,8 @@ class Slave:
         counters["i2c_errors"] = max(counters["i2c_errors"], self.bank.errors())
         counters["encoder_edges_missed"] = self.encoders.errors()
         return Diagnostics(
-            stamp=now,
+            stamp_mono=now,
+            stamp_epoch=self.wall_clock(),
             loop_rate_hz=self.cfg.loop.rate_hz,
             loop_period_mean_ms=min(mean * 1000, 60_000.0),
             loop_period_max_ms=min(worst * 1000, 60_000.0),
@@ -901,32 +1023,95 @@ class Slave:
 
     # --- Zenoh ---
 
+    def published_keys(self) -> tuple[str, ...]:
+        """Every key the slave publishes on."""
+        k = self.keys
+        return (
+            k.operating_state,
+            k.measured_js,
+            k.jaw_measured_js,
+            k.jaw_scissor,
+            k.setpoint_js,
+            k.diagnostics,
+            k.audit,
+        )
+
+    def _refuse_twin(self, live: Any) -> None:
+        """Refuse to start beside a live slave of the same instrument.
+
+        Raises:
+            IdentityInUseError: another slave's token answers.
+        """
+        k = self.keys
+        twins = [str(r.ok.key_expr) for r in live.get(k.alive_slaves, timeout=0.5) if r.ok]
+        if twins:
+            raise IdentityInUseError(
+                f"instrument {k.instrument!r} already has a live slave ({twins[0]}): two "
+                "slaves must never answer one master; stop it, or give this one another "
+                "[instrument] id"
+            )
+
+    def _command_of(self, key: str, payload: Any) -> tuple[StateCommand, str]:
+        """The state command a query carries and the sender its key names.
+
+        Raises:
+            ProtocolError: no valid payload, not a command key, a payload that names
+                another sender than the key (counted ``rejected_identity``), or a command
+                that does not travel on that key.
+        """
+        if payload is None:
+            raise ProtocolError("a state command query needs a StateCommand payload")
+        command = StateCommand.decode(bytes(payload.to_bytes()))
+        allowed = self.keys.commands_allowed_on(key)
+        if allowed is None:
+            raise ProtocolError(f"{key}: not a state command key")
+        commands, sender = allowed
+        if command.sender != sender:
+            self.inbox.count("rejected_identity")
+            raise ProtocolError(
+                f"sender = {command.sender!r} but the key is {sender!r}'s: a command is "
+                "accepted only on its sender's own key"
+            )
+        if command.command not in commands:
+            raise ProtocolError(
+                f"{command.command} does not travel on {key}: CRTK's commands go to "
+                "state_command/<sender>, reset and estop to safety/<command>/<sender>"
+            )
+        return command, sender
+
     @contextlib.contextmanager
-    def attached(self, session: Any) -> Iterator[None]:
+    def attached(self, session: Any) -> Iterator[None]:  # noqa: PLR0915 - the callbacks are short closures
         """Declare the subscribers, queryables, publishers and liveliness token on ``session``.
 
-        Every callback is brief and never waits: a state_command query is decoded and
-        queued with the query itself, and the loop replies to it when it has handled it.
+        Every callback is brief and never waits: a state command is decoded, checked against
+        the key it came on, and queued with the query itself; the loop replies to it when
+        it has handled it.
         """
         k = self.keys
         declared: list[Any] = []
-        prefix = k.alive_master("x")[:-1]
+        self.session_id = str(session.zid())
+        own_token = k.alive_slave(self.session_id)
+        live = session.liveliness()
+        self._refuse_twin(live)
 
         def on_servo(sample: Any) -> None:
-            self.inbox.on_servo_jv(bytes(sample.payload.to_bytes()))
+            key_id = k.last_chunk(str(sample.key_expr), "servo_jv")
+            self.inbox.on_servo_jv(key_id, bytes(sample.payload.to_bytes()))
 
         def on_alive(sample: Any) -> None:
+            master = k.last_chunk(str(sample.key_expr), "alive/master")
+            if master is not None:
+                self.inbox.on_liveliness(master, is_put(sample))
+
+        def on_slave_alive(sample: Any) -> None:
             key = str(sample.key_expr)
-            if not key.startswith(prefix):
-                return
-            self.inbox.on_liveliness(key[len(prefix) :], is_put(sample))
+            if key != own_token and is_put(sample):
+                self.inbox.on_twin(key)
 
         def on_state_command(query: Any) -> None:
             payload = query.payload
             try:
-                if payload is None:
-                    raise ProtocolError("a state_command query needs a StateCommand payload")
-                command = StateCommand.decode(bytes(payload.to_bytes()))
+                command, sender = self._command_of(str(query.key_expr), payload)
             except ProtocolError as e:
                 self.inbox.count("rejected_state_command")
                 with query:
@@ -940,7 +1125,8 @@ class Slave:
                     else:
                         query.reply(query.key_expr, reply.encode())
 
-            self.inbox.submit(command, respond)
+            identity = self.identity_of(command.command, sender) if self.identity_of else None
+            self.inbox.submit(command, respond, identity)
 
         def on_info(query: Any) -> None:
             with query:
@@ -950,22 +1136,16 @@ class Slave:
                     query.reply_err(str(e).encode())
 
         try:
-            declared.append(session.declare_subscriber(k.servo_jv, on_servo))
-            declared.append(
-                session.liveliness().declare_subscriber(k.alive_masters, on_alive, history=True)
-            )
-            declared.append(session.declare_queryable(k.state_command, on_state_command))
+            declared.append(session.declare_subscriber(k.servo_jv_all, on_servo))
+            declared.append(live.declare_subscriber(k.alive_masters, on_alive, history=True))
+            declared.append(live.declare_subscriber(k.alive_slaves, on_slave_alive, history=True))
+            declared.append(session.declare_queryable(k.state_commands, on_state_command))
+            declared.append(session.declare_queryable(k.safety_commands, on_state_command))
             declared.append(session.declare_queryable(k.info, on_info))
-            for key in (
-                k.operating_state,
-                k.measured_js,
-                k.jaw_measured_js,
-                k.setpoint_js,
-                k.diagnostics,
-            ):
+            for key in self.published_keys():
                 self._publishers[key] = session.declare_publisher(key, **state_qos())
             declared.extend(self._publishers.values())
-            declared.append(session.liveliness().declare_token(k.alive_slave))
+            declared.append(live.declare_token(own_token))
             yield
         finally:
             self._publishers = {}
@@ -1032,8 +1212,11 @@ class Slave:
     def _early(self) -> None:
         """Woken between ticks: handle state requests at once, apply a new owner command at once."""
         with self._faults_named("applying a command"):
+            before = self.machine
             self._events()
             arrival = self.inbox.take_pending()
+            if arrival is None and self.machine != before and self.machine.state is FsmState.TELEOP:
+                self._drive(self.clock(), None)  # a pause holds the joints now, not at the tick
             if arrival is not None:
                 self.inbox.count("commands_early")
                 now = self.clock()

@@ -1,7 +1,8 @@
 """``flexbridge ctl``: the slave's state machine from the command line.
 
-``enable``, ``disable``, ``reset`` and ``estop`` go to the ``state_command`` queryable and
-print the reply; ``status`` prints the next ``operating_state``. Exit status: 0 when the
+CRTK's ``enable``, ``disable``, ``pause`` and ``resume`` go to ``state_command/<sender>``,
+flexbridge's ``reset`` and ``estop`` to ``safety/<command>/<sender>``, and the reply is
+printed; ``status`` prints the next ``operating_state``. Exit status: 0 when the
 command was accepted (or a state arrived), 1 when the slave refused it, 3 when no slave
 answered within ``--timeout``, 2 for bad arguments.
 
@@ -27,8 +28,11 @@ from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import Command, OperatingState
 from flexbridge.common.session import (
+    add_security_arguments,
     add_zenoh_arguments,
+    console_profile,
     console_settings_from_args,
+    identity_id,
     open_session,
 )
 
@@ -45,7 +49,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     """The command line of ``flexbridge ctl``."""
     parser = argparse.ArgumentParser(prog=prog, description="Command the slave's state machine.")
     parser.add_argument(
-        "action", choices=("enable", "disable", "reset", "estop", "status"), help="what to do"
+        "action",
+        choices=("enable", "disable", "pause", "resume", "reset", "estop", "status"),
+        help="what to do",
     )
     parser.add_argument(
         "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
@@ -55,18 +61,20 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "--as",
         dest="sender",
         default=None,
-        help="sender id (default ctl-<host>; enable needs a master's)",
+        help="sender id (default: the --identity's id, else ctl-<host>; enable, pause and "
+        "resume need a master's)",
     )
     parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
     parser.add_argument("--json", action="store_true", help="print the reply as JSON")
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int:  # noqa: PLR0911 - one exit per outcome
     """Entry point of ``flexbridge ctl``."""
     args = build_parser(prog).parse_args(argv)
-    sender = args.sender or _default_sender()
+    sender = args.sender or (identity_id(args.identity) if args.identity else _default_sender())
     why = id_problem(sender)
     if why:
         print(f"{prog}: error: --as {sender}: {why}", file=sys.stderr)
@@ -74,11 +82,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
     try:
         keys = Keys(instrument=args.instrument, prefix=args.prefix)
         settings = console_settings_from_args(args)
+        profile = console_profile(args)
     except (ValueError, ConfigError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     try:
-        with open_session(settings) as session:
+        with open_session(settings, "console", profile) as session:
             if args.action == "status":
                 return _status(session, keys, args.timeout, args.json, prog)
             try:
@@ -90,15 +99,21 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
             except ProtocolError as e:
                 print(f"{prog}: error: {e}", file=sys.stderr)
                 return EXIT_REFUSED
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
     except SessionError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(as_json(reply)))
     elif reply.accepted:
-        print(f"{reply.command}: accepted; the slave is {reply.state}")
+        print(f"{reply.command}: accepted; the slave is {reply.fsm_state} (CRTK {reply.state})")
     else:
-        print(f"{reply.command}: refused: {reply.reason} (the slave is {reply.state})")
+        print(
+            f"{reply.command}: refused: {reply.reason} (the slave is {reply.fsm_state}, "
+            f"CRTK {reply.state})"
+        )
     return 0 if reply.accepted else EXIT_REFUSED
 
 
@@ -127,5 +142,5 @@ def _status(session: Any, keys: Keys, timeout: float, as_json_out: bool, prog: s
         print(json.dumps(as_json(s)))
         return 0
     fault = f", fault {s.fault}: {s.fault_detail}" if s.fault else ""
-    print(f"{keys.instrument}: {s.state} (CRTK {s.crtk_state}), owner {s.owner or '-'}{fault}")
+    print(f"{keys.instrument}: {s.fsm_state} (CRTK {s.state}), owner {s.owner or '-'}{fault}")
     return 0

@@ -148,17 +148,17 @@ class Observed:
             self.states.append((t, msg))
         elif topic == "measured_js" and msg.get("position"):
             self.measured.append((t, msg["position"]))
-        elif topic == "jaw/measured_js":
+        elif topic == "jaw/scissor":
             self.jaw.append((t, msg["theta_total"]))
 
     def state(self) -> str:
-        return self.states[-1][1]["state"] if self.states else "?"
+        return self.states[-1][1]["fsm_state"] if self.states else "?"
 
     def path(self) -> list[str]:
         out: list[str] = []
         for _, s in self.states:
-            if not out or out[-1] != s["state"]:
-                out.append(s["state"])
+            if not out or out[-1] != s["fsm_state"]:
+                out.append(s["fsm_state"])
         return out
 
 
@@ -192,6 +192,10 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
     script = out / "demo_session.toml"
     script.write_text(session_script(), encoding="utf-8")
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    # the master opens no listener and the slave relays for no one, so the recorder
+    # listens on a loopback port of its own and the master is told to reach it too: the
+    # recording then holds the commands as well as the slave's state
+    record_endpoint = f"tcp/127.0.0.1:{_free_port()}"
     sock = out / "bench.sock"
     connect = ["--connect", endpoint]
     rt = ["--realtime-priority", str(realtime_priority)]
@@ -209,14 +213,28 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             raise DemoError("the slave did not reach IDLE (see slave.log)")
         report.append(f"slave on the simulated bench, listening on {endpoint}: IDLE")
         report.append("slave's " + _realtime_line(out / "slave.log"))
-        recorder = start("record", ["record", str(recording), *connect])
+        recorder = start(
+            "record", ["record", str(recording), *connect, "--listen", record_endpoint]
+        )
         monitor = start("monitor", ["monitor", "--json", *connect])
         threading.Thread(target=lambda: _follow(monitor, observed), daemon=True).start()
         if not recorder.wait_line("recording", 20):
             raise DemoError("the recorder did not start (see record.log)")
         _wait(lambda: observed.states, 20, "the monitor's first state")
         time.sleep(0.3)
-        master = start("master", ["master", "--input", f"sim:{script}", "--quiet", *rt, *connect])
+        master = start(
+            "master",
+            [
+                "master",
+                "--input",
+                f"sim:{script}",
+                "--quiet",
+                *rt,
+                *connect,
+                "--connect",
+                record_endpoint,
+            ],
+        )
         _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed)
         report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
         report.append("master's " + _realtime_line(out / "master.log"))
@@ -252,8 +270,8 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         killed = time.monotonic()  # the master is gone once the signal is sent
         master.stop(signal.SIGKILL)
         _wait(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
-        fault_t, fault = next((t, s) for t, s in observed.states if s["state"] == "FAULT")
-        after = fault["stamp"] - killed
+        fault_t, fault = next((t, s) for t, s in observed.states if s["fsm_state"] == "FAULT")
+        after = fault["stamp_mono"] - killed
         report.append(
             f"master killed with SIGKILL mid-motion: FAULT {fault['fault']} "
             f"{after * 1000:.0f} ms later (watchdog 100 ms)"
@@ -302,7 +320,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             )
         )
         unexpected = [
-            s for _, s in observed.states if s["state"] == "FAULT" and s["stamp"] < killed
+            s for _, s in observed.states if s["fsm_state"] == "FAULT" and s["stamp_mono"] < killed
         ]
         if unexpected:
             raise DemoError(f"an unexpected FAULT before the kill: {unexpected[0]['fault']}")

@@ -25,13 +25,15 @@ from flexbridge.common.messages import (
     JOINT_NAMES,
     Diagnostics,
     Info,
-    JawMeasuredJs,
+    JawScissor,
     MeasuredJs,
     OperatingState,
     SetpointJs,
 )
 from flexbridge.common.session import (
+    add_security_arguments,
     add_zenoh_arguments,
+    console_profile,
     console_settings_from_args,
     open_session,
 )
@@ -79,10 +81,10 @@ def render(instrument: str, v: InstrumentView, now: float) -> str:
         lines.append("waiting for the slave (no operating_state yet)")
         return "\n".join(lines)
     if age > LOST_AFTER_S or v.slave_alive is False:
-        lines.append(f"SLAVE LOST: last state {age:.1f} s ago ({state.state})")
+        lines.append(f"SLAVE LOST: last state {age:.1f} s ago ({state.fsm_state})")
     fault = f"  FAULT {state.fault}: {state.fault_detail}" if state.fault else ""
     lines.append(
-        f"state {state.state} (CRTK {state.crtk_state}{', busy' if state.is_busy else ''})"
+        f"state {state.fsm_state} (CRTK {state.state}{', busy' if state.is_busy else ''})"
         f"  owner {state.owner or '-'}  masters {sorted(v.masters) or '-'}{fault}"
     )
     measured = v.latest.get("measured_js")
@@ -97,8 +99,8 @@ def render(instrument: str, v: InstrumentView, now: float) -> str:
         lines.append(
             "applied      " + _fmt(setpoint.velocity, SCALES) + f"   limited: {limits or '-'}"
         )
-    jaw = v.latest.get("jaw/measured_js")
-    if isinstance(jaw, JawMeasuredJs):
+    jaw = v.latest.get("jaw/scissor")
+    if isinstance(jaw, JawScissor):
         force = "-" if jaw.grasp_force is None else f"{jaw.grasp_force:.2f} N"
         lines.append(
             f"jaw          angle {jaw.theta_total * DEG:6.1f} deg"
@@ -147,6 +149,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--seconds", type=float, help="stop after this long")
     parser.add_argument("--count", type=int, help="--json: stop after this many messages")
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
@@ -158,6 +161,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
         return 2
     try:
         settings = console_settings_from_args(args)
+        profile = console_profile(args)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
@@ -184,7 +188,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
 
     deadline = time.monotonic() + args.seconds if args.seconds else math.inf
     try:
-        with stop_on_signals() as stop, open_session(settings) as session:
+        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
             watch = Watch(session, args.prefix, instrument, on_message)
             said = ""
             tty = out.isatty() and not args.json

@@ -65,7 +65,7 @@ def load_series(path: str | Path, instrument: str | None = None) -> Series:  # n
         d = rec.data
         if topic == "measured_js" and d.get("position"):
             s.joints.append((t, d["position"]))
-        elif topic == "jaw/measured_js":
+        elif topic == "jaw/scissor":
             s.jaw.append((t, d["theta_total"] * DEG, d["width"] * 1000))
         elif topic == "servo_jv":
             s.commanded.append((t, d["velocity"] if d["deadman"] else [0.0] * 4))
@@ -75,11 +75,11 @@ def load_series(path: str | Path, instrument: str | None = None) -> Series:  # n
             t_cmd = sent.pop((d["master"], d["seq"]), None) if d.get("seq") is not None else None
             if t_cmd is not None:
                 s.echo.append((t, (t - t_cmd) * 1000))
-        elif topic == "operating_state" and d["state"] != last_state:
-            s.states.append((t, d["state"]))
-            if d["state"] == "FAULT":
+        elif topic == "operating_state" and d["fsm_state"] != last_state:
+            s.states.append((t, d["fsm_state"]))
+            if d["fsm_state"] == "FAULT":
                 s.faults.append((t, d.get("fault") or "?"))
-            last_state = d["state"]
+            last_state = d["fsm_state"]
     if t0 is None:
         raise PlotError(f"{path}: no messages")
     return s

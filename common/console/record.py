@@ -1,10 +1,12 @@
 """``flexbridge record``: every topic, as MCAP that Foxglove opens as it is.
 
-Each topic of design.md (``servo_jv``, ``operating_state``, ``measured_js``,
-``jaw/measured_js``, ``setpoint_js``, ``diagnostics``) and the liveliness tokens
-(``alive``) of one instrument or of every one, one MCAP channel per key expression, with
-JSON-encoded messages and a JSON schema per message type. The log time is the receive
-time (wall clock, ns); the publish time is the message's own stamp where it has one.
+Each topic (``servo_jv/<master>``, ``operating_state``, ``measured_js``,
+``jaw/measured_js``, ``jaw/scissor``, ``setpoint_js``, ``diagnostics``,
+``diagnostics/audit``) and the liveliness tokens (``alive``) of one instrument or of every
+one, one MCAP channel per key expression, with JSON-encoded messages and a JSON schema
+per message type. The log time is the receive time (wall clock, ns); the publish time is
+the message's ``stamp_epoch`` (the sender's wall clock) where it has one. The file is
+created 0600.
 
 Durability: the chunk in progress is closed, written and flushed (and fsynced) at least
 every second, so a crash or a pulled plug loses at most the last second and the rest of
@@ -40,7 +42,9 @@ from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
 from flexbridge.common.messages import Message, OperatingState, ServoJv
 from flexbridge.common.session import (
+    add_security_arguments,
     add_zenoh_arguments,
+    console_profile,
     console_settings_from_args,
     open_session,
 )
@@ -91,7 +95,9 @@ class Recorder:
             self._stream = stream
         else:
             try:
-                self._stream = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
+                # 0600: a recording holds who commanded what, and the slave's configuration
+                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+                self._stream = os.fdopen(fd, "wb")
             except FileExistsError:
                 raise RecordError(
                     f"{self.path}: exists already; the recorder never overwrites"
@@ -183,7 +189,7 @@ class Recorder:
         elif isinstance(msg, OperatingState):
             self.gaps.see(key, msg.seq)
         cls = type(msg)
-        stamp = getattr(msg, "stamp", None)
+        stamp = getattr(msg, "stamp_epoch", None)
         self.write(
             key, topic, as_json(msg), schema_name=cls.__name__, schema=json_schema(cls), stamp=stamp
         )
@@ -259,6 +265,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     which.add_argument("--all", action="store_true", help="every instrument under the prefix")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
@@ -283,13 +290,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         return 2
     try:
         settings = console_settings_from_args(args)
+        profile = console_profile(args)
         rec = Recorder(args.out)
     except (ConfigError, RecordError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     instrument = None if args.all else args.instrument
     try:
-        with stop_on_signals() as stop, open_session(settings) as session:
+        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
             watch = Watch(
                 session,
                 args.prefix,
@@ -305,6 +313,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
             while not stop.is_set() and time.monotonic() < deadline and not rec.error:
                 stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
             watch.close()
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
     except SessionError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1

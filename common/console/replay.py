@@ -10,20 +10,22 @@ tokens, so a replay can never move an instrument. ``--speed 2`` plays twice as f
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.console.record import read_messages
 from flexbridge.common.console.topics import STATE_TOPICS, parse_channel
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
-from flexbridge.common.keys import Keys
+from flexbridge.common.keys import DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import SCHEMA_VERSION
 from flexbridge.common.session import (
+    add_security_arguments,
     add_zenoh_arguments,
+    console_profile,
     open_session,
     settings_from_args,
     state_qos,
@@ -40,10 +42,33 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
     parser.add_argument("--instrument", help="publish under this instrument id instead")
     add_zenoh_arguments(parser)
+    add_security_arguments(parser)
     return parser
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0912, PLR0915 - one check per argument
+def _live_slaves(session: Any, recording: str, rename: str | None) -> list[str]:
+    """The instruments this replay would publish under that a live slave holds."""
+    instruments = {rename} if rename else set()
+    if not rename:
+        for rec in read_messages(recording):
+            where = parse_channel(rec.topic)
+            if where is not None:
+                instruments.add(where[0])
+    prefix_of: dict[str, str] = {}
+    for rec in read_messages(recording):
+        where = parse_channel(rec.topic)
+        if where is not None:
+            head = rec.topic[: -len(where[1]) - len(where[0]) - 2]
+            prefix_of.setdefault(where[0], head)
+    live = []
+    for instrument in sorted(instruments):
+        keys = Keys(instrument=instrument, prefix=prefix_of.get(instrument) or DEFAULT_PREFIX)
+        if any(r.ok is not None for r in session.liveliness().get(keys.alive_slaves, timeout=0.5)):
+            live.append(instrument)
+    return live
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0911, PLR0912, PLR0915 - one check per argument
     """Entry point of ``flexbridge replay``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.01 <= args.speed <= 100:
@@ -60,14 +85,21 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
             return 2
     try:
         settings = settings_from_args(args, ZenohSettings())
-        if not settings.connect and not settings.listen:  # like a slave: monitors connect here
-            settings = dataclasses.replace(settings, listen=("tcp/127.0.0.1:7447",))
+        profile = console_profile(args)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     sent = skipped = 0
     try:
-        with stop_on_signals() as stop, open_session(settings) as session:
+        with stop_on_signals() as stop, open_session(settings, "replay", profile) as session:
+            live = _live_slaves(session, args.recording, args.instrument)
+            if live:
+                print(
+                    f"{prog}: error: a live slave holds instrument {live[0]}: a replay under "
+                    "its id would show monitors a false state; pass --instrument NEW_ID",
+                    file=sys.stderr,
+                )
+                return 2
             publishers: dict[str, object] = {}
             start = time.monotonic()
             t0: int | None = None
@@ -75,7 +107,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
                 if stop.is_set():
                     break
                 where = parse_channel(rec.topic)
-                if where is None or where[1] not in STATE_TOPICS:
+                if where is None or where[1] not in STATE_TOPICS:  # never a command
                     skipped += 1
                     continue
                 instrument, topic = where
@@ -99,6 +131,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
                     pub = publishers[key] = session.declare_publisher(key, **state_qos())
                 pub.put(payload)  # type: ignore[attr-defined]
                 sent += 1
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
     except SessionError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1

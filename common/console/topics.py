@@ -1,8 +1,9 @@
 """The topics the console watches, records and replays, and how they map to messages.
 
 A topic is a key expression's name after ``<prefix>/<instrument>/`` (``operating_state``,
-``jaw/measured_js``, ...). ``alive`` is the liveliness of the slave and the masters,
-recorded as ``{"key": ..., "alive": bool}``.
+``jaw/measured_js``, ...); the commands' topic ``servo_jv`` stands for every master's
+``servo_jv/<master>``. ``alive`` is the liveliness of the slave, the masters and the
+monitors, recorded as ``{"key": ..., "alive": bool}``.
 """
 
 from __future__ import annotations
@@ -13,8 +14,11 @@ from dataclasses import fields
 from typing import Any
 
 from flexbridge.common.messages import (
+    ID_PATTERN,
+    AuditEntry,
     Diagnostics,
     JawMeasuredJs,
+    JawScissor,
     MeasuredJs,
     Message,
     OperatingState,
@@ -26,15 +30,35 @@ STATE_TOPICS: dict[str, type[Message]] = {
     "operating_state": OperatingState,
     "measured_js": MeasuredJs,
     "jaw/measured_js": JawMeasuredJs,
+    "jaw/scissor": JawScissor,
     "setpoint_js": SetpointJs,
     "diagnostics": Diagnostics,
+    "diagnostics/audit": AuditEntry,
 }
 """What the slave publishes; a replay republishes these and nothing else."""
 
 TOPICS: dict[str, type[Message]] = {"servo_jv": ServoJv, **STATE_TOPICS}
-"""Every published topic of design.md (the queryables are not topics)."""
+"""Every published topic (the queryables are not topics)."""
+
+PER_SENDER = frozenset({"servo_jv"})
+"""Topics whose keys end in the sender's id: ``servo_jv/<master>``."""
 
 ALIVE = "alive"
+
+
+def topic_of(name: str) -> str | None:
+    """The topic a key's name belongs to (``servo_jv/m1`` -> ``servo_jv``), or None."""
+    if name in TOPICS:
+        return name
+    head, _, ident = name.rpartition("/")
+    if head in PER_SENDER and ID_PATTERN.fullmatch(ident):
+        return head
+    return None
+
+
+def topic_selector(topic: str) -> str:
+    """The key-expression tail that subscribes to ``topic`` (every sender's, if per sender)."""
+    return f"{topic}/*" if topic in PER_SENDER else topic
 
 
 def split_key(prefix: str, key: str) -> tuple[str, str] | None:
@@ -48,6 +72,10 @@ def split_key(prefix: str, key: str) -> tuple[str, str] | None:
 
 def parse_channel(key: str) -> tuple[str, str] | None:
     """(instrument, topic) of a recorded channel ``<prefix>/<instrument>/<topic>``."""
+    head, _, ident = key.rpartition("/")
+    for name in PER_SENDER:
+        if head.endswith("/" + name) and ID_PATTERN.fullmatch(ident):
+            key = head
     for name in sorted([*TOPICS, ALIVE], key=len, reverse=True):
         if key.endswith("/" + name):
             rest = key[: -len(name) - 1]

@@ -24,7 +24,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from flexbridge.common.console.topics import ALIVE, TOPICS, selector, split_key
+from flexbridge.common.console.topics import (
+    ALIVE,
+    TOPICS,
+    selector,
+    split_key,
+    topic_of,
+    topic_selector,
+)
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import Message, ServoJv, SetpointJs
 from flexbridge.common.session import is_put
@@ -93,7 +100,8 @@ class Watch:
         for topic, cls in self.topics.items():
             self._subs.append(
                 session.declare_subscriber(
-                    selector(prefix, instrument, topic), self._handler(topic, cls)
+                    selector(prefix, instrument, topic_selector(topic)),
+                    self._handler(topic, cls),
                 )
             )
         self._subs.append(
@@ -113,7 +121,7 @@ class Watch:
         def on_sample(sample: Any) -> None:
             now = self.clock()
             where = split_key(self.prefix, str(sample.key_expr))
-            if where is None or where[1] != topic:
+            if where is None or topic_of(where[1]) != topic:
                 return
             instrument = where[0]
             try:
@@ -151,7 +159,7 @@ class Watch:
         alive = is_put(sample)
         with self.lock:
             v = self.view(instrument)
-            if topic == "alive/slave":
+            if topic.startswith("alive/slave/"):
                 v.slave_alive = alive
             elif topic.startswith("alive/master/"):
                 (v.masters.add if alive else v.masters.discard)(topic.removeprefix("alive/master/"))

@@ -69,7 +69,7 @@ def test_error_names_file_key_value_and_range(tmp_path: Path) -> None:
         ("[loop]\nrate_hz = nan\n", "loop.rate_hz = nan: must be between 10 and 1000"),
         (
             '[zenoh]\nmode = "broker"\n',
-            'zenoh.mode = "broker": must be one of "peer", "client", "router"',
+            'zenoh.mode = "broker": must be one of "", "peer", "client", "router"',
         ),
         ('[zenoh]\nlisten = "tcp/1.2.3.4:1"\n', "zenoh.listen = .*must be a list of strings"),
         (

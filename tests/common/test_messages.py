@@ -15,6 +15,7 @@ from flexbridge.common.messages import (
     JOINT_NAMES,
     PAYLOADS,
     SCHEMA_VERSION,
+    AuditEntry,
     BoardStatus,
     Command,
     CrtkState,
@@ -23,6 +24,7 @@ from flexbridge.common.messages import (
     FsmState,
     Info,
     JawMeasuredJs,
+    JawScissor,
     MeasuredJs,
     Message,
     OperatingState,
@@ -35,50 +37,83 @@ from flexbridge.common.messages import (
 
 EXAMPLES: dict[type[Message], Message] = {
     ServoJv: ServoJv(
-        seq=7, stamp=12.5, master="master1", velocity=(0.1, -0.2, 0.002, 0.0), deadman=True
+        seq=7, stamp_mono=12.5, master="master1", velocity=(0.1, -0.2, 0.002, 0.0), deadman=True
     ),
-    StateCommand: StateCommand(command=Command.ENABLE, sender="master1", stamp=1.0),
+    StateCommand: StateCommand(command=Command.ENABLE, sender="master1", stamp_epoch=1.0),
     StateCommandReply: StateCommandReply(
-        command=Command.ENABLE, accepted=False, state=FsmState.IDLE, reason="input not at neutral"
+        command=Command.ENABLE,
+        accepted=False,
+        state=CrtkState.DISABLED,
+        fsm_state=FsmState.IDLE,
+        reason="input not at neutral",
     ),
     OperatingState: OperatingState(
-        stamp=3.0,
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
         seq=4,
-        state=FsmState.TELEOP,
-        crtk_state=CrtkState.ENABLED,
+        state=CrtkState.ENABLED,
         is_homed=True,
         is_busy=False,
+        fsm_state=FsmState.TELEOP,
         fault=None,
         fault_detail="",
         owner="master1",
     ),
     MeasuredJs: MeasuredJs(
-        stamp=3.0,
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
         name=JOINT_NAMES,
         position=(0.5, 1.0, 0.002, -0.3),
         velocity=(0.0,) * 4,
         effort=(),
     ),
     JawMeasuredJs: JawMeasuredJs(
-        stamp=3.0, delta_l=0.002, theta_total=0.66, theta_jaw=0.33, width=0.0145, grasp_force=None
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
+        name=("jaw",),
+        position=(0.66,),
+        velocity=(0.1,),
+        effort=(),
+    ),
+    JawScissor: JawScissor(
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
+        delta_l=0.002,
+        theta_total=0.66,
+        theta_jaw=0.33,
+        width=0.0145,
+        grasp_force=None,
     ),
     SetpointJs: SetpointJs(
-        stamp=3.0,
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
         name=JOINT_NAMES,
         velocity=(0.1, 0.0, 0.0, 0.0),
         limited=(False, True, False, False),
         seq=7,
-        cmd_stamp=12.5,
+        cmd_stamp_mono=12.5,
         master="master1",
     ),
     Diagnostics: Diagnostics(
-        stamp=3.0,
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
         loop_rate_hz=200.0,
         loop_period_mean_ms=5.0,
         loop_period_max_ms=5.9,
         loop_overruns=0,
         counters={"rejected_malformed": 2, "watchdog_timeouts": 0},
         boards=(BoardStatus(address=0x10, status_flags=0, vin=12.1, errors=0),),
+    ),
+    AuditEntry: AuditEntry(
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
+        seq=1,
+        command=Command.RESET,
+        sender="or1",
+        identity="operator.or1",
+        accepted=False,
+        fsm_state=FsmState.IDLE,
+        reason="nothing to reset: the slave is in IDLE",
     ),
     Info: Info(
         instrument="lap1",
@@ -120,8 +155,11 @@ def _mutate(cls: type[Message], **changes: Any) -> bytes:
         (ServoJv, b"\xc1", "not a msgpack payload"),
         (ServoJv, b"\x92\x01", "not a msgpack payload"),  # truncated array
         (ServoJv, msgpack.packb([1, 2, 3]), "must be a msgpack map"),
-        (ServoJv, _mutate(ServoJv, v=2), "schema version v = 2"),
-        (ServoJv, _mutate(ServoJv, v=True), "schema version v = True"),
+        (ServoJv, _mutate(ServoJv, v=1), "wire version v = 1: this build speaks wire v2"),
+        (ServoJv, _mutate(ServoJv, v=3), "v3 is an older or newer flexbridge"),
+        (ServoJv, _mutate(ServoJv, v=True), "wire version v = True"),
+        (ServoJv, _mutate(ServoJv, v=2.0), "wire version v = 2.0: .*must be that integer"),
+        (ServoJv, _mutate(ServoJv, v="2"), "wire version v = '2'"),
         (ServoJv, _mutate(ServoJv, velocity=[0.0, 0.0, 0.0]), r"velocity = .*must have 4 items"),
         (
             ServoJv,
@@ -144,9 +182,13 @@ def _mutate(cls: type[Message], **changes: Any) -> bytes:
         (ServoJv, _mutate(ServoJv, master="a/b"), "master = 'a/b': must be an id"),
         (ServoJv, _mutate(ServoJv, master="**"), "master = '\\*\\*': must be an id"),
         (ServoJv, _mutate(ServoJv, deadman=1), "deadman = 1: must be true or false"),
-        (ServoJv, _mutate(ServoJv, stamp=-1.0), "stamp = -1.0: must be between 0"),
+        (ServoJv, _mutate(ServoJv, stamp_mono=-1.0), "stamp_mono = -1.0: must be between 0"),
         (ServoJv, _mutate(ServoJv, extra=1), "unknown 'extra'"),
-        (ServoJv, msgpack.packb({"v": 1, "seq": 1}), "missing deadman, master, stamp, velocity"),
+        (
+            ServoJv,
+            msgpack.packb({"v": 2, "seq": 1}),
+            "missing deadman, master, stamp_mono, velocity",
+        ),
         (
             StateCommand,
             _mutate(StateCommand, command="launch"),
@@ -157,7 +199,18 @@ def _mutate(cls: type[Message], **changes: Any) -> bytes:
             _mutate(StateCommandReply, accepted=False, reason=""),
             "a refused command must say why",
         ),
-        (OperatingState, _mutate(OperatingState, crtk_state="FAULT"), "contradicts state = TELEOP"),
+        (
+            OperatingState,
+            _mutate(OperatingState, state="FAULT"),
+            "state = FAULT contradicts fsm_state = TELEOP",
+        ),
+        (
+            StateCommandReply,
+            _mutate(StateCommandReply, state="ENABLED"),
+            "contradicts fsm_state = IDLE",
+        ),
+        (JawMeasuredJs, _mutate(JawMeasuredJs, name=["gripper"]), r"must be \['jaw'\]"),
+        (JawMeasuredJs, _mutate(JawMeasuredJs, position=[0.1, 0.2]), "at most 1 items"),
         (OperatingState, _mutate(OperatingState, fault="estop"), "set in FAULT and only there"),
         (OperatingState, _mutate(OperatingState, owner=None), "TELEOP always has an owning master"),
         (OperatingState, _mutate(OperatingState, is_busy=True), "true in INIT and only there"),
@@ -199,15 +252,36 @@ def test_deeply_nested_tree_is_rejected() -> None:
         Info.decode(_mutate(Info, model=node))
 
 
+@pytest.mark.parametrize("depth", [100, 1000, 5000])
+def test_a_hostile_nesting_is_a_protocol_error_not_a_recursion_error(depth: int) -> None:
+    """A payload nested a thousand deep once raised RecursionError out of decode."""
+    node: Any = 0
+    for _ in range(depth):
+        node = [node]
+    for cls in (ServoJv, StateCommand, Info, Diagnostics):
+        wire = EXAMPLES[cls].to_wire()
+        for key in wire:
+            if key == "v":
+                continue
+            try:
+                payload = msgpack.packb({**wire, key: node})
+            except (ValueError, RecursionError):
+                continue  # msgpack itself will not nest that deep: nothing to send
+            if len(payload) > cls.MAX_BYTES:
+                continue
+            with pytest.raises(ProtocolError):
+                cls.decode(payload)
+
+
 def test_construction_validates_too() -> None:
     with pytest.raises(ProtocolError, match="velocity"):
-        ServoJv(seq=1, stamp=0.0, master="m", velocity=(math.nan, 0, 0, 0), deadman=False)
+        ServoJv(seq=1, stamp_mono=0.0, master="m", velocity=(math.nan, 0, 0, 0), deadman=False)
 
 
 def test_integers_are_accepted_for_floats() -> None:
-    msg = ServoJv.decode(_mutate(ServoJv, velocity=[0, 0, 0, 1], stamp=3))
+    msg = ServoJv.decode(_mutate(ServoJv, velocity=[0, 0, 0, 1], stamp_mono=3))
     assert msg.velocity == (0.0, 0.0, 0.0, 1.0)
-    assert isinstance(msg.stamp, float)
+    assert isinstance(msg.stamp_mono, float)
     assert not msg.is_neutral
 
 
@@ -221,12 +295,13 @@ def test_crtk_view() -> None:
 
 def test_fault_state_carries_its_cause() -> None:
     msg = OperatingState(
-        stamp=1.0,
+        stamp_mono=1.0,
+        stamp_epoch=1.0,
         seq=1,
-        state=FsmState.FAULT,
-        crtk_state=CrtkState.FAULT,
+        state=CrtkState.FAULT,
         is_homed=False,
         is_busy=False,
+        fsm_state=FsmState.FAULT,
         fault=FaultCause.COMMAND_TIMEOUT,
         fault_detail="no servo_jv for 100 ms",
         owner=None,

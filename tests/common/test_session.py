@@ -19,6 +19,7 @@ from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import JOINT_NAMES, MeasuredJs, ServoJv
+from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import (
     add_zenoh_arguments,
     build_config,
@@ -35,7 +36,7 @@ KEYS = Keys("test")
 
 def servo(seq: int) -> ServoJv:
     return ServoJv(
-        seq=seq, stamp=float(seq), master="m1", velocity=(0.0, 0.0, 0.0, 0.1), deadman=True
+        seq=seq, stamp_mono=float(seq), master="m1", velocity=(0.0, 0.0, 0.0, 0.1), deadman=True
     )
 
 
@@ -66,6 +67,65 @@ def test_json5_file_is_applied_first_and_its_multicast_choice_kept(tmp_path: Pat
     conf = build_config(ZenohSettings(mode="peer", config_file=str(path)))
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is True
     assert json.loads(conf.get_json("mode")) == "peer"  # flags and TOML win over the file
+
+
+def test_what_the_users_file_sets_is_never_overridden_by_a_default(tmp_path: Path) -> None:
+    path = tmp_path / "z.json5"
+    path.write_text(
+        '{ mode: "client", connect: { endpoints: ["tls/10.9.9.9:7447"] },'
+        " transport: { link: { tx: { lease: 3000 } } } }"
+    )
+    for role in ("slave", "master", "console"):
+        conf = build_config(ZenohSettings(config_file=str(path)), role)
+        assert json.loads(conf.get_json("mode")) == "client"
+        assert json.loads(conf.get_json("connect/endpoints")) == ["tls/10.9.9.9:7447"]
+        assert json.loads(conf.get_json("transport/link/tx/lease")) == 3000
+    slave = build_config(ZenohSettings(config_file=str(path)), "slave")
+    assert json.loads(slave.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+
+
+def test_zenoh_config_in_the_environment_is_honoured(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "z.json5"
+    path.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:7999"] } }')
+    monkeypatch.setenv("ZENOH_CONFIG", str(path))
+    conf = build_config(ZenohSettings(), "master")
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7999"]
+    monkeypatch.setenv("ZENOH_CONFIG", str(tmp_path / "gone.json5"))
+    with pytest.raises(ConfigError, match="no such file"):
+        build_config(ZenohSettings(), "master")
+
+
+@pytest.mark.parametrize("role", ["master", "console"])
+def test_roles_other_than_slave_and_router_open_no_listener_and_gossip_off(role: str) -> None:
+    conf = build_config(ZenohSettings(), role)
+    assert json.loads(conf.get_json("listen/endpoints")) == []
+    assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
+
+
+def test_the_slave_caps_what_it_reassembles_and_has_no_shared_memory() -> None:
+    conf = build_config(ZenohSettings(), "slave")
+    assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == 65_536
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+
+
+@pytest.mark.parametrize("role", ["slave", "router"])
+@pytest.mark.parametrize(
+    "endpoint", ["tcp/0.0.0.0:7447", "tcp/[::]:7447", "tcp/192.168.1.20:7447", "udp/pi.local:1"]
+)
+def test_a_listener_beyond_loopback_without_tls_is_refused(role: str, endpoint: str) -> None:
+    with pytest.raises(ConfigError, match=r"without TLS.*flexbridge certs.*--insecure"):
+        build_config(ZenohSettings(listen=(endpoint,)), role)
+    insecure = Profile(SecuritySettings(insecure=True))
+    build_config(ZenohSettings(listen=(endpoint,)), role, insecure)  # told so: allowed
+
+
+@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:1"])
+def test_loopback_listeners_need_no_tls(endpoint: str) -> None:
+    build_config(ZenohSettings(listen=(endpoint,)), "slave")
 
 
 def test_bad_json5_file_and_bad_endpoint_are_config_errors(tmp_path: Path) -> None:
@@ -102,7 +162,12 @@ def test_two_peers_pass_a_message(loopback_endpoint: str) -> None:
     ):
         sub = b.declare_subscriber(KEYS.measured_js)
         msg = MeasuredJs(
-            stamp=1.0, name=JOINT_NAMES, position=(0.1, 0.2, 0.001, 0.3), velocity=(), effort=()
+            stamp_mono=1.0,
+            stamp_epoch=1.0,
+            name=JOINT_NAMES,
+            position=(0.1, 0.2, 0.001, 0.3),
+            velocity=(),
+            effort=(),
         )
         received: list[MeasuredJs] = []
 
@@ -124,12 +189,12 @@ def test_command_subscriber_keeps_only_the_latest(loopback_endpoint: str) -> Non
         open_session(listener(loopback_endpoint)) as a,
         open_session(connector(loopback_endpoint)) as b,
     ):
-        sub = b.declare_subscriber(KEYS.servo_jv, latest_only())
+        sub = b.declare_subscriber(KEYS.servo_jv("m1"), latest_only())
         seen: list[int] = []  # a second subscriber on the same session sees every sample
         probe = b.declare_subscriber(
-            KEYS.servo_jv, lambda s: seen.append(ServoJv.decode(s.payload.to_bytes()).seq)
+            KEYS.servo_jv("m1"), lambda s: seen.append(ServoJv.decode(s.payload.to_bytes()).seq)
         )
-        pub = a.declare_publisher(KEYS.servo_jv, **command_qos())
+        pub = a.declare_publisher(KEYS.servo_jv("m1"), **command_qos())
         wait_for(lambda: has_subscribers(pub))
         for seq in range(1, 51):
             pub.put(servo(seq).encode())
@@ -176,8 +241,8 @@ def test_router_process_forwards_between_clients_and_stops_cleanly(sig: signal.S
             open_session(connector(endpoint, "client")) as a,
             open_session(connector(endpoint, "client")) as b,
         ):
-            sub = b.declare_subscriber(KEYS.servo_jv)
-            pub = a.declare_publisher(KEYS.servo_jv, **command_qos())
+            sub = b.declare_subscriber(KEYS.servo_jv("m1"))
+            pub = a.declare_publisher(KEYS.servo_jv("m1"), **command_qos())
             wait_for(lambda: has_subscribers(pub))
             pub.put(servo(1).encode())
             sample = sub.recv()
@@ -243,14 +308,17 @@ def test_console_defaults_apply_only_when_no_endpoint_is_given() -> None:
 
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser)
-    plain = console_settings_from_args(parser.parse_args([]))
-    assert plain.connect == (CONSOLE_DEFAULT_CONNECT,)
-    listening = console_settings_from_args(parser.parse_args(["--listen", "tcp/127.0.0.1:9"]))
-    assert (listening.connect, listening.listen) == ((), ("tcp/127.0.0.1:9",))
-    connecting = console_settings_from_args(parser.parse_args(["-e", "tcp/10.0.0.2:7447"]))
-    assert connecting.connect == ("tcp/10.0.0.2:7447",)
-    from_file = console_settings_from_args(parser.parse_args(["--zenoh-config", "z.json5"]))
-    assert from_file.connect == ()
+
+    def built(*argv: str) -> tuple[list[str], list[str]]:
+        conf = build_config(console_settings_from_args(parser.parse_args(list(argv))))
+        return (
+            json.loads(conf.get_json("connect/endpoints")),
+            json.loads(conf.get_json("listen/endpoints")),
+        )
+
+    assert built() == ([CONSOLE_DEFAULT_CONNECT], [])
+    assert built("--listen", "tcp/127.0.0.1:9") == ([], ["tcp/127.0.0.1:9"])
+    assert built("-e", "tcp/10.0.0.2:7447") == (["tcp/10.0.0.2:7447"], [])
 
 
 def test_reconnect_settings_reach_zenoh() -> None:

@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from flexbridge.common.console.record import Recorder, read_messages
 from flexbridge.common.console.topics import TOPICS, parse_channel
 from flexbridge.common.messages import CrtkState, FsmState, OperatingState
+from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, master_command
 
 
@@ -56,7 +57,7 @@ def test_three_monitors_see_the_same_state(
     assert len(common) >= 8  # 10 Hz for about a second of overlap
     for seq in common:
         assert seen[0][seq] == seen[1][seq] == seen[2][seq]
-        assert OperatingState.from_wire({"v": 1, **seen[0][seq]}).state == "IDLE"
+        assert OperatingState.from_wire({"v": 2, **seen[0][seq]}).fsm_state == "IDLE"
 
 
 def test_a_monitor_waits_for_the_slave_and_says_when_it_is_lost(
@@ -77,6 +78,9 @@ def test_ctl_status_estop_reset_and_refusals(slave: Proc, loopback_endpoint: str
     status = run("ctl", "status", *ep)
     assert status.returncode == 0
     assert status.stdout.startswith("lap1: IDLE (CRTK DISABLED)")
+    for crtk in ("pause", "resume"):
+        r = run("ctl", crtk, "--as", "nobody", *ep)
+        assert r.returncode == 1 and "enable first" in r.stdout
     refused = run("ctl", "enable", "--as", "nobody", *ep)
     assert refused.returncode == 1
     assert "refused: no servo_jv from nobody" in refused.stdout
@@ -86,6 +90,7 @@ def test_ctl_status_estop_reset_and_refusals(slave: Proc, loopback_endpoint: str
         "command": "estop",
         "accepted": True,
         "state": "FAULT",
+        "fsm_state": "FAULT",
         "reason": "",
     }
     assert "FAULT" in run("ctl", "status", *ep).stdout
@@ -99,13 +104,35 @@ def test_the_recorder_writes_every_topic_without_gaps(
     procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
 ) -> None:
     out = tmp_path / "run.mcap"
-    master = procs(master_command(loopback_endpoint, 0, 0, 0, 0))
+    # the slave relays no one's commands: the recorder listens and the master reaches it
+    recorder_ep = f"tcp/127.0.0.1:{free_port()}"
+    recorder = procs(
+        flexbridge(
+            "record",
+            str(out),
+            "--duration",
+            "3",
+            "--connect",
+            loopback_endpoint,
+            "--listen",
+            recorder_ep,
+        )
+    )
+    recorder.expect("recording")
+    master = procs(master_command(loopback_endpoint, 0, 0, 0, 0, extra=("--connect", recorder_ep)))
     master.expect("ENABLED")
-    done = run("record", str(out), "--duration", "2", "--connect", loopback_endpoint)
-    assert done.returncode == 0, done.stderr
-    assert "sequence gaps: none" in done.stdout
+    refused = run("ctl", "reset", "--as", "or1", "--connect", loopback_endpoint)
+    assert refused.returncode == 1  # audited
+    recorder.expect("sequence gaps: none", timeout=30)
+    assert recorder.p.wait(timeout=30) == 0
+    assert out.stat().st_mode & 0o777 == 0o600
     topics = {parse_channel(r.topic)[1] for r in read_messages(out)}  # type: ignore[index]
     assert set(TOPICS) <= topics
+    audit = [r.data for r in read_messages(out) if r.topic.endswith("diagnostics/audit")]
+    assert {(a["command"], a["sender"], a["accepted"]) for a in audit} >= {
+        ("enable", "m1", True),
+        ("reset", "or1", False),
+    }
     # the file is complete: the seeking reader (what Foxglove does) reads its summary
     with out.open("rb") as f:
         reader = make_reader(f)
@@ -168,12 +195,13 @@ def test_a_full_disk_stops_the_recording_clearly_and_keeps_what_was_flushed(tmp_
     path = tmp_path / "full.mcap"
     rec = Recorder(path, stream=FullDisk(path, 6000))  # type: ignore[arg-type]
     state = OperatingState(
-        stamp=1.0,
+        stamp_mono=1.0,
+        stamp_epoch=1.0,
         seq=1,
-        state=FsmState.IDLE,
-        crtk_state=CrtkState.DISABLED,
+        state=CrtkState.DISABLED,
         is_homed=True,
         is_busy=False,
+        fsm_state=FsmState.IDLE,
         fault=None,
         fault_detail="",
         owner=None,
@@ -192,14 +220,29 @@ def test_replay_republishes_state_but_never_commands(
     procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
 ) -> None:
     out = tmp_path / "run.mcap"
-    master = procs(master_command(loopback_endpoint, 0, 0, 0, 0))
-    master.expect("ENABLED")
-    assert (
-        run("record", str(out), "--duration", "1.5", "--connect", loopback_endpoint).returncode == 0
+    recorder_ep = f"tcp/127.0.0.1:{free_port()}"
+    recorder = procs(
+        flexbridge(
+            "record",
+            str(out),
+            "--duration",
+            "2",
+            "--connect",
+            loopback_endpoint,
+            "--listen",
+            recorder_ep,
+        )
     )
+    recorder.expect("recording")
+    master = procs(master_command(loopback_endpoint, 0, 0, 0, 0, extra=("--connect", recorder_ep)))
+    master.expect("ENABLED")
+    assert recorder.p.wait(timeout=30) == 0
     master.kill()
-    from tests.conftest import free_port
-
+    assert any(parse_channel(m.topic)[1] == "servo_jv" for m in read_messages(out))  # type: ignore[index]
+    # under the live slave's own id a replay would show monitors a false state: refused
+    twin = run("replay", str(out), "--connect", loopback_endpoint)
+    assert twin.returncode == 2
+    assert "a live slave holds instrument lap1" in twin.stderr
     replay_ep = f"tcp/127.0.0.1:{free_port()}"
     watcher = procs(
         flexbridge("record", str(tmp_path / "replayed.mcap"), "--all", "--listen", replay_ep)

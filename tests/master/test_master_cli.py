@@ -144,7 +144,8 @@ def test_without_a_device_the_master_publishes_zero_released(loopback_endpoint: 
         open_session(connector(loopback_endpoint)) as b,
     ):
         b.declare_subscriber(
-            master.keys.servo_jv, lambda s: received.append(ServoJv.decode(s.payload.to_bytes()))
+            master.keys.servo_jv(master.id),
+            lambda s: received.append(ServoJv.decode(s.payload.to_bytes())),
         )
         with master.attached(a):
             loop = threading.Thread(target=master.run, args=(stop,))

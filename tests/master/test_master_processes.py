@@ -16,10 +16,11 @@ from typing import Any
 
 import pytest
 
+from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import MeasuredJs, OperatingState, ServoJv
 from flexbridge.common.session import open_session
-from tests.conftest import connector
+from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, wait_for
 
 KEYS = Keys()
@@ -51,7 +52,12 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
     received: list[tuple[float, ServoJv]] = []
     states: list[OperatingState] = []
     opening: list[float] = []
-    with open_session(connector(loopback_endpoint)) as session:
+    # the master opens no listener and the slave relays for no one: to see its commands,
+    # this session listens and the master is told to connect here as well
+    watcher = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(
+        ZenohSettings(connect=(loopback_endpoint,), listen=(watcher,), lease_ms=1000)
+    ) as session:
 
         def on_cmd(sample: Any) -> None:
             received.append((time.monotonic(), ServoJv.decode(sample.payload.to_bytes())))
@@ -59,7 +65,7 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
         def on_state(sample: Any) -> None:
             states.append(OperatingState.decode(sample.payload.to_bytes()))
 
-        session.declare_subscriber(KEYS.servo_jv, on_cmd)
+        session.declare_subscriber(KEYS.servo_jv_all, on_cmd)
         session.declare_subscriber(KEYS.operating_state, on_state)
         session.declare_subscriber(
             KEYS.measured_js,
@@ -72,17 +78,19 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
                 f"sim:{script}",
                 "--connect",
                 loopback_endpoint,
+                "--connect",
+                watcher,
                 "--id",
                 "surgeon",
             )
         )
         master.expect("master surgeon up")
-        wait_for(lambda: any(s.state == "TELEOP" for s in states), 10, "TELEOP")
+        wait_for(lambda: any(s.fsm_state == "TELEOP" for s in states), 10, "TELEOP")
         start = time.monotonic()
         wait_for(lambda: time.monotonic() - start > 1.4, 3, "the motion segment")
         master.kill(signal.SIGTERM)
         assert master.p.wait(timeout=10) == 0
-        wait_for(lambda: states and states[-1].state == "IDLE", 5, "disable on SIGTERM")
+        wait_for(lambda: states and states[-1].fsm_state == "IDLE", 5, "disable on SIGTERM")
         time.sleep(0.1)
 
     cmds = [c for _, c in received]
@@ -104,7 +112,7 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
     assert all(v[0] == v[1] == v[3] == 0.0 for v in (c.velocity for c in moving))
     # the last commands: zero with the deadman released
     assert cmds[-1].velocity == (0.0,) * 4 and not cmds[-1].deadman
-    assert any(s.owner == "surgeon" for s in states if s.state == "TELEOP")
+    assert any(s.owner == "surgeon" for s in states if s.fsm_state == "TELEOP")
     # the slave opened the jaws: about 0.55 mm/s for most of a second
     assert 0.0003 < max(opening) < 0.0007
     slave.kill(signal.SIGTERM)

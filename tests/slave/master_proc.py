@@ -19,6 +19,7 @@ from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv
 from flexbridge.common.realtime import make_realtime
+from flexbridge.common.security import SecuritySettings, profile_for
 from flexbridge.common.session import command_qos, open_session
 
 
@@ -31,27 +32,33 @@ def stream_forever(send: Callable[[tuple[float, ...]], None], velocity: tuple[fl
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--connect", required=True)
+    parser.add_argument("--connect", required=True, action="append")
     parser.add_argument("--id", default="m1")
     parser.add_argument("--velocity", type=float, nargs=4, default=[0.0, 0.0, 0.001, 0.0])
     parser.add_argument("--realtime-priority", type=int, default=0)
     parser.add_argument(
         "--commands", action="store_true", help="then read 'enable' lines from stdin"
     )
+    parser.add_argument("--certs", help="mutual TLS with the certificates in this folder")
+    parser.add_argument("--identity", help="the certificate to present (default master.<id>)")
     args = parser.parse_args()
     make_realtime(args.realtime_priority)
     keys = Keys()
-    settings = ZenohSettings(connect=(args.connect,), lease_ms=1000)
-    with open_session(settings) as session:
+    settings = ZenohSettings(connect=tuple(args.connect), lease_ms=1000)
+    security = SecuritySettings(
+        enabled=bool(args.certs), certs_dir=args.certs or "", identity=args.identity or ""
+    )
+    profile = profile_for(security, "master", args.id)
+    with open_session(settings, "master", profile) as session:
         token = session.liveliness().declare_token(keys.alive_master(args.id))
-        pub = session.declare_publisher(keys.servo_jv, **command_qos())
+        pub = session.declare_publisher(keys.servo_jv(args.id), **command_qos())
         seq = 0
 
         def send(velocity: tuple[float, ...]) -> None:
             nonlocal seq
             seq += 1
             msg = ServoJv(
-                seq=seq, stamp=time.time(), master=args.id, velocity=velocity, deadman=True
+                seq=seq, stamp_mono=time.time(), master=args.id, velocity=velocity, deadman=True
             )
             pub.put(msg.encode())
 

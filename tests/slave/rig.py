@@ -83,19 +83,20 @@ class Rig:
         master: str = MASTER,
         deadman: bool | None = None,
         seq: int | None = None,
+        key_id: str | None = None,
     ) -> None:
-        """Deliver one servo_jv as Zenoh would (encoded bytes)."""
+        """Deliver one servo_jv as Zenoh would (encoded bytes, on servo_jv/<key_id>)."""
         if seq is None:
             self.seq += 1
             seq = self.seq
         msg = ServoJv(
             seq=seq,
-            stamp=self.clock.t,
+            stamp_mono=self.clock.t,
             master=master,
             velocity=tuple(self.velocity if velocity is None else velocity),
             deadman=self.deadman if deadman is None else deadman,
         )
-        self.slave.inbox.on_servo_jv(msg.encode())
+        self.slave.inbox.on_servo_jv(master if key_id is None else key_id, msg.encode())
 
     def alive(self, master: str = MASTER, present: bool = True) -> None:
         """A master's liveliness token appears (or goes)."""
@@ -103,7 +104,9 @@ class Rig:
 
     def command(self, command: Command, sender: str = MASTER) -> StateCommandReply:
         """A state command, answered by the next tick."""
-        future = self.slave.inbox.submit(StateCommand(command=command, sender=sender, stamp=0.0))
+        future = self.slave.inbox.submit(
+            StateCommand(command=command, sender=sender, stamp_epoch=0.0)
+        )
         self.tick()
         return future.result(timeout=0)
 

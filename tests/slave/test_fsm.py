@@ -10,16 +10,23 @@ from flexbridge.slave.fsm import CommandEvent, FaultEvent, InitDone, Machine, st
 INIT = Machine(FsmState.INIT)
 IDLE = Machine(FsmState.IDLE)
 TELEOP = Machine(FsmState.TELEOP, owner="m1")
+PAUSED = Machine(FsmState.TELEOP, owner="m1", paused=True)
 FAULT = Machine(FsmState.FAULT, fault=FaultCause.COMMAND_TIMEOUT, fault_detail="no servo_jv")
 
 
 def cmd(
-    command: Command, sender: str = "m1", *, neutral: bool = True, alive: bool = True
+    command: Command,
+    sender: str = "m1",
+    *,
+    neutral: bool = True,
+    alive: bool = True,
+    streaming: bool = True,
 ) -> CommandEvent:
-    return CommandEvent(command, sender, neutral, alive)
+    return CommandEvent(command, sender, neutral, alive, streaming)
 
 
 E, D, R, X = Command.ENABLE, Command.DISABLE, Command.RESET, Command.ESTOP
+P, U = Command.PAUSE, Command.RESUME
 
 # (start, event, state after, accepted, owner after, refusal contains, stop motors, reinit)
 TABLE = [
@@ -29,6 +36,21 @@ TABLE = [
     (INIT, cmd(D), FsmState.INIT, False, None, "initializing", False, False),
     (INIT, cmd(R), FsmState.INIT, False, None, "initializing", False, False),
     (INIT, cmd(X), FsmState.FAULT, True, None, "", True, False),
+    (INIT, cmd(P), FsmState.INIT, False, None, "initializing", False, False),
+    (INIT, cmd(U), FsmState.INIT, False, None, "initializing", False, False),
+    (IDLE, cmd(P), FsmState.IDLE, False, None, "enable first", False, False),
+    (IDLE, cmd(U), FsmState.IDLE, False, None, "enable first", False, False),
+    (IDLE, cmd(E, streaming=False), FsmState.IDLE, False, None, "stream commands", False, False),
+    (TELEOP, cmd(P), FsmState.TELEOP, True, "m1", "", False, False),
+    (TELEOP, cmd(P, "m2"), FsmState.TELEOP, False, "m1", "owned by master m1", False, False),
+    (TELEOP, cmd(U), FsmState.TELEOP, True, "m1", "", False, False),
+    (PAUSED, cmd(U), FsmState.TELEOP, True, "m1", "", False, False),
+    (PAUSED, cmd(U, neutral=False), FsmState.TELEOP, False, "m1", "then resume", False, False),
+    (PAUSED, cmd(U, "m2"), FsmState.TELEOP, False, "m1", "owned by master m1", False, False),
+    (PAUSED, cmd(D), FsmState.IDLE, True, None, "", True, False),
+    (PAUSED, cmd(X), FsmState.FAULT, True, None, "", True, False),
+    (FAULT, cmd(P), FsmState.FAULT, False, None, "reset first", False, False),
+    (FAULT, cmd(U), FsmState.FAULT, False, None, "reset first", False, False),
     (IDLE, cmd(E), FsmState.TELEOP, True, "m1", "", False, False),
     (IDLE, cmd(E, neutral=False), FsmState.IDLE, False, None, "not at neutral", False, False),
     (IDLE, cmd(E, alive=False), FsmState.IDLE, False, None, "no liveliness token", False, False),
@@ -77,6 +99,19 @@ def test_transition(
     assert outcome.stop_motors is stop
     assert outcome.reinitialize is reinit
     assert (after.fault is None) == (after.state is not FsmState.FAULT)
+    assert not after.paused or after.state is FsmState.TELEOP
+
+
+def test_pause_holds_until_resume_and_resume_needs_neutral_input() -> None:
+    paused, outcome = step(TELEOP, cmd(P))
+    assert paused.paused and outcome.accepted
+    still, outcome = step(paused, cmd(U, neutral=False))
+    assert still.paused and not outcome.accepted
+    resumed, outcome = step(paused, cmd(U))
+    assert not resumed.paused and outcome.accepted
+    # a disable or a fault forgets the pause: the next enable starts unpaused
+    assert not step(paused, cmd(D))[0].paused
+    assert not step(paused, FaultEvent(FaultCause.ESTOP))[0].paused
 
 
 def test_every_state_and_command_is_in_the_table() -> None:

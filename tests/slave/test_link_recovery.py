@@ -48,7 +48,7 @@ def test_a_silent_cut_faults_in_time_and_commands_flow_again_soon_after_it_ends(
         cut = time.monotonic()  # the cut is in force once the proxy says so
         fault = watch.first("FAULT", timeout=5)
         assert fault.fault == "command_timeout", fault.fault_detail
-        assert fault.stamp - cut <= TIMEOUT + 2 * PERIOD
+        assert fault.stamp_mono - cut <= TIMEOUT + 2 * PERIOD
         before = [s.seq for s in watch.telemetry["setpoint"] if s.seq is not None]
         last_before_cut = max(before)
         time.sleep(max(0.0, cut + 3.0 - time.monotonic()))
@@ -57,23 +57,27 @@ def test_a_silent_cut_faults_in_time_and_commands_flow_again_soon_after_it_ends(
         restored = time.monotonic()
         reply = request_state(observer, KEYS, Command.RESET, "ctl")
         assert reply.accepted, reply.reason
-        wait_for(lambda: watch.states[-1].state == "IDLE", 5, "IDLE after reset")
+        wait_for(lambda: watch.states[-1].fsm_state == "IDLE", 5, "IDLE after reset")
         master.send("enable")
         master.expect("ENABLED", timeout=10)
         setpoint = wait_for(
             lambda: next(
-                (s for s in watch.telemetry["setpoint"] if s.master == "m1" and s.stamp > restored),
+                (
+                    s
+                    for s in watch.telemetry["setpoint"]
+                    if s.master == "m1" and s.stamp_mono > restored
+                ),
                 None,
             ),
             5,
             "an applied command after the cut",
         )
-        flowing = setpoint.stamp - restored
+        flowing = setpoint.stamp_mono - restored
         assert flowing <= 2.0, f"commands flowed again {flowing:.2f} s after the link returned"
         applied = [
             s.seq
             for s in watch.telemetry["setpoint"]
-            if s.seq is not None and s.stamp > fault.stamp
+            if s.seq is not None and s.stamp_mono > fault.stamp_mono
         ]
         assert applied
         # nothing from before or during the 3 s cut (100 commands a second) is applied

@@ -10,6 +10,7 @@ import dataclasses
 import math
 import threading
 import time
+from typing import Any
 
 import msgpack
 import pytest
@@ -21,6 +22,7 @@ from flexbridge.common.messages import (
     FaultCause,
     FsmState,
     JawMeasuredJs,
+    JawScissor,
     MeasuredJs,
     ServoJv,
     SetpointJs,
@@ -52,10 +54,11 @@ def test_enable_needs_a_live_master_streaming_neutral_input() -> None:
     reply = rig.command(Command.ENABLE)
     assert not reply.accepted
     assert "no servo_jv from m1" in reply.reason
-    rig.send()  # streaming, but no liveliness token
+    rig.send()  # streaming, but no liveliness token: not even heard
+    assert rig.counter("rejected_no_token") == 1
     reply = rig.command(Command.ENABLE)
     assert not reply.accepted
-    assert "liveliness" in reply.reason
+    assert "no servo_jv from m1" in reply.reason
     rig.alive()
     rig.send(OPEN)
     reply = rig.command(Command.ENABLE)
@@ -183,22 +186,57 @@ def test_deadman_released_means_zero_velocity() -> None:
     assert rig.state == "TELEOP"
     assert rig.travel("gripper") == 0.0
     assert rig.counter("deadman_released") > 0
-    assert rig.slave.operating_state(rig.clock.t).crtk_state == "PAUSED"
+    # releasing the deadman is not CRTK's pause: the instrument stays ENABLED, holding still
+    assert rig.slave.operating_state(rig.clock.t).state == "ENABLED"
     rig.deadman = True
     rig.run(0.05)
-    assert rig.slave.operating_state(rig.clock.t).crtk_state == "ENABLED"
+    assert rig.slave.operating_state(rig.clock.t).state == "ENABLED"
+
+
+def test_pause_holds_every_joint_until_resume_and_resume_needs_neutral_input() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = OPEN
+    rig.run(0.3)
+    moved = rig.travel("gripper")
+    assert moved > 0
+    reply = rig.command(Command.PAUSE)
+    assert reply.accepted and reply.state == "PAUSED" and reply.fsm_state == "TELEOP"
+    rig.run(0.1)  # the boards' deceleration ramp
+    assert rig.speeds() == [0] * 6
+    held = rig.travel("gripper")
+    assert held < moved + 0.05
+    rig.run(0.3)  # the master keeps commanding OPEN: nothing moves
+    assert rig.travel("gripper") == pytest.approx(held, abs=1e-3)  # coasting to rest
+    assert rig.slave.operating_state(rig.clock.t).state == "PAUSED"
+    reply = rig.command(Command.RESUME)
+    assert not reply.accepted and "neutral" in reply.reason
+    rig.velocity = (0.0, 0.0, 0.0, 0.0)
+    rig.run(0.05)
+    reply = rig.command(Command.RESUME)
+    assert reply.accepted and reply.state == "ENABLED"
+    rig.velocity = OPEN
+    rig.run(0.2)
+    assert rig.travel("gripper") > held + 0.05
+    assert rig.command(Command.PAUSE, sender="m2").reason.startswith("the instrument is owned")
 
 
 def test_malformed_and_stale_commands_are_dropped_and_counted() -> None:
     rig = Rig()
     rig.enable()
     inbox = rig.slave.inbox
-    good = ServoJv(seq=10_000, stamp=0.0, master="m1", velocity=OPEN, deadman=True).to_wire()
-    inbox.on_servo_jv(b"\xc1garbage")
-    inbox.on_servo_jv(msgpack.packb({**good, "velocity": [math.nan, 0, 0, 0]}))
-    inbox.on_servo_jv(msgpack.packb({**good, "velocity": [0.0, 0, 0]}))
-    inbox.on_servo_jv(msgpack.packb({**good, "v": 2}))
-    assert rig.counter("rejected_malformed") == 4
+    good = ServoJv(seq=10_000, stamp_mono=0.0, master="m1", velocity=OPEN, deadman=True)
+    wire = good.to_wire()
+    inbox.on_servo_jv("m1", b"\xc1garbage")
+    inbox.on_servo_jv("m1", msgpack.packb({**wire, "velocity": [math.nan, 0, 0, 0]}))
+    inbox.on_servo_jv("m1", msgpack.packb({**wire, "velocity": [0.0, 0, 0]}))
+    inbox.on_servo_jv("m1", msgpack.packb({**wire, "v": 1}))
+    inbox.on_servo_jv("m1", msgpack.packb({**wire, "v": 2.0}))
+    nested: Any = 0
+    for _ in range(1000):
+        nested = [nested]
+    inbox.on_servo_jv("m1", msgpack.packb({**wire, "velocity": nested}))
+    assert rig.counter("rejected_malformed") == 6
     rig.send(OPEN, seq=1)  # older than what m1 already sent
     assert rig.counter("rejected_stale_seq") == 1
     rig.run(0.1)
@@ -338,15 +376,15 @@ def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
     def stream() -> None:
         while not stop.wait(0.01):
             msg = ServoJv(
-                seq=next(seq), stamp=0.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
+                seq=next(seq), stamp_mono=0.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
             )
-            slave.inbox.on_servo_jv(msg.encode())
+            slave.inbox.on_servo_jv("m1", msg.encode())
 
     streamer = threading.Thread(target=stream)
     streamer.start()
     try:
         slave.inbox.on_liveliness("m1", True)
-        enable = StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0)
+        enable = StateCommand(command=Command.ENABLE, sender="m1", stamp_epoch=0.0)
         deadline = time.monotonic() + 5
         while not slave.inbox.submit(enable).result(timeout=2).accepted:  # until streaming
             assert time.monotonic() < deadline
@@ -435,8 +473,14 @@ def test_telemetry_messages_are_valid_and_echo_the_command() -> None:
     measured = MeasuredJs.decode(out[k.measured_js])
     assert measured.velocity[2] == pytest.approx(0.001, rel=0.1)
     jaw = JawMeasuredJs.decode(out[k.jaw_measured_js])
-    assert jaw.theta_total > 0
-    assert jaw.grasp_force == 0.0  # opening: no grasp
+    scissor = JawScissor.decode(out[k.jaw_scissor])
+    assert jaw.name == ("jaw",)
+    assert jaw.position == (scissor.theta_total,)
+    assert scissor.theta_total > 0
+    assert jaw.velocity[0] > 0  # opening
+    assert jaw.effort == (0.0,) and scissor.grasp_force == 0.0  # opening: no grasp
+    assert setpoint.stamp_mono == rig.clock.t
+    assert abs(setpoint.stamp_epoch - time.time()) < 60
     diag = rig.slave.diagnostics(rig.clock.t)
     assert [b.address for b in diag.boards] == [0x10, 0x11, 0x12]
     assert all(b.vin == pytest.approx(12.0, abs=0.1) for b in diag.boards)
@@ -456,5 +500,5 @@ def test_grasp_force_appears_when_the_jaws_squeeze() -> None:
     jaw = JawMeasuredJs.decode(
         dict(rig.slave.telemetry(rig.clock.t))[rig.cfg.instrument.keys.jaw_measured_js]
     )
-    assert jaw.grasp_force is not None
-    assert jaw.grasp_force > 1.0
+    assert len(jaw.effort) == 1
+    assert jaw.effort[0] > 1.0

@@ -80,7 +80,7 @@ class StateWatch:
 
     def first(self, state: str, timeout: float = 15.0) -> OperatingState:
         found: OperatingState = wait_for(
-            lambda: next((s for s in self.states if s.state == state), None), timeout, state
+            lambda: next((s for s in self.states if s.fsm_state == state), None), timeout, state
         )
         return found
 
@@ -116,20 +116,21 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
         wait_for(
             lambda: bench.snapshot()["motors"]["gripper"]["travel"] > 0.2, 5, "gripper opening"
         )
-        alive = list(session.liveliness().get(KEYS.alive_slave, timeout=2))
-        assert [str(r.ok.key_expr) for r in alive if r.ok] == [KEYS.alive_slave]
+        alive = list(session.liveliness().get(KEYS.alive_slaves, timeout=2))
+        tokens = [str(r.ok.key_expr) for r in alive if r.ok]
+        assert len(tokens) == 1 and tokens[0].startswith(KEYS.alive_slaves[:-1])
         setpoint = watch.telemetry["setpoint"][-1]
         assert setpoint.master == "m1"
         assert setpoint.seq is not None and setpoint.seq > 30
         assert setpoint.velocity == (0.0, 0.0, 0.001, 0.0)
         assert watch.telemetry["measured"][-1].position[2] > 0.0001  # m, the slider opening
-        assert watch.telemetry["jaw"][-1].theta_total > 0.01
+        assert watch.telemetry["jaw"][-1].position[0] > 0.01
         assert len(watch.telemetry["setpoint"]) > 20  # about 100 Hz
         master.kill()
         killed = time.monotonic()  # gone once the signal is sent
         fault = watch.first("FAULT")
         assert fault.fault in ("command_timeout", "master_lost")
-        assert fault.stamp - killed <= TIMEOUT + 2 * PERIOD
+        assert fault.stamp_mono - killed <= TIMEOUT + 2 * PERIOD
         assert speeds(bench) == [0] * 6
         bench.close()
     slave.kill(signal.SIGTERM)
@@ -164,7 +165,7 @@ def test_slave_killed_boards_stop_by_their_own_timeout(
 
 WRONG: dict[str, list[Any]] = {
     "seq": [-1, 1.5, "7", None, True, []],
-    "stamp": [math.nan, math.inf, "now", None, []],
+    "stamp_mono": [math.nan, math.inf, "now", None, []],
     "master": ["a/b*", "", 5, None, "x" * 65],
     "deadman": [1, "yes", None, 0.0],
 }
@@ -173,7 +174,7 @@ WRONG: dict[str, list[Any]] = {
 
 def _fuzz_payloads(rng: random.Random, n: int) -> Iterator[bytes]:
     """Payloads the slave must drop: each invalid in a different way, none at neutral."""
-    good = ServoJv(seq=1, stamp=1.0, master="m1", velocity=(0.5, 1, 0.001, 1), deadman=True)
+    good = ServoJv(seq=1, stamp_mono=1.0, master="m1", velocity=(0.5, 1, 0.001, 1), deadman=True)
     base = good.to_wire()
     bad_values: list[Any] = [
         math.nan,
@@ -199,19 +200,19 @@ def _fuzz_payloads(rng: random.Random, n: int) -> Iterator[bytes]:
         elif kind == 2:
             yield msgpack.packb({**base, "velocity": base["velocity"][: rng.randint(0, 3)]})
         elif kind == 3:
-            yield msgpack.packb({**base, "v": rng.choice([0, 2, 99, "1"])})
+            yield msgpack.packb({**base, "v": rng.choice([0, 1, 99, "2", 2.0])})
         elif kind == 4:
             field = rng.choice(list(WRONG))
             yield msgpack.packb({**base, field: rng.choice(WRONG[field])})
         elif kind == 5:
             yield msgpack.packb({k: v for k, v in base.items() if k != rng.choice(list(base))})
-        elif kind == 6:  # a stranger's commands, well formed
+        elif kind == 6:  # a stranger's commands, well formed, on m1's key
             yield ServoJv(
-                seq=i, stamp=1.0, master="intruder", velocity=good.velocity, deadman=True
+                seq=i, stamp_mono=1.0, master="intruder", velocity=good.velocity, deadman=True
             ).encode()
         else:  # the owner's own id, replayed with an old seq
             yield ServoJv(
-                seq=1, stamp=1.0, master="m1", velocity=good.velocity, deadman=True
+                seq=1, stamp_mono=1.0, master="m1", velocity=good.velocity, deadman=True
             ).encode()
 
 
@@ -224,10 +225,10 @@ def test_fuzzed_commands_never_move_a_motor_and_are_counted(
         watch = StateWatch(session)
         watch.first("IDLE")
         token = session.liveliness().declare_token(KEYS.alive_master("m1"))
-        pub = session.declare_publisher(KEYS.servo_jv, **command_qos())
+        pub = session.declare_publisher(KEYS.servo_jv("m1"), **command_qos())
         # the fuzzer must not lose its own payloads on a loaded machine: it blocks, not drops
         fuzzer = session.declare_publisher(
-            KEYS.servo_jv, congestion_control=zenoh.CongestionControl.BLOCK
+            KEYS.servo_jv("m1"), congestion_control=zenoh.CongestionControl.BLOCK
         )
         stop = threading.Event()
         seq = iter(range(100, 10**6))
@@ -235,7 +236,7 @@ def test_fuzzed_commands_never_move_a_motor_and_are_counted(
         def stream_zeros() -> None:
             while not stop.wait(0.01):
                 msg = ServoJv(
-                    seq=next(seq), stamp=1.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
+                    seq=next(seq), stamp_mono=1.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
                 )
                 pub.put(msg.encode())
 
@@ -261,13 +262,13 @@ def test_fuzzed_commands_never_move_a_motor_and_are_counted(
                 k: v["counts"] for k, v in before.items()
             }
             assert speeds(bench) == [0] * 6
-            assert watch.states[-1].state == "TELEOP"  # nothing of it even faulted the slave
+            assert watch.states[-1].fsm_state == "TELEOP"  # nothing of it even faulted the slave
 
             def counted() -> int | None:
                 if not watch.diagnostics:
                     return None
                 c = watch.diagnostics[-1].counters
-                total = c["rejected_malformed"] + c["rejected_stale_seq"] + c["rejected_not_owner"]
+                total = c["rejected_malformed"] + c["rejected_stale_seq"] + c["rejected_identity"]
                 return total if total >= n else None
 
             assert wait_for(counted, 5, "every fuzzed payload counted") == n
@@ -297,7 +298,7 @@ def test_a_fault_injected_from_the_command_line_and_cleared(
         assert fault.fault == "i2c_error"
         assert "0x11" in fault.fault_detail
         reply = request_state(session, KEYS, Command.RESET, "console")
-        assert reply.accepted and reply.state == "FAULT"  # INIT's checks fail: still unplugged
+        assert reply.accepted and reply.fsm_state == "FAULT"  # INIT's checks fail: still unplugged
         bad = subprocess.run(
             flexbridge("sim", "inject", "--socket", sock, "nack", "0x42"),
             capture_output=True,
@@ -309,7 +310,7 @@ def test_a_fault_injected_from_the_command_line_and_cleared(
             flexbridge("sim", "inject", "--socket", sock, "clear"), check=True, capture_output=True
         )
         reply = request_state(session, KEYS, Command.RESET, "console")
-        assert reply.accepted and reply.state == "IDLE"
+        assert reply.accepted and reply.fsm_state == "IDLE"
 
 
 def test_sigterm_stops_the_motors_first_and_exits_cleanly(

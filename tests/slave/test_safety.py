@@ -179,7 +179,7 @@ def test_setpoint_says_no_command_is_applied_outside_teleop() -> None:
     assert s.master == "m1"
     rig.command(Command.DISABLE)
     s = _setpoint(rig)
-    assert (s.seq, s.cmd_stamp, s.master) == (None, None, None)
+    assert (s.seq, s.cmd_stamp_mono, s.master) == (None, None, None)
     assert s.velocity == (0.0, 0.0, 0.0, 0.0)
     rig.command(Command.ENABLE)
     rig.command(Command.ESTOP)
@@ -211,7 +211,7 @@ def test_a_state_request_is_answered_by_the_loop_through_its_responder() -> None
     rig.connect()
     answers: list[tuple[StateCommandReply | None, str]] = []
     rig.slave.inbox.submit(
-        StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0),
+        StateCommand(command=Command.ENABLE, sender="m1", stamp_epoch=0.0),
         lambda reply, error: answers.append((reply, error)),
     )
     assert answers == []  # queued: the Zenoh thread returned at once
@@ -221,7 +221,7 @@ def test_a_state_request_is_answered_by_the_loop_through_its_responder() -> None
     assert reply is not None
     assert reply.accepted
     rig.slave.inbox.submit(
-        StateCommand(command=Command.DISABLE, sender="m1", stamp=0.0),
+        StateCommand(command=Command.DISABLE, sender="m1", stamp_epoch=0.0),
         lambda reply, error: answers.append((reply, error)),
     )
     rig.slave.shutdown()  # a request still waiting when the slave stops is refused
@@ -256,8 +256,10 @@ def test_commands_held_up_on_the_way_are_the_links_fault() -> None:
     # the master had kept sending: its next command carries a stamp from just after the
     # last one that arrived, but it arrives only now
     rig.seq += 1
-    late = ServoJv(seq=rig.seq, stamp=sent + 0.01, master="m1", velocity=(0, 0, 0, 0), deadman=True)
-    rig.slave.inbox.on_servo_jv(late.encode())
+    late = ServoJv(
+        seq=rig.seq, stamp_mono=sent + 0.01, master="m1", velocity=(0, 0, 0, 0), deadman=True
+    )
+    rig.slave.inbox.on_servo_jv("m1", late.encode())
     rig.tick()
     assert rig.counter("silences_link_side") == 1
 
