@@ -249,6 +249,14 @@ def _joint_vector(attr: str, *, allow_empty: bool) -> Check:
     return check
 
 
+def _idents(max_len: int) -> Check:
+    def check(name: str, value: Any) -> tuple[str, ...]:
+        items = _seq(name, value, max_len)
+        return tuple(_ident(f"{name}[{i}]", x) for i, x in enumerate(items))
+
+    return check
+
+
 def _bool_vector(name: str, value: Any) -> tuple[bool, ...]:
     items = _seq(name, value, N_JOINTS)
     if len(items) != N_JOINTS:
@@ -532,6 +540,9 @@ class OperatingState(Message):
         fault: the named cause while in FAULT, else nil.
         fault_detail: free text about the fault (board, value), empty otherwise.
         owner: id of the master that owns the instrument, else nil.
+        masters: the ids of the masters whose liveliness tokens the slave sees (sorted;
+            the slave tracks at most 32): who is connected, in a peer-to-peer setup
+            where no one else can see their tokens.
     """
 
     KEY: ClassVar[str] = "operating_state"
@@ -545,6 +556,7 @@ class OperatingState(Message):
     fault: FaultCause | None = spec(_optional(_enum(FaultCause)))
     fault_detail: str = spec(_text())
     owner: str | None = spec(_optional(_ident))
+    masters: tuple[str, ...] = spec(_idents(32))
 
     def _check_consistency(self) -> None:
         if self.state not in CRTK_VIEW[self.fsm_state]:

@@ -16,7 +16,8 @@ The rules (``docs/network.md``), default deny:
 * a monitor ``<name>`` (``monitor.<name>``) may subscribe, read liveliness, query
   ``info`` and declare ``alive/monitor/<name>``;
 * the slave (``slave.<instrument>``) sends the state and telemetry; behind a router, the
-  router's rules give it its own keys.
+  router's rules give it its own keys, and the slave's rules let the rostered routers
+  (``router.<name>``), which enforce the same rules, carry them.
 """
 
 from __future__ import annotations
@@ -85,6 +86,12 @@ class RosterSettings:
     )
     monitors: tuple[str, ...] = setting(
         (), "monitors and recorders that may read (certificate monitor.<name>)", check=id_problem
+    )
+    routers: tuple[str, ...] = setting(
+        ("router",),
+        "routers that relay for this instrument (certificate router.<name>); they enforce "
+        "the same rules, so the slave lets them carry its keys",
+        check=id_problem,
     )
 
 
@@ -203,14 +210,13 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
 
-    def grant(subject: str, cn: str, own: list[dict[str, Any]]) -> None:
-        sid = _slug(cn)
+    def grant(kind: str, cn: str, own: list[dict[str, Any]]) -> None:
+        sid = f"{kind}:{_slug(cn)}"
         subjects.append({"id": sid, "cert_common_names": [cn]})
         for r in own:
             r["id"] = f"{sid}:{r['id']}"
         rules.extend(own)
         policies.append({"rules": [r["id"] for r in own], "subjects": [sid]})
-        del subject
 
     def reader(ident: str, role: str) -> list[dict[str, Any]]:
         return [
@@ -260,26 +266,32 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
         grant("operator", cert_name("operator", o), own)
     for n in roster.monitors:
         grant("monitor", cert_name("monitor", n), reader(n, "monitor"))
-    if slave_behind:
-        everything = [
-            "put",
-            "delete",
-            "declare_subscriber",
-            "query",
-            "declare_queryable",
-            "reply",
-            "liveliness_token",
-            "declare_liveliness_subscriber",
-            "liveliness_query",
-        ]
+    everything = [
+        "put",
+        "delete",
+        "declare_subscriber",
+        "query",
+        "declare_queryable",
+        "reply",
+        "liveliness_token",
+        "declare_liveliness_subscriber",
+        "liveliness_query",
+    ]
+
+    def carrier(cn: str) -> None:
         grant(
-            "slave",
-            cert_name("slave", keys.instrument),
+            "carrier",
+            cn,
             [
-                _rule("own_keys_in", "ingress", everything, [f"{b}/**"]),
-                _rule("own_keys_out", "egress", everything, [f"{b}/**"]),
+                _rule("own_keys_in", "ingress", list(everything), [f"{b}/**"]),
+                _rule("own_keys_out", "egress", list(everything), [f"{b}/**"]),
             ],
         )
+
+    for r in roster.routers:
+        carrier(cert_name("router", r))
+    if slave_behind:
+        carrier(cert_name("slave", keys.instrument))
     return {
         "enabled": True,
         "default_permission": "deny",

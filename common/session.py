@@ -158,7 +158,8 @@ def _apply_network(
         elif unset(f"{name}/endpoints"):
             if name == "connect" and told["listen"]:
                 continue  # a process told where to listen connects nowhere it was not told
-            if name == "listen" and told["connect"] and r.name == "replay":
+            client = (settings.mode or json.loads(conf.get_json("mode")) or r.mode) == "client"
+            if name == "listen" and (client or (told["connect"] and r.name == "replay")):
                 _insert(conf, "listen/endpoints", [], name)  # told where to connect: no listener
                 continue
             default: tuple[str, ...] = getattr(r, name)

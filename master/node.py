@@ -56,6 +56,8 @@ class SlaveView:
     fault: str | None = None
     fault_detail: str = ""
     owner: str | None = None
+    masters: tuple[str, ...] | None = None
+    """The master ids the slave sees alive (None until its first operating_state)."""
     rtt_s: deque[float] = field(default_factory=lambda: deque(maxlen=200))
     last_reply: str = ""
     slaves: set[str] = field(default_factory=set)
@@ -193,6 +195,7 @@ class Master:
         self.slave.state, self.slave.crtk = str(s.fsm_state), str(s.state)
         self.slave.fault = None if s.fault is None else str(s.fault)
         self.slave.fault_detail, self.slave.owner = s.fault_detail, s.owner
+        self.slave.masters = s.masters
 
     def _on_setpoint(self, sample: Any) -> None:
         try:
@@ -227,20 +230,15 @@ class Master:
         declared: list[Any] = []
         token = k.alive_master(self.id)
         live = session.liveliness()
-        holders = [r for r in live.get(token, timeout=identity_check_s) if r.ok is not None]
-        if holders:
-            raise IdentityInUseError(
-                f"master id {self.id!r} is in use: a live master holds {token}; give this "
-                "one another id (--id or [master] id)"
-            )
         try:
+            declared.append(session.declare_subscriber(k.operating_state, self._on_state))
+            self._refuse_id_in_use(live, token, identity_check_s)
             self._publisher = session.declare_publisher(k.servo_jv(self.id), **command_qos())
             declared.append(self._publisher)
             declared.append(live.declare_token(token))
             declared.append(
                 live.declare_subscriber(k.alive_slaves, self._on_slave_token, history=True)
             )
-            declared.append(session.declare_subscriber(k.operating_state, self._on_state))
             declared.append(session.declare_subscriber(k.setpoint_js, self._on_setpoint))
             self._session = session
             yield
@@ -250,6 +248,25 @@ class Master:
             for entity in reversed(declared):
                 with contextlib.suppress(Exception):
                     entity.undeclare()
+
+    def _refuse_id_in_use(self, live: Any, token: str, wait_s: float) -> None:
+        """Refuse an id that a live master holds.
+
+        Behind a router the token itself answers; peer to peer only the slave sees the
+        other master's token, and says so in ``operating_state.masters``.
+
+        Raises:
+            IdentityInUseError: a live master holds this id.
+        """
+        holders = [r for r in live.get(token, timeout=wait_s) if r.ok is not None]
+        deadline = self.clock() + wait_s
+        while not holders and self.slave.masters is None and self.clock() < deadline:
+            time.sleep(0.02)
+        if holders or self.id in (self.slave.masters or ()):
+            raise IdentityInUseError(
+                f"master id {self.id!r} is in use: a live master holds {token}; give this "
+                "one another id (--id or [master] id)"
+            )
 
     def publish(self, velocity: Vector, deadman: bool) -> None:
         """Put one servo_jv."""

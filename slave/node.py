@@ -311,6 +311,11 @@ class Inbox:
         with self._lock:
             return self._latest.get(master)
 
+    def alive_masters(self) -> tuple[str, ...]:
+        """The ids whose liveliness tokens are present, sorted."""
+        with self._lock:
+            return tuple(sorted(self._alive))
+
     def is_alive(self, master: str) -> bool:
         """Whether the master's liveliness token is present."""
         with self._lock:
@@ -865,6 +870,7 @@ class Slave:
             fault=m.fault,
             fault_detail=m.fault_detail[:200],
             owner=m.owner,
+            masters=self.inbox.alive_masters()[:32],
         )
 
     def setpoint(self, now: float) -> SetpointJs:

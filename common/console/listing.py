@@ -1,10 +1,10 @@
 """``flexbridge list``: the instruments, masters, monitors and routers on the network.
 
 Everything comes from liveliness (``<prefix>/<instrument>/alive/<role>/<id>``) and, for
-each instrument, its next ``operating_state`` (state and owner); routers are the Zenoh
-routers this session reaches. It never publishes. In a peer-to-peer setup a process sees
-the tokens of the peers it is connected to (the slave's, and its own); behind a router
-it sees every token.
+each instrument, its next ``operating_state`` (state, owner, and the masters whose tokens
+the slave sees); routers are the Zenoh routers this session reaches. It never publishes.
+In a peer-to-peer setup a process sees the tokens of the peers it is connected to (the
+slave's) and learns the masters from the slave; behind a router it sees every token.
 """
 
 from __future__ import annotations
@@ -157,6 +157,7 @@ def _ask(session: Any, prefix: str, timeout: float) -> tuple[dict[str, Instrumen
             entry = found.setdefault(instrument, Instrument(instrument))
             entry.state, entry.fsm_state = str(msg.state), str(msg.fsm_state)
             entry.owner = msg.owner
+            entry.masters = sorted(set(entry.masters) | set(msg.masters))
             entry.fault = None if msg.fault is None else str(msg.fault)
     routers = [str(z) for z in session.info.routers_zid()]
     return found, routers

@@ -58,6 +58,7 @@ EXAMPLES: dict[type[Message], Message] = {
         fault=None,
         fault_detail="",
         owner="master1",
+        masters=("master1", "master2"),
     ),
     MeasuredJs: MeasuredJs(
         stamp_mono=3.0,
@@ -305,6 +306,7 @@ def test_fault_state_carries_its_cause() -> None:
         fault=FaultCause.COMMAND_TIMEOUT,
         fault_detail="no servo_jv for 100 ms",
         owner=None,
+        masters=(),
     )
     decoded = OperatingState.decode(msg.encode())
     assert decoded.fault is FaultCause.COMMAND_TIMEOUT

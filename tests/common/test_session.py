@@ -80,8 +80,11 @@ def test_what_the_users_file_sets_is_never_overridden_by_a_default(tmp_path: Pat
         assert json.loads(conf.get_json("mode")) == "client"
         assert json.loads(conf.get_json("connect/endpoints")) == ["tls/10.9.9.9:7447"]
         assert json.loads(conf.get_json("transport/link/tx/lease")) == 3000
+    # a client (behind a router) opens no listener of its own
     slave = build_config(ZenohSettings(config_file=str(path)), "slave")
-    assert json.loads(slave.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(slave.get_json("listen/endpoints")) == []
+    peer = build_config(ZenohSettings(config_file=str(path), mode="peer"), "slave")
+    assert json.loads(peer.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
 def test_zenoh_config_in_the_environment_is_honoured(

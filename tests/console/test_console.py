@@ -205,6 +205,7 @@ def test_a_full_disk_stops_the_recording_clearly_and_keeps_what_was_flushed(tmp_
         fault=None,
         fault_detail="",
         owner=None,
+        masters=(),
     )
     for i in range(400):
         rec.message("flexbridge", "lap1", "operating_state", dataclasses.replace(state, seq=i + 1))
