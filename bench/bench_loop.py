@@ -23,9 +23,11 @@ import dataclasses
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -35,6 +37,7 @@ from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv, StateCommand
 from flexbridge.common.realtime import leave_realtime
+from flexbridge.common.security import RosterSettings, SlaveSecuritySettings, profile_for
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.slave.config import LoopSettings, SlaveConfig
 from flexbridge.slave.node import Slave
@@ -78,14 +81,14 @@ def _stream(
     while not stop.wait(0.01):
         seq += 1
         msg = ServoJv(
-            seq=seq, stamp=time.monotonic(), master="m1", velocity=velocity(seq), deadman=True
+            seq=seq, stamp_mono=time.monotonic(), master="m1", velocity=velocity(seq), deadman=True
         )
-        slave.inbox.on_servo_jv(msg.encode())
+        slave.inbox.on_servo_jv("m1", msg.encode())
 
 
 def _enable(slave: Slave) -> None:
     slave.inbox.on_liveliness("m1", True)
-    request = StateCommand(command=Command.ENABLE, sender="m1", stamp=0.0)
+    request = StateCommand(command=Command.ENABLE, sender="m1", stamp_epoch=0.0)
     for _ in range(100):  # until the stream has reached the slave
         time.sleep(0.05)
         if slave.inbox.submit(request).result(timeout=2).accepted:
@@ -248,33 +251,49 @@ def _timing_rows() -> list[list[str]]:
 
 
 def latency(
-    rate_hz: float, commands: int = 300
+    rate_hz: float, commands: int = 300, certs: Path | None = None
 ) -> tuple[list[float], list[float], list[float], list[float]]:
-    """(baseline put->callback, put->arrival, arrival->frame, put->frame), in seconds."""
+    """(baseline put->callback, put->arrival, arrival->frame, put->frame), in seconds.
+
+    ``certs``: a folder of certificates (``slave.lap1``, ``master.m1``): both sessions
+    then run the security profile, mutual TLS and the slave's access rules.
+    """
     from tests.conftest import free_port
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proto = "tls" if certs else "tcp"
+    endpoint = f"{proto}/127.0.0.1:{free_port()}"
+    sec = SlaveSecuritySettings(
+        enabled=certs is not None,
+        certs_dir=str(certs or ""),
+        roster=RosterSettings(masters=("m1",)),
+    )
     cfg = dataclasses.replace(
-        _config(rate_hz), zenoh=ZenohSettings(listen=(endpoint,), lease_ms=1000)
+        _config(rate_hz),
+        zenoh=ZenohSettings(listen=(endpoint,), lease_ms=1000),
+        security=sec,
     )
     keys = Keys()
+    s_profile = profile_for(sec, "slave", "lap1", keys, sec.roster)
+    m_profile = profile_for(sec, "master", "m1")
     bench = SimBench(cfg)
     bench.start()
     slave = Slave(cfg, bench, bench)
     done = threading.Event()
     baseline: list[float] = []
-    with open_session(cfg.zenoh) as s_session, slave.attached(s_session):
+    with open_session(cfg.zenoh, "slave", s_profile) as s_session, slave.attached(s_session):
         probe = s_session.declare_subscriber(
-            keys.servo_jv,
+            keys.servo_jv("m1"),
             lambda sample: baseline.append(
-                time.monotonic() - ServoJv.decode(sample.payload.to_bytes()).stamp
+                time.monotonic() - ServoJv.decode(sample.payload.to_bytes()).stamp_mono
             ),
         )
         runner = threading.Thread(target=slave.run, args=(done,))
         runner.start()
-        with open_session(ZenohSettings(connect=(endpoint,), lease_ms=1000)) as m_session:
+        with open_session(
+            ZenohSettings(connect=(endpoint,), lease_ms=1000), "master", m_profile
+        ) as m_session:
             token = m_session.liveliness().declare_token(keys.alive_master("m1"))
-            pub = m_session.declare_publisher(keys.servo_jv, **command_qos())
+            pub = m_session.declare_publisher(keys.servo_jv("m1"), **command_qos())
             seq = 0
 
             def put(v: tuple[float, ...]) -> None:
@@ -282,7 +301,7 @@ def latency(
                 seq += 1
                 pub.put(
                     ServoJv(
-                        seq=seq, stamp=time.monotonic(), master="m1", velocity=v, deadman=True
+                        seq=seq, stamp_mono=time.monotonic(), master="m1", velocity=v, deadman=True
                     ).encode()
                 )
 
@@ -326,19 +345,19 @@ def callback_rows() -> list[list[str]]:
     inbox.on_liveliness("m1", True)
     seq = iter(range(1, 10**9))
     payload = ServoJv(
-        seq=1, stamp=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
+        seq=1, stamp_mono=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
     ).encode()
-    request = StateCommand(command=Command.DISABLE, sender="m1", stamp=0.0).encode()
+    request = StateCommand(command=Command.DISABLE, sender="m1", stamp_epoch=0.0).encode()
 
     def on_servo() -> None:
         cmd = ServoJv(
-            seq=next(seq), stamp=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
+            seq=next(seq), stamp_mono=0.0, master="m1", velocity=(0, 0.1, 0, 0), deadman=True
         )
-        inbox.on_servo_jv(cmd.encode())
+        inbox.on_servo_jv("m1", cmd.encode())
 
     def encode_only() -> None:
         ServoJv(
-            seq=next(seq), stamp=0.0, master="m1", velocity=(0.0, 0.1, 0.0, 0.0), deadman=True
+            seq=next(seq), stamp_mono=0.0, master="m1", velocity=(0, 0.1, 0, 0), deadman=True
         ).encode()
 
     def on_state_command() -> None:
@@ -420,7 +439,40 @@ def run() -> str:
         "Without the early wake a command would wait for the next tick: half a period on "
         "average (the last row of each rate)."
     )
+    out.append("")
+    out.append("Command latency over mutual TLS and the access rules vs plain TCP, same run:")
+    out.append("")
+    out.append(security_table())
     return "\n".join(out)
+
+
+def security_table(rate_hz: float = 200.0, commands: int = 300) -> str:
+    """put -> slave inbox and put -> frame, plain TCP then mTLS + ACL, interleaved twice."""
+    with tempfile.TemporaryDirectory() as tmp:
+        certs = Path(tmp)
+        flexbridge = [sys.executable, "-m", "flexbridge.common", "certs"]
+        subprocess.run([*flexbridge, "init", "--dir", tmp], check=True, capture_output=True)
+        for role, ident in (("slave", "lap1"), ("master", "m1")):
+            subprocess.run(
+                [*flexbridge, "issue", "--dir", tmp, role, ident], check=True, capture_output=True
+            )
+        runs: dict[str, list[tuple[list[float], list[float]]]] = {"tcp": [], "mTLS + ACL": []}
+        for _ in range(2):  # interleaved, so that a noisy spell hits both
+            for name, folder in (("tcp", None), ("mTLS + ACL", certs)):
+                _, zenoh_s, _, total = latency(rate_hz, commands, folder)
+                runs[name].append((zenoh_s, total))
+    rows = []
+    base: dict[str, float] = {}
+    for name, pairs in runs.items():
+        inbox = [x for z, _ in pairs for x in z]
+        frame = [x for _, t in pairs for x in t]
+        p50 = _pct(inbox, 0.5) * 1000 if inbox else float("nan")
+        base.setdefault("p50", p50)
+        rows.append(
+            [name, "put -> slave inbox", str(len(inbox)), *_ms(inbox), f"{p50 / base['p50']:.2f}x"]
+        )
+        rows.append([name, "put -> frame written", str(len(frame)), *_ms(frame), ""])
+    return table(["link", "path", "n", "p50 [ms]", "p99 [ms]", "max [ms]", "p50 vs tcp"], rows)
 
 
 if __name__ == "__main__":

@@ -106,3 +106,37 @@ def test_docs_name_every_fault_cause_and_payload() -> None:
         assert f"`{cls.KEY}`" in protocol, cls.KEY
         for field in (f.name for f in dataclasses.fields(cls)):
             assert f"`{field}`" in protocol, f"{cls.KEY}.{field}"
+
+
+ZENOH_FILES = {
+    "slave": ["slave", "--config", "deploy/zenoh/slave.toml"],
+    "master": ["master", "--config", "deploy/zenoh/master.toml"],
+    "monitor": [
+        "monitor",
+        *("--id", "nurse", "--connect", "tls/pi.local:7447"),
+        *("--certs", "/etc/flexbridge/certs", "--identity", "monitor.nurse"),
+    ],
+    "router": ["router", "--config", "deploy/zenoh/slave.toml", "--listen", "tls/0.0.0.0:7447"],
+}
+"""deploy/zenoh/<name>.json5 -> the ``flexbridge config zenoh`` arguments that make it."""
+
+
+@pytest.mark.parametrize("name", sorted(ZENOH_FILES))
+def test_the_shipped_zenoh_files_are_what_flexbridge_generates(name: str) -> None:
+    import zenoh
+
+    exe = shutil.which("flexbridge", path=str(Path(sys.executable).parent))
+    assert exe is not None
+    args = ZENOH_FILES[name]
+    done = subprocess.run(
+        [exe, "config", "zenoh", *args], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    path = ROOT / "deploy" / "zenoh" / f"{name}.json5"
+    assert path.read_text() == done.stdout, (
+        f"regenerate: flexbridge config zenoh {shlex.join(args)} > deploy/zenoh/{name}.json5"
+    )
+    conf = zenoh.Config.from_file(str(path))  # Zenoh itself reads it
+    if name in ("slave", "router"):
+        assert '"deny"' in conf.get_json("access_control/default_permission")
+    assert conf.get_json("transport/link/tls/enable_mtls") == "true"

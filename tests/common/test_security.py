@@ -6,6 +6,7 @@ import json
 import os
 import stat
 from pathlib import Path
+from typing import Any
 
 import pytest
 import zenoh
@@ -76,18 +77,18 @@ def test_the_tls_section_names_the_three_files_and_turns_mtls_on(tmp_path: Path)
         tls_section(SecuritySettings(enabled=True), "master.m1")
 
 
-def _rules_of(acl: dict[str, object], cn: str) -> list[dict[str, object]]:
-    subjects = [s["id"] for s in acl["subjects"] if cn in s["cert_common_names"]]  # type: ignore[attr-defined, index]
-    ids = {r for p in acl["policies"] if set(p["subjects"]) & set(subjects) for r in p["rules"]}  # type: ignore[attr-defined, index]
-    return [r for r in acl["rules"] if r["id"] in ids]  # type: ignore[attr-defined, index]
+def _rules_of(acl: dict[str, Any], cn: str) -> list[dict[str, Any]]:
+    subjects = [s["id"] for s in acl["subjects"] if cn in s["cert_common_names"]]
+    ids = {r for p in acl["policies"] if set(p["subjects"]) & set(subjects) for r in p["rules"]}
+    return [r for r in acl["rules"] if r["id"] in ids]
 
 
-def _allowed(acl: dict[str, object], cn: str, flow: str, message: str) -> set[str]:
+def _allowed(acl: dict[str, Any], cn: str, flow: str, message: str) -> set[str]:
     return {
         k
         for r in _rules_of(acl, cn)
-        if flow in r["flows"] and message in r["messages"]  # type: ignore[operator]
-        for k in r["key_exprs"]  # type: ignore[attr-defined]
+        if flow in r["flows"] and message in r["messages"]
+        for k in r["key_exprs"]
     }
 
 

@@ -87,7 +87,7 @@ def test_a_200_mb_put_neither_moves_nor_stalls_the_slave(
             for _ in range(2):
                 attacker.put(KEYS.servo_jv("m1"), big)
             sent_s = time.monotonic() - t0
-            token.undeclare()
+            token.undeclare()  # type: ignore[no-untyped-call]
         del big
         time.sleep(1.5)  # the next diagnostics cover the attack
         assert heard.states[-1].fsm_state == "TELEOP"  # no fault, no estop

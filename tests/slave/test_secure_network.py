@@ -207,7 +207,7 @@ def test_strangers_are_refused_at_the_link(
                 request_info(s, KEYS, timeout_s=1.0)
             assert not [r for r in s.liveliness().get(KEYS.alive_slaves, timeout=1) if r.ok]
             _stream(s, "m1", "m1", 40, OPEN)
-            token.undeclare()
+            token.undeclare()  # type: ignore[no-untyped-call]
     except SessionError:
         pass  # refused before a session even opened: refused all the same
     assert _counts(bench) == before
