@@ -14,7 +14,8 @@ The rules (``docs/network.md``), default deny:
 * an operator ``<name>`` (``operator.<name>``) may query ``safety/reset/<name>`` and
   ``safety/estop/<name>``, and read like a monitor;
 * a monitor ``<name>`` (``monitor.<name>``) may subscribe, read liveliness, query
-  ``info`` and declare ``alive/monitor/<name>``;
+  ``info`` and declare ``alive/monitor/<name>``; one also listed in ``stop_buttons`` may
+  query ``safety/estop/<name>`` as well, and nothing more;
 * the slave (``slave.<instrument>``) sends the state and telemetry; behind a router, the
   router's rules give it its own keys, and the slave's rules let the rostered routers
   (``router.<name>``), which enforce the same rules, carry them.
@@ -86,6 +87,11 @@ class RosterSettings:
     )
     monitors: tuple[str, ...] = setting(
         (), "monitors and recorders that may read (certificate monitor.<name>)", check=id_problem
+    )
+    stop_buttons: tuple[str, ...] = setting(
+        (),
+        "monitors that may also estop, and nothing more (certificate monitor.<name>)",
+        check=id_problem,
     )
     routers: tuple[str, ...] = setting(
         ("router",),
@@ -265,7 +271,14 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
         ]
         grant("operator", cert_name("operator", o), own)
     for n in roster.monitors:
-        grant("monitor", cert_name("monitor", n), reader(n, "monitor"))
+        own = reader(n, "monitor")
+        if n in roster.stop_buttons:
+            estop = [f"{b}/safety/estop/{n}"]
+            own += [
+                _rule("estop", "ingress", ["query"], estop),
+                _rule("estop_reply", "egress", ["reply"], estop),
+            ]
+        grant("monitor", cert_name("monitor", n), own)
     everything = [
         "put",
         "delete",
@@ -337,4 +350,6 @@ def key_holders(roster: RosterSettings, command: Command, sender: str) -> list[s
         names.append(cert_name("master", sender))
     if sender in roster.operators and command in (Command.RESET, Command.ESTOP):
         names.append(cert_name("operator", sender))
+    if sender in roster.stop_buttons and sender in roster.monitors and command is Command.ESTOP:
+        names.append(cert_name("monitor", sender))
     return names

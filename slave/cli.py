@@ -127,6 +127,17 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                     open_session(cfg.zenoh, "slave", profile) as session,
                     slave.attached(session),
                 ):
+                    if sec.enabled:
+                        r = sec.roster
+                        logging.getLogger("flexbridge.slave").info(
+                            "security: mutual TLS as %s; access rules for masters %s, "
+                            "operators %s, monitors %s, routers %s (default deny)",
+                            profile.identity,
+                            list(r.masters),
+                            list(r.operators),
+                            list(r.monitors),
+                            list(r.routers),
+                        )
                     logging.getLogger("flexbridge.slave").info(
                         "slave %s up: %s on %s, loop %g Hz",
                         cfg.instrument.id,

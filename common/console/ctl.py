@@ -94,7 +94,16 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
                 reply = request_state(session, keys, Command(args.action), sender, args.timeout)
             except NoReplyError as e:
                 where = ", ".join(settings.connect or settings.listen) or "a peer"
-                print(f"{prog}: {e} (is it running, and reachable at {where}?)", file=sys.stderr)
+                denied = (
+                    f"; or the access rules do not let {profile.identity} send {args.action} "
+                    f"as {sender}: a denied command gets no answer"
+                    if profile.settings.enabled
+                    else ""
+                )
+                print(
+                    f"{prog}: {e} (is it running, and reachable at {where}?{denied})",
+                    file=sys.stderr,
+                )
                 return EXIT_NO_ANSWER
             except ProtocolError as e:
                 print(f"{prog}: error: {e}", file=sys.stderr)

@@ -190,3 +190,17 @@ def test_a_users_tls_file_is_never_silently_replaced(tmp_path: Path) -> None:
         build_config(
             ZenohSettings(config_file=str(own), connect=("tls/127.0.0.1:1",)), "master", on
         )
+
+
+def test_a_stop_button_monitor_may_estop_and_nothing_more() -> None:
+    keys = Keys()
+    b = keys.base
+    roster = RosterSettings(monitors=("nurse", "desk"), stop_buttons=("desk",))
+    acl = acl_section(keys, roster, slave_behind=False)
+    assert _allowed(acl, "monitor.desk", "ingress", "query") == {
+        f"{b}/info",
+        f"{b}/safety/estop/desk",
+    }
+    assert _allowed(acl, "monitor.nurse", "ingress", "query") == {f"{b}/info"}
+    assert key_holders(roster, Command.ESTOP, "desk") == ["monitor.desk"]
+    assert key_holders(roster, Command.RESET, "desk") == []
