@@ -4,7 +4,7 @@ A state command goes to the key of its kind with the sender's id last
 (:meth:`Keys.command_key`): the slave refuses one whose payload names another sender.
 
 These take an open Zenoh session (from :func:`flexbridge.common.session.open_session`)
-and never import zenoh themselves.
+and never import zenoh themselves; every request carries its payload's encoding.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from typing import Any
 from flexbridge.common.errors import FlexbridgeError, ProtocolError
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, Info, StateCommand, StateCommandReply
+from flexbridge.common.session import payload_encoding
 
 
 class NoReplyError(FlexbridgeError):
@@ -43,7 +44,9 @@ def request_state(
     """
     request = StateCommand(command=command, sender=sender, stamp_epoch=time.time())
     key = keys.command_key(command, sender)
-    replies = session.get(key, payload=request.encode(), timeout=timeout_s)
+    replies = session.get(
+        key, payload=request.encode(), encoding=payload_encoding(StateCommand), timeout=timeout_s
+    )
     return StateCommandReply.decode(_first_payload(replies, f"state_command {command}"))
 
 

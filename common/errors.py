@@ -34,6 +34,10 @@ class SessionError(FlexbridgeError, OSError):
     """A Zenoh session that could not be opened (an endpoint in use, unreachable, ...)."""
 
 
+class MissingExtraError(ConfigError):
+    """A command needs an optional dependency that is not installed (the message says which)."""
+
+
 class IdentityInUseError(FlexbridgeError, RuntimeError):
     """An id that a live process already holds (a master, a slave for one instrument)."""
 

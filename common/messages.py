@@ -754,6 +754,37 @@ def _boards(name: str, value: Any) -> tuple[BoardStatus, ...]:
     return tuple(out)
 
 
+DIAGNOSTICS_COUNTERS = (
+    "rejected_malformed",
+    "rejected_stale_seq",
+    "rejected_not_owner",
+    "rejected_too_many_masters",
+    "rejected_identity",
+    "rejected_no_token",
+    "rejected_seq_jump",
+    "rejected_state_command",
+    "commands_applied",
+    "commands_early",
+    "deadman_released",
+    "watchdog_timeouts",
+    "master_lost",
+    "i2c_errors",
+    "encoder_faults",
+    "encoder_edges_missed",
+    "limit_hits",
+    "state_commands_accepted",
+    "state_commands_refused",
+    "faults",
+    "publish_errors",
+    "board_timeouts_cleared",
+    "silences_master_side",
+    "silences_link_side",
+    "twin_slaves",
+)
+"""Every counter the slave reports in ``diagnostics.counters``, each always present
+(their meanings: docs/protocol.md)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Diagnostics(Message):
     """Health of the slave (key ``diagnostics``).

@@ -29,6 +29,7 @@ import zenoh
 
 from flexbridge.common.config import ZENOH_MODES, ZenohSettings, endpoint_problem
 from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.messages import SCHEMA_VERSION, Message
 from flexbridge.common.security import (
     Profile,
     SecuritySettings,
@@ -297,6 +298,25 @@ def open_session(
         yield session
     finally:
         session.close()  # type: ignore[no-untyped-call]  # the zenoh stub leaves it untyped
+
+
+def encoding_name(cls: type[Message]) -> str:
+    """The Zenoh encoding of a flexbridge payload: msgpack, its type and wire version.
+
+    ``application/msgpack;flexbridge.<Type>.v<version>``, so ``z_sub`` and other Zenoh
+    tools can tell what they see (docs/protocol.md says how to decode it).
+    """
+    return f"application/msgpack;flexbridge.{cls.__name__}.v{SCHEMA_VERSION}"
+
+
+def payload_encoding(cls: type[Message]) -> zenoh.Encoding:
+    """The ``zenoh.Encoding`` of :func:`encoding_name`."""
+    return zenoh.Encoding(encoding_name(cls))
+
+
+def cdr_encoding(ros_type: str) -> zenoh.Encoding:
+    """The Zenoh encoding of a ROS 2 CDR payload of ``ros_type`` (``sensor_msgs/msg/...``)."""
+    return zenoh.Encoding.APPLICATION_CDR.with_schema(ros_type)
 
 
 def command_qos() -> dict[str, Any]:

@@ -32,7 +32,7 @@ from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.errors import IdentityInUseError, ProtocolError
 from flexbridge.common.messages import Command, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.session import command_qos, is_put
+from flexbridge.common.session import command_qos, is_put, payload_encoding
 from flexbridge.master.config import MasterConfig, button_bit
 from flexbridge.master.filters import dead_zone, low_pass
 from flexbridge.master.input import SpaceMouseInput
@@ -233,7 +233,9 @@ class Master:
         try:
             declared.append(session.declare_subscriber(k.operating_state, self._on_state))
             self._refuse_id_in_use(live, token, identity_check_s)
-            self._publisher = session.declare_publisher(k.servo_jv(self.id), **command_qos())
+            self._publisher = session.declare_publisher(
+                k.servo_jv(self.id), encoding=payload_encoding(ServoJv), **command_qos()
+            )
             declared.append(self._publisher)
             declared.append(live.declare_token(token))
             declared.append(

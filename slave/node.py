@@ -49,6 +49,7 @@ from flexbridge.common.errors import (
 )
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
 from flexbridge.common.messages import (
+    DIAGNOSTICS_COUNTERS,
     JAW_NAME,
     JOINT_NAMES,
     AuditEntry,
@@ -60,6 +61,7 @@ from flexbridge.common.messages import (
     JawMeasuredJs,
     JawScissor,
     MeasuredJs,
+    Message,
     OperatingState,
     ServoJv,
     SetpointJs,
@@ -68,7 +70,7 @@ from flexbridge.common.messages import (
     crtk_view,
 )
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.session import is_put, state_qos
+from flexbridge.common.session import is_put, payload_encoding, state_qos
 from flexbridge.slave import control, fsm, watchdog
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.encoders import EncoderError, EncoderSource
@@ -100,33 +102,7 @@ STALL_MEMORY_S = 2.0
 SILENCE_MEMORY_S = 10.0
 """How long after a command_timeout the slave waits for the master, to say who was silent."""
 
-COUNTERS = (
-    "rejected_malformed",
-    "rejected_stale_seq",
-    "rejected_not_owner",
-    "rejected_too_many_masters",
-    "rejected_identity",
-    "rejected_no_token",
-    "rejected_seq_jump",
-    "rejected_state_command",
-    "commands_applied",
-    "commands_early",
-    "deadman_released",
-    "watchdog_timeouts",
-    "master_lost",
-    "i2c_errors",
-    "encoder_faults",
-    "encoder_edges_missed",
-    "limit_hits",
-    "state_commands_accepted",
-    "state_commands_refused",
-    "faults",
-    "publish_errors",
-    "board_timeouts_cleared",
-    "silences_master_side",
-    "silences_link_side",
-    "twin_slaves",
-)
+COUNTERS = DIAGNOSTICS_COUNTERS
 """Every counter in ``diagnostics.counters`` (documented in docs/protocol.md)."""
 
 Vector = tuple[float, float, float, float]
@@ -1029,18 +1005,18 @@ class Slave:
 
     # --- Zenoh ---
 
-    def published_keys(self) -> tuple[str, ...]:
-        """Every key the slave publishes on."""
+    def published_keys(self) -> dict[str, type[Message]]:
+        """Every key the slave publishes on, and its message type."""
         k = self.keys
-        return (
-            k.operating_state,
-            k.measured_js,
-            k.jaw_measured_js,
-            k.jaw_scissor,
-            k.setpoint_js,
-            k.diagnostics,
-            k.audit,
-        )
+        return {
+            k.operating_state: OperatingState,
+            k.measured_js: MeasuredJs,
+            k.jaw_measured_js: JawMeasuredJs,
+            k.jaw_scissor: JawScissor,
+            k.setpoint_js: SetpointJs,
+            k.diagnostics: Diagnostics,
+            k.audit: AuditEntry,
+        }
 
     def _refuse_twin(self, live: Any) -> None:
         """Refuse to start beside a live slave of the same instrument.
@@ -1129,7 +1105,11 @@ class Slave:
                     if reply is None:
                         query.reply_err(error.encode())
                     else:
-                        query.reply(query.key_expr, reply.encode())
+                        query.reply(
+                            query.key_expr,
+                            reply.encode(),
+                            encoding=payload_encoding(StateCommandReply),
+                        )
 
             identity = self.identity_of(command.command, sender) if self.identity_of else None
             self.inbox.submit(command, respond, identity)
@@ -1137,7 +1117,9 @@ class Slave:
         def on_info(query: Any) -> None:
             with query:
                 try:
-                    query.reply(query.key_expr, self.info_payload())
+                    query.reply(
+                        query.key_expr, self.info_payload(), encoding=payload_encoding(Info)
+                    )
                 except ProtocolError as e:
                     query.reply_err(str(e).encode())
 
@@ -1148,8 +1130,10 @@ class Slave:
             declared.append(session.declare_queryable(k.state_commands, on_state_command))
             declared.append(session.declare_queryable(k.safety_commands, on_state_command))
             declared.append(session.declare_queryable(k.info, on_info))
-            for key in self.published_keys():
-                self._publishers[key] = session.declare_publisher(key, **state_qos())
+            for key, cls in self.published_keys().items():
+                self._publishers[key] = session.declare_publisher(
+                    key, encoding=payload_encoding(cls), **state_qos()
+                )
             declared.extend(self._publishers.values())
             declared.append(live.declare_token(own_token))
             yield

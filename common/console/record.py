@@ -39,8 +39,9 @@ from mcap.writer import CompressionType, Writer
 from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
-from flexbridge.common.messages import Message, OperatingState, ServoJv
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
+from flexbridge.common.ros2 import msgdef, ros_topics, to_cdr, typestore
 from flexbridge.common.session import (
     add_security_arguments,
     add_zenoh_arguments,
@@ -51,7 +52,18 @@ from flexbridge.common.session import (
 from flexbridge.common.signals import stop_on_signals
 
 FLUSH_S = 1.0
-PROFILE = ""
+PROFILES = ("json", "ros2")
+"""``json``: every topic, JSON with JSON schemas (profile-less MCAP, Foxglove opens it);
+``ros2``: the state as CDR ROS 2 messages (ros2-profile MCAP, ros2 bag and rosbags read it)."""
+CLOCKS = {
+    "log_time": "the recorder's wall clock when the message arrived (ns since the Unix epoch)",
+    "publish_time": (
+        "the message's stamp_epoch: the sender's wall clock (ns since the Unix epoch); "
+        "the receive time for a message without one (liveliness)"
+    ),
+    "sequence": "the message's seq (servo_jv per master, operating_state, audit); 0 without one",
+}
+"""What each MCAP time field holds; written into the file's metadata ``flexbridge.clocks``."""
 ALIVE_SCHEMA = {
     "title": "Liveliness",
     "type": "object",
@@ -81,15 +93,23 @@ class Gaps:
 class Recorder:
     """Writes messages into an MCAP file, flushing at least every second."""
 
-    def __init__(self, path: str | Path, *, stream: IO[bytes] | None = None) -> None:
+    def __init__(
+        self, path: str | Path, *, stream: IO[bytes] | None = None, profile: str = "json"
+    ) -> None:
         """Create ``path`` (never overwriting) and start the file.
 
         ``stream`` writes somewhere else than a new file at ``path`` (the file seam, for
-        tests of a full disk); ``path`` then only names it in messages.
+        tests of a full disk); ``path`` then only names it in messages. ``profile``: one
+        of ``PROFILES``.
 
         Raises:
             RecordError: the file exists or cannot be created.
         """
+        if profile not in PROFILES:
+            raise RecordError(f"--profile {profile}: must be one of {', '.join(PROFILES)}")
+        self.profile = profile
+        self.skipped = 0
+        """Messages the profile has no form for (ros2: commands, diagnostics, liveliness)."""
         self.path = Path(path)
         if stream is not None:
             self._stream = stream
@@ -113,7 +133,13 @@ class Recorder:
         self.error: str = ""
         self._last_flush = time.monotonic()
         self._closed = False
-        self._guard(lambda: self._writer.start(profile=PROFILE, library="flexbridge"))
+        self._guard(
+            lambda: self._writer.start(
+                profile="ros2" if profile == "ros2" else "", library="flexbridge"
+            )
+        )
+        meta = {**CLOCKS, "wire_version": str(SCHEMA_VERSION), "profile": profile}
+        self._guard(lambda: self._writer.add_metadata("flexbridge.clocks", meta))
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
         self._stop = threading.Event()
         self._flusher.start()
@@ -132,31 +158,31 @@ class Recorder:
             return False
         return True
 
-    def _schema(self, name: str, schema: dict[str, Any]) -> int:
-        found = self._schemas.get(name)
-        if found is None:
-            data = json.dumps(schema).encode()
-            found = self._schemas[name] = self._writer.register_schema(name, "jsonschema", data)
-        return found
-
-    def _channel(self, key: str, schema_name: str, schema: dict[str, Any]) -> int:
+    def _channel(self, key: str, schema_name: str, schema: bytes) -> int:
         found = self._channels.get(key)
         if found is None:
-            sid = self._schema(schema_name, schema)
-            found = self._channels[key] = self._writer.register_channel(key, "json", sid)
+            ros2 = self.profile == "ros2"
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                encoding = "ros2msg" if ros2 else "jsonschema"
+                sid = self._writer.register_schema(schema_name, encoding, schema)
+                self._schemas[schema_name] = sid
+            found = self._writer.register_channel(key, "cdr" if ros2 else "json", sid)
+            self._channels[key] = found
         return found
 
     def write(
         self,
         key: str,
         topic: str,
-        payload: dict[str, Any],
+        payload: bytes,
         *,
         schema_name: str,
-        schema: dict[str, Any],
+        schema: bytes,
         stamp: float | None,
+        sequence: int = 0,
     ) -> None:
-        """One message on channel ``key``."""
+        """One message on channel ``key``, already encoded for the profile."""
         with self._lock:
             if self._closed or self.error:
                 return
@@ -165,7 +191,7 @@ class Recorder:
 
             def put() -> None:
                 channel = self._channel(key, schema_name, schema)
-                self._writer.add_message(channel, now_ns, json.dumps(payload).encode(), pub_ns)
+                self._writer.add_message(channel, now_ns, payload, pub_ns, sequence % 2**32)
 
             if self._guard(put):
                 self.counts[topic] = self.counts.get(topic, 0) + 1
@@ -173,25 +199,52 @@ class Recorder:
     def message(self, prefix: str, instrument: str, topic: str, msg: Any) -> None:
         """A message from a :class:`Watch` callback."""
         key = f"{prefix}/{instrument}/{topic}"
+        if isinstance(msg, ServoJv):
+            key = f"{key}/{msg.master}"
+            self.gaps.see(key, msg.seq)
+        elif isinstance(msg, OperatingState):
+            self.gaps.see(key, msg.seq)
+        if self.profile == "ros2":
+            self._ros2(prefix, instrument, topic, msg)
+            return
         if topic == ALIVE:
             self.write(
                 f"{prefix}/{instrument}/alive",
                 ALIVE,
-                dict(msg),
+                json.dumps(dict(msg)).encode(),
                 schema_name="Liveliness",
-                schema=ALIVE_SCHEMA,
+                schema=_schema_bytes("Liveliness", ALIVE_SCHEMA),
                 stamp=None,
             )
             return
         assert isinstance(msg, Message)
-        if isinstance(msg, ServoJv):
-            self.gaps.see(f"{key}[{msg.master}]", msg.seq)
-        elif isinstance(msg, OperatingState):
-            self.gaps.see(key, msg.seq)
         cls = type(msg)
-        stamp = getattr(msg, "stamp_epoch", None)
         self.write(
-            key, topic, as_json(msg), schema_name=cls.__name__, schema=json_schema(cls), stamp=stamp
+            key,
+            topic,
+            json.dumps(as_json(msg)).encode(),
+            schema_name=cls.__name__,
+            schema=_schema_bytes(cls.__name__, json_schema(cls)),
+            stamp=getattr(msg, "stamp_epoch", None),
+            sequence=getattr(msg, "seq", None) or 0,
+        )
+
+    def _ros2(self, prefix: str, instrument: str, topic: str, msg: Any) -> None:
+        """The state as CDR on the ROS 2 topic names; what has no ROS form is skipped."""
+        converted = to_cdr(msg, instrument) if isinstance(msg, Message) else None
+        if converted is None:
+            self.skipped += 1
+            return
+        ros_type, cdr = converted
+        where = ros_topics(Keys(instrument, prefix=prefix))[topic]
+        self.write(
+            where.topic,
+            topic,
+            cdr,
+            schema_name=ros_type,
+            schema=msgdef(ros_type).encode(),
+            stamp=msg.stamp_epoch,
+            sequence=getattr(msg, "seq", None) or 0,
         )
 
     def flush(self) -> None:
@@ -264,17 +317,36 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     which.add_argument("--all", action="store_true", help="every instrument under the prefix")
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    parser.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="json",
+        help="json (default): every topic, for Foxglove; ros2: the state as ROS 2 messages "
+        "(JointState, CRTK OperatingState) for ros2 bag and rosbags",
+    )
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
     return parser
 
 
+_SCHEMA_CACHE: dict[str, bytes] = {}
+
+
+def _schema_bytes(name: str, schema: dict[str, Any]) -> bytes:
+    found = _SCHEMA_CACHE.get(name)
+    if found is None:
+        found = _SCHEMA_CACHE[name] = json.dumps(schema).encode()
+    return found
+
+
 def summary(rec: Recorder) -> str:
     """Per-topic counts and gaps, for the end of a recording."""
-    lines = [f"wrote {rec.path}"]
+    lines = [f"wrote {rec.path} (profile {rec.profile})"]
     for topic in [*TOPICS, ALIVE]:
         if topic in rec.counts:
             lines.append(f"  {topic:<18} {rec.counts[topic]:>8}")
+    if rec.skipped:
+        lines.append(f"  {'(no ROS 2 form)':<18} {rec.skipped:>8}")
     gaps = {k: n for k, n in rec.gaps.missing.items() if n}
     lines.append(
         "  sequence gaps: " + (", ".join(f"{k} {n}" for k, n in sorted(gaps.items())) or "none")
@@ -291,7 +363,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
     try:
         settings = console_settings_from_args(args)
         profile = console_profile(args)
-        rec = Recorder(args.out)
+        if args.profile == "ros2":
+            typestore()  # before the file exists: the extra it needs is there
+        rec = Recorder(args.out, profile=args.profile)
     except (ConfigError, RecordError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

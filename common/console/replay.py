@@ -18,15 +18,15 @@ from typing import Any
 
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.console.record import read_messages
-from flexbridge.common.console.topics import STATE_TOPICS, parse_channel
+from flexbridge.common.console.topics import STATE_TOPICS, from_json, parse_channel
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_PREFIX, Keys
-from flexbridge.common.messages import SCHEMA_VERSION
 from flexbridge.common.session import (
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
     open_session,
+    payload_encoding,
     settings_from_args,
     state_qos,
 )
@@ -115,9 +115,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
                 if args.instrument:
                     key = key[: -len(topic) - len(instrument) - 1] + f"{args.instrument}/{topic}"
                 try:
-                    payload = (
-                        STATE_TOPICS[topic].from_wire({"v": SCHEMA_VERSION, **rec.data}).encode()
-                    )
+                    payload = from_json(STATE_TOPICS[topic], rec.data).encode()
                 except ProtocolError:
                     skipped += 1
                     continue
@@ -128,7 +126,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
                     break
                 pub = publishers.get(key)
                 if pub is None:
-                    pub = publishers[key] = session.declare_publisher(key, **state_qos())
+                    pub = publishers[key] = session.declare_publisher(
+                        key, encoding=payload_encoding(STATE_TOPICS[topic]), **state_qos()
+                    )
                 pub.put(payload)  # type: ignore[attr-defined]
                 sent += 1
     except ConfigError as e:

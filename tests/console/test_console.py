@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from flexbridge.common.console.record import Recorder, read_messages
 from flexbridge.common.console.topics import TOPICS, parse_channel
 from flexbridge.common.messages import CrtkState, FsmState, OperatingState
+from tests.bridges.foxglove_schema import problems
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, master_command
 
@@ -283,6 +284,20 @@ def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert "FAULT master_lost" in done.stdout or "FAULT command_timeout" in done.stdout
     assert (tmp_path / "demo" / "demo.png").is_file()
     assert "slave's SCHED_FIFO priority 20" in done.stdout  # asked for, granted or not
+    # the recording opens in Foxglove (its parser's constraints) and in the official reader
+    with (tmp_path / "demo" / "demo.mcap").open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        channels = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+        assert len(channels) >= 9  # the 7 of v1, jaw/scissor, diagnostics/audit, and alive
+        for topic, schema in channels.items():
+            assert problems(json.loads(schema.data)) == [], topic
+        read = 0
+        for _schema, channel, message in reader.iter_messages():
+            json.loads(message.data)
+            read += 1
+        assert read == summary.statistics.message_count  # type: ignore[union-attr]
 
 
 def _children_of(pid: int) -> list[int]:

@@ -1,0 +1,139 @@
+"""Recordings that Foxglove, the official MCAP reader, ros2 bag and rosbags all open."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from flexbridge.common.console.record import ALIVE_SCHEMA, CLOCKS, Recorder
+from flexbridge.common.console.topics import STATE_TOPICS, TOPICS, as_json, from_json, json_schema
+from flexbridge.common.messages import JOINT_NAMES, Message, SetpointJs
+from tests.bridges.foxglove_schema import problems
+from tests.common.test_messages import EXAMPLES
+
+
+def test_the_checker_refuses_what_foxglove_refuses() -> None:
+    assert problems({"type": "object", "properties": {"a": {"type": ["integer", "null"]}}})
+    assert problems({"type": "object", "properties": {"c": {"type": "object"}}})
+    assert problems({"type": "object", "properties": {"a": {"anyOf": [{"type": "number"}]}}})
+    assert problems({"type": "object", "properties": {"a": {"type": "array"}}})
+    assert problems({"type": "array", "items": {"type": "number"}})
+    assert not problems({"type": "object", "properties": {"a": {"type": "number"}}})
+
+
+@pytest.mark.parametrize("topic", sorted(TOPICS))
+def test_every_schema_flexbridge_writes_is_one_foxglove_parses(topic: str) -> None:
+    schema = json_schema(TOPICS[topic])
+    assert problems(schema) == []
+    for name, prop in schema["properties"].items():
+        assert prop.get("description"), f"{topic}.{name} has no description"
+    assert problems(ALIVE_SCHEMA) == []
+
+
+@pytest.mark.parametrize("cls", [TOPICS[t] for t in sorted(TOPICS)], ids=lambda c: c.__name__)
+def test_every_message_validates_against_its_schema_and_comes_back(cls: type[Message]) -> None:
+    msg = EXAMPLES[cls]
+    data = as_json(msg)
+    jsonschema.validate(data, json_schema(cls))
+    assert from_json(cls, data) == msg
+
+
+def test_a_nil_is_absent_so_the_record_still_validates() -> None:
+    msg = SetpointJs(
+        stamp_mono=1.0,
+        stamp_epoch=2.0,
+        name=JOINT_NAMES,
+        velocity=(0.0,) * 4,
+        limited=(False,) * 4,
+        seq=None,
+        cmd_stamp_mono=None,
+        master=None,
+    )
+    data = as_json(msg)
+    assert "seq" not in data and "master" not in data
+    jsonschema.validate(data, json_schema(SetpointJs))
+    assert from_json(SetpointJs, data) == msg
+
+
+def _record(path: Path, profile: str) -> None:
+    rec = Recorder(path, profile=profile)
+    for topic, cls in TOPICS.items():
+        rec.message("flexbridge", "lap1", topic, EXAMPLES[cls])
+    rec.message(
+        "flexbridge", "lap1", "alive", {"key": "flexbridge/lap1/alive/slave/x", "alive": True}
+    )
+    rec.finish()
+
+
+def test_the_official_reader_reads_every_message_with_its_seq_and_epoch(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    _record(path, "json")
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        for schema in summary.schemas.values():
+            assert schema.encoding == "jsonschema"
+            assert problems(json.loads(schema.data)) == [], schema.name
+        seen = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema is not None
+            data = json.loads(message.data)
+            jsonschema.validate(data, json.loads(schema.data))
+            seen[channel.topic] = (message, data)
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert len(seen) == len(TOPICS) + 1
+    state, data = seen["flexbridge/lap1/operating_state"]
+    assert state.sequence == data["seq"] == 4
+    assert state.publish_time == round(data["stamp_epoch"] * 1e9)
+    servo, data = seen["flexbridge/lap1/servo_jv/master1"]
+    assert servo.sequence == data["seq"] == 7
+    assert metadata["flexbridge.clocks"]["publish_time"] == CLOCKS["publish_time"]
+    assert metadata["flexbridge.clocks"]["wire_version"] == "2"
+
+
+def test_a_ros2_recording_is_read_by_rosbags_as_joint_states(tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    path = tmp_path / "ros2.mcap"
+    _record(path, "ros2")
+    with AnyReader([path]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types == {
+            "/flexbridge/lap1/measured_js": "sensor_msgs/msg/JointState",
+            "/flexbridge/lap1/setpoint_js": "sensor_msgs/msg/JointState",
+            "/flexbridge/lap1/jaw/measured_js": "sensor_msgs/msg/JointState",
+            "/flexbridge/lap1/operating_state": "crtk_msgs/msg/OperatingState",
+        }
+        got = {}
+        for connection, _, raw in reader.messages():
+            got[connection.topic] = reader.deserialize(raw, connection.msgtype)
+    measured = got["/flexbridge/lap1/measured_js"]
+    assert list(measured.name) == list(JOINT_NAMES)
+    assert list(measured.position) == pytest.approx([0.5, 1.0, 0.002, -0.3])
+    assert measured.header.stamp.sec == 1765650000
+    jaw = got["/flexbridge/lap1/jaw/measured_js"]
+    assert list(jaw.name) == ["jaw"] and list(jaw.position) == pytest.approx([0.66])
+    state = got["/flexbridge/lap1/operating_state"]
+    assert (state.state, state.is_homed, state.is_busy) == ("ENABLED", True, False)
+    # and the other official reader, mcap-ros2-support's decoder, agrees
+    from mcap_ros2.decoder import DecoderFactory
+
+    with path.open("rb") as f:
+        decoded = {
+            c.topic: m
+            for _, c, _, m in make_reader(
+                f, decoder_factories=[DecoderFactory()]
+            ).iter_decoded_messages()
+        }
+    assert list(decoded["/flexbridge/lap1/setpoint_js"].velocity) == pytest.approx(
+        [0.1, 0.0, 0.0, 0.0]
+    )
+
+
+def test_state_topics_are_the_slaves() -> None:
+    assert "servo_jv" not in STATE_TOPICS
