@@ -38,6 +38,14 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "ctl": ("flexbridge.common.console.ctl:main", "enable, disable, reset, estop, status"),
     "record": ("flexbridge.common.console.record:main", "record every topic as MCAP"),
+    "foxglove": (
+        "flexbridge.common.console.foxglove:main",
+        "serve the instrument live to Foxglove (WebSocket)",
+    ),
+    "ros2": (
+        "flexbridge.common.console.ros2bridge:main",
+        "republish the state as ROS 2 messages for zenoh-bridge-ros2dds",
+    ),
     "plot": ("flexbridge.common.console.plot:main", "plot a recording"),
     "replay": ("flexbridge.common.console.replay:main", "republish a recording's state topics"),
     "demo": ("flexbridge.common.console.demo:main", "the whole system on this machine, end to end"),

@@ -346,8 +346,12 @@ def latest_only() -> zenoh.handlers.RingChannel[zenoh.Sample]:
 # --- the common command-line flags ---
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--mode --connect --listen --zenoh-config --multicast-scouting``."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, listen_flag: str = "--listen") -> None:
+    """Add ``--mode --connect --listen --zenoh-config --multicast-scouting``.
+
+    ``listen_flag``: the name of the listen flag (``--zenoh-listen`` where ``--listen``
+    means something else, as for the Foxglove server's WebSocket).
+    """
     group = parser.add_argument_group("zenoh")
     group.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: from config)")
     group.add_argument(
@@ -358,8 +362,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         help="endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable)",
     )
     group.add_argument(
-        "--listen",
-        "-l",
+        *((listen_flag, "-l") if listen_flag == "--listen" else (listen_flag,)),
+        dest="listen",
         action="append",
         metavar="ENDPOINT",
         help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",

@@ -21,7 +21,7 @@ TYPES = {"object", "array", "string", "number", "integer", "boolean"}
 FORBIDDEN = ("anyOf", "oneOf", "allOf", "not", "$ref", "patternProperties")
 
 
-def problems(schema: Any, path: str = "$") -> list[str]:
+def problems(schema: Any, path: str = "$") -> list[str]:  # noqa: PLR0912 - one branch per rule
     """Every constraint ``schema`` breaks, each with where; empty when Foxglove can parse it."""
     out: list[str] = []
     if not isinstance(schema, dict):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import pytest
@@ -80,10 +81,10 @@ def test_the_official_reader_reads_every_message_with_its_seq_and_epoch(tmp_path
             assert schema.encoding == "jsonschema"
             assert problems(json.loads(schema.data)) == [], schema.name
         seen = {}
-        for schema, channel, message in reader.iter_messages():
-            assert schema is not None
+        for found, channel, message in reader.iter_messages():
+            assert found is not None
             data = json.loads(message.data)
-            jsonschema.validate(data, json.loads(schema.data))
+            jsonschema.validate(data, json.loads(found.data))
             seen[channel.topic] = (message, data)
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert len(seen) == len(TOPICS) + 1
@@ -109,7 +110,7 @@ def test_a_ros2_recording_is_read_by_rosbags_as_joint_states(tmp_path: Path) -> 
             "/flexbridge/lap1/jaw/measured_js": "sensor_msgs/msg/JointState",
             "/flexbridge/lap1/operating_state": "crtk_msgs/msg/OperatingState",
         }
-        got = {}
+        got: dict[str, Any] = {}
         for connection, _, raw in reader.messages():
             got[connection.topic] = reader.deserialize(raw, connection.msgtype)
     measured = got["/flexbridge/lap1/measured_js"]

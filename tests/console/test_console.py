@@ -294,7 +294,7 @@ def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
         for topic, schema in channels.items():
             assert problems(json.loads(schema.data)) == [], topic
         read = 0
-        for _schema, channel, message in reader.iter_messages():
+        for _schema, _channel, message in reader.iter_messages():
             json.loads(message.data)
             read += 1
         assert read == summary.statistics.message_count  # type: ignore[union-attr]

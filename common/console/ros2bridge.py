@@ -1,0 +1,149 @@
+"""``flexbridge ros2``: the instrument's state as ROS 2 messages, for zenoh-bridge-ros2dds.
+
+It subscribes to one instrument's ``measured_js``, ``setpoint_js``, ``jaw/measured_js``
+and ``operating_state`` and republishes each as CDR (``sensor_msgs/msg/JointState``,
+``crtk_msgs/msg/OperatingState``; :mod:`flexbridge.common.ros2`) on
+``<namespace>/<prefix>/<id>/<topic>``, encoding ``application/cdr``. zenoh-bridge-ros2dds
+run with ``namespace: "/<namespace>"`` shows them to ROS 2 as ``/<prefix>/<id>/<topic>``
+(docs/ros2.md). It never publishes on the instrument's own keys and never sends a
+command: the copies live under another first chunk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from flexbridge.common.console.topics import STATE_TOPICS
+from flexbridge.common.console.watch import Watch
+from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import Message
+from flexbridge.common.ros2 import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
+from flexbridge.common.ros2 import typestore as ros_typestore
+from flexbridge.common.session import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    cdr_encoding,
+    console_profile,
+    console_settings_from_args,
+    open_session,
+    state_qos,
+)
+from flexbridge.common.signals import stop_on_signals
+
+
+class Republisher:
+    """Turns one instrument's state messages into CDR puts (one publisher per topic)."""
+
+    def __init__(self, session: Any, keys: Keys, namespace: str = DEFAULT_NAMESPACE) -> None:
+        """Declare a publisher for each ROS topic of ``keys``' instrument.
+
+        Raises:
+            ValueError: a namespace that would put the copies on the instrument's keys.
+        """
+        self.keys = keys
+        self.topics: dict[str, RosTopic] = ros_topics(keys, namespace)
+        for where in self.topics.values():
+            if where.key.startswith(keys.base + "/"):
+                raise ValueError(f"{where.key}: the ROS copies must not use the instrument's keys")
+        self.counts: dict[str, int] = dict.fromkeys(self.topics, 0)
+        self.errors = 0
+        self._lock = threading.Lock()
+        self._pubs = {
+            name: session.declare_publisher(
+                where.key, encoding=cdr_encoding(where.ros_type), **state_qos()
+            )
+            for name, where in self.topics.items()
+        }
+
+    def message(self, topic: str, msg: Message) -> None:
+        """One state message: convert and put its CDR copy."""
+        pub = self._pubs.get(topic)
+        if pub is None:
+            return
+        try:
+            converted = to_cdr(msg, self.keys.instrument)
+            if converted is None:
+                return
+            pub.put(converted[1])
+        except (ProtocolError, ValueError, OSError):
+            with self._lock:
+                self.errors += 1
+            return
+        with self._lock:
+            self.counts[topic] += 1
+
+    def close(self) -> None:
+        """Undeclare the publishers."""
+        for pub in self._pubs.values():
+            pub.undeclare()
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge ros2``."""
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Republish an instrument's state as ROS 2 messages (CDR) for "
+        "zenoh-bridge-ros2dds; never publishes to the instrument.",
+    )
+    parser.add_argument(
+        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
+    )
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    parser.add_argument(
+        "--namespace",
+        default=DEFAULT_NAMESPACE,
+        help="first chunk of the CDR copies' keys; run the ROS 2 bridge with namespace "
+        f"/<this> (default {DEFAULT_NAMESPACE})",
+    )
+    parser.add_argument("--seconds", type=float, help="stop after this long (default: SIGINT)")
+    add_zenoh_arguments(parser)
+    add_security_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> int:
+    """Entry point of ``flexbridge ros2``."""
+    args = build_parser(prog).parse_args(argv)
+    if args.seconds is not None and not args.seconds > 0:
+        print(f"{prog}: error: --seconds {args.seconds}: must be > 0", file=sys.stderr)
+        return 2
+    try:
+        keys = Keys(instrument=args.instrument, prefix=args.prefix)
+        ros_topics(keys, args.namespace)  # a bad namespace is refused before anything opens
+        ros_typestore()
+        settings = console_settings_from_args(args)
+        profile = console_profile(args)
+    except (ValueError, ConfigError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
+            rep = Republisher(session, keys, args.namespace)
+            topics = {t: STATE_TOPICS[t] for t in ROS_TOPICS}
+            watch = Watch(
+                session,
+                keys.prefix,
+                keys.instrument,
+                lambda _i, topic, _now, msg: rep.message(topic, msg),
+                topics=topics,
+            )
+            for where in rep.topics.values():
+                print(f"ros2: {where.topic} ({where.ros_type}) on {where.key}", file=sys.stderr)
+            print(f"ros2: republishing {keys.base}", file=sys.stderr, flush=True)
+            stop.wait(args.seconds)
+            watch.close()
+            rep.close()
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except SessionError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 1
+    counts = ", ".join(f"{t} {n}" for t, n in rep.counts.items())
+    print(f"republished: {counts}; conversion errors {rep.errors}")
+    return 0
