@@ -123,6 +123,7 @@ def typestore() -> Any:
     return store
 
 
+@cache
 def msgdef(ros_type: str) -> str:
     """The message definition text (with its dependencies) that a ros2 MCAP schema holds."""
     text, _ = typestore().generate_msgdef(ros_type, ros_version=2)

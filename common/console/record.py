@@ -167,7 +167,9 @@ class Recorder:
                 encoding = "ros2msg" if ros2 else "jsonschema"
                 sid = self._writer.register_schema(schema_name, encoding, schema)
                 self._schemas[schema_name] = sid
-            found = self._writer.register_channel(key, "cdr" if ros2 else "json", sid)
+            # topics as Foxglove and ROS name them: the key with a leading slash
+            topic = key if key.startswith("/") else "/" + key
+            found = self._writer.register_channel(topic, "cdr" if ros2 else "json", sid)
             self._channels[key] = found
         return found
 
@@ -292,7 +294,7 @@ def read_messages(path: str | Path) -> Iterator[Recorded]:
         try:
             for record in reader.records:
                 if isinstance(record, Channel):
-                    channels[record.id] = record.topic
+                    channels[record.id] = record.topic.lstrip("/")  # the key expression
                 elif isinstance(record, McapMessage):
                     yield Recorded(
                         channels.get(record.channel_id, "?"),

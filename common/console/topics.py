@@ -14,7 +14,7 @@ import types
 import typing
 from dataclasses import fields
 from enum import StrEnum
-from typing import Any
+from typing import Any, TypeVar
 
 from flexbridge.common.messages import (
     DIAGNOSTICS_COUNTERS,
@@ -116,7 +116,10 @@ def _drop_nils(value: Any) -> Any:
     return value
 
 
-def from_json(cls: type[Message], data: dict[str, Any]) -> Message:
+M = TypeVar("M", bound=Message)
+
+
+def from_json(cls: type[M], data: dict[str, Any]) -> M:
     """The message of a recorded JSON record (absent optional fields are nil).
 
     Raises:
@@ -183,6 +186,9 @@ def _json_type(tp: Any, name: str = "") -> tuple[dict[str, Any], bool]:  # noqa:
     raise TypeError(f"{name}: no JSON schema for {tp!r}")
 
 
+_SCHEMAS: dict[str, dict[str, Any]] = {}
+
+
 def json_schema(cls: type[Message]) -> dict[str, Any]:
     """A JSON schema of a message type, for the MCAP file and the live Foxglove channels.
 
@@ -191,6 +197,13 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
     properties, every array its items, and every field has its description (with its
     unit) from the message's docstring.
     """
+    found = _SCHEMAS.get(cls.__qualname__)
+    if found is None:
+        found = _SCHEMAS[cls.__qualname__] = _build_schema(cls)
+    return found
+
+
+def _build_schema(cls: type[Message]) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     docs = _descriptions(cls)
     props: dict[str, Any] = {}

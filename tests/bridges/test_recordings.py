@@ -88,10 +88,11 @@ def test_the_official_reader_reads_every_message_with_its_seq_and_epoch(tmp_path
             seen[channel.topic] = (message, data)
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert len(seen) == len(TOPICS) + 1
-    state, data = seen["flexbridge/lap1/operating_state"]
+    assert all(topic.startswith("/flexbridge/lap1/") for topic in seen)
+    state, data = seen["/flexbridge/lap1/operating_state"]
     assert state.sequence == data["seq"] == 4
     assert state.publish_time == round(data["stamp_epoch"] * 1e9)
-    servo, data = seen["flexbridge/lap1/servo_jv/master1"]
+    servo, data = seen["/flexbridge/lap1/servo_jv/master1"]
     assert servo.sequence == data["seq"] == 7
     assert metadata["flexbridge.clocks"]["publish_time"] == CLOCKS["publish_time"]
     assert metadata["flexbridge.clocks"]["wire_version"] == "2"

@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from flexbridge.common.console.record import Recorder, read_messages
-from flexbridge.common.console.topics import TOPICS, parse_channel
+from flexbridge.common.console.topics import TOPICS, from_json, parse_channel
 from flexbridge.common.messages import CrtkState, FsmState, OperatingState
 from tests.bridges.foxglove_schema import problems
 from tests.conftest import free_port
@@ -58,7 +58,7 @@ def test_three_monitors_see_the_same_state(
     assert len(common) >= 8  # 10 Hz for about a second of overlap
     for seq in common:
         assert seen[0][seq] == seen[1][seq] == seen[2][seq]
-        assert OperatingState.from_wire({"v": 2, **seen[0][seq]}).fsm_state == "IDLE"
+        assert from_json(OperatingState, seen[0][seq]).fsm_state == "IDLE"
 
 
 def test_a_monitor_waits_for_the_slave_and_says_when_it_is_lost(
@@ -141,7 +141,9 @@ def test_the_recorder_writes_every_topic_without_gaps(
         assert summary is not None
         assert summary.statistics is not None and summary.statistics.message_count > 300
         schemas = {s.name: json.loads(s.data) for s in summary.schemas.values()}
-        assert schemas["OperatingState"]["properties"]["state"] == {"type": "string"}
+        state = schemas["OperatingState"]["properties"]["state"]
+        assert state["type"] == "string"
+        assert state["enum"] == ["DISABLED", "ENABLED", "PAUSED", "FAULT"]
         assert {c.message_encoding for c in summary.channels.values()} == {"json"}
     again = run("record", str(out), "--duration", "1", "--connect", loopback_endpoint)
     assert again.returncode == 2
