@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.console.topics import TOPICS, as_json, json_schema
-from flexbridge.common.console.watch import Watch
+from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, MissingExtraError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
 from flexbridge.common.messages import Message, OperatingState, ServoJv, SetpointJs
@@ -287,7 +287,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
                 if instrument:
                     schema = STATE_SCHEMA if name == "state" else RTT_SCHEMA
                     view.channel(f"/{args.prefix}/{instrument}/{name}", schema)
-            watch = Watch(session, args.prefix, instrument, view.message, topics=dict(TOPICS))
+            watch = Watch(
+                session,
+                args.prefix,
+                instrument,
+                view.message,
+                topics=dict(TOPICS),
+                presence=presence_name("foxglove", profile.identity),
+            )
             print(
                 f"foxglove: serving {args.prefix}/{instrument or '*'} on ws://{host}:"
                 f"{server.port} (open it in Foxglove: Open connection, Foxglove WebSocket)",

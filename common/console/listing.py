@@ -78,6 +78,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
     parser.add_argument(
+        "--instrument",
+        help="only this instrument (needed under the access rules, which grant one "
+        "instrument's keys, not a wildcard over all of them)",
+    )
+    parser.add_argument(
         "--timeout", type=float, default=1.5, help="seconds to listen for answers (default 1.5)"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
@@ -100,7 +105,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge list") -> in
         return 2
     try:
         with open_session(settings, "console", profile) as session:
-            found, routers = _ask(session, args.prefix, args.timeout)
+            found, routers = _ask(session, args.prefix, args.timeout, args.instrument or "*")
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
@@ -125,7 +130,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge list") -> in
     return 0
 
 
-def _ask(session: Any, prefix: str, timeout: float) -> tuple[dict[str, Instrument], list[str]]:
+def _ask(
+    session: Any, prefix: str, timeout: float, instrument: str = "*"
+) -> tuple[dict[str, Instrument], list[str]]:
     states: dict[str, OperatingState] = {}
     lock = threading.Lock()
 
@@ -139,9 +146,9 @@ def _ask(session: Any, prefix: str, timeout: float) -> tuple[dict[str, Instrumen
         with lock:
             states[instrument] = msg
 
-    sub = session.declare_subscriber(f"{prefix}/*/operating_state", on_state)
+    sub = session.declare_subscriber(f"{prefix}/{instrument}/operating_state", on_state)
     try:
-        replies = session.liveliness().get(f"{prefix}/*/alive/**", timeout=timeout)
+        replies = session.liveliness().get(f"{prefix}/{instrument}/alive/**", timeout=timeout)
         tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
         found = gather(tokens, prefix)
         deadline = time.monotonic() + min(timeout, 1.0)
@@ -153,8 +160,8 @@ def _ask(session: Any, prefix: str, timeout: float) -> tuple[dict[str, Instrumen
     finally:
         sub.undeclare()
     with lock:
-        for instrument, msg in states.items():
-            entry = found.setdefault(instrument, Instrument(instrument))
+        for ident, msg in states.items():
+            entry = found.setdefault(ident, Instrument(ident))
             entry.state, entry.fsm_state = str(msg.state), str(msg.fsm_state)
             entry.owner = msg.owner
             entry.masters = sorted(set(entry.masters) | set(msg.masters))

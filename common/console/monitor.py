@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.console.topics import STATE_TOPICS, as_json
-from flexbridge.common.console.watch import InstrumentView, Watch
+from flexbridge.common.console.watch import InstrumentView, Watch, presence_name
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import (
@@ -189,7 +189,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
     deadline = time.monotonic() + args.seconds if args.seconds else math.inf
     try:
         with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
-            watch = Watch(session, args.prefix, instrument, on_message)
+            watch = Watch(
+                session,
+                args.prefix,
+                instrument,
+                on_message,
+                presence=presence_name("monitor", profile.identity),
+            )
             said = ""
             tty = out.isatty() and not args.json
             try:

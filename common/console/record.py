@@ -37,7 +37,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
-from flexbridge.common.console.watch import Watch
+from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
@@ -379,6 +379,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                 args.prefix,
                 instrument,
                 lambda i, t, _now, m: rec.message(args.prefix, i, t, m),
+                presence=presence_name("record", profile.identity),
             )
             print(
                 f"recording {args.prefix}/{instrument or '*'} to {args.out}",

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.console.topics import STATE_TOPICS
-from flexbridge.common.console.watch import Watch
+from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import Message
@@ -131,6 +131,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
                 keys.instrument,
                 lambda _i, topic, _now, msg: rep.message(topic, msg),
                 topics=topics,
+                presence=presence_name("ros2", profile.identity),
             )
             for where in rep.topics.values():
                 print(f"ros2: {where.topic} ({where.ros_type}) on {where.key}", file=sys.stderr)

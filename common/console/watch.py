@@ -17,6 +17,9 @@ Figures a watcher can measure on its own clock:
 from __future__ import annotations
 
 import contextlib
+import os
+import re
+import socket
 import threading
 import time
 from collections import deque
@@ -33,11 +36,20 @@ from flexbridge.common.console.topics import (
     topic_selector,
 )
 from flexbridge.common.errors import ProtocolError
+from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Message, ServoJv, SetpointJs
 from flexbridge.common.session import is_put
 
 OnMessage = Callable[[str, str, float, Any], None]
 """(instrument, topic, receive time (monotonic), message or alive dict)."""
+
+
+def presence_name(command: str, identity: str = "") -> str:
+    """The name a console declares itself by: its certificate's id, else command-host-pid."""
+    if identity:
+        return identity.split(".", 1)[-1]
+    host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())
+    return f"{command}-{host}-{os.getpid()}"[:64].strip("-.") or command
 
 
 def percentile(ordered: list[float], q: float) -> float:
@@ -87,8 +99,13 @@ class Watch:
         *,
         topics: dict[str, type[Message]] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        presence: str | None = None,
     ) -> None:
-        """Subscribe now; :meth:`close` undeclares."""
+        """Subscribe now; :meth:`close` undeclares.
+
+        ``presence``: declare ``alive/monitor/<presence>`` for the instrument watched (not
+        with every instrument), so that ``flexbridge list`` shows this monitor.
+        """
         self.prefix = prefix
         self.instrument = instrument
         self.on_message = on_message
@@ -97,6 +114,9 @@ class Watch:
         self.lock = threading.Lock()
         self.topics = TOPICS if topics is None else topics
         self._subs: list[Any] = []
+        if presence and instrument:
+            token = Keys(instrument, prefix=prefix).alive("monitor", presence)
+            self._subs.append(session.liveliness().declare_token(token))
         for topic, cls in self.topics.items():
             self._subs.append(
                 session.declare_subscriber(
@@ -167,7 +187,7 @@ class Watch:
             self.on_message(instrument, ALIVE, now, {"key": key, "alive": alive})
 
     def close(self) -> None:
-        """Undeclare every subscription."""
+        """Undeclare every subscription (and the presence token)."""
         for sub in self._subs:
             with contextlib.suppress(Exception):  # closing must not fail on a closed session
                 sub.undeclare()

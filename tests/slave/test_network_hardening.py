@@ -272,3 +272,21 @@ monitors = ["nurse", "other"]
         master = procs(master_command(router_ep, 0, 0, 0, 0, extra=("--certs", str(certs))))
         master.expect("ENABLED")  # the rostered master commands through the router
         wait_for(lambda: heard.states[-1].fsm_state == "TELEOP", 5, "TELEOP")
+        # behind a router every token is seen: list names the monitor and the master
+        secure = ("--certs", str(certs), "--mode", "client", "--connect", router_ep)
+        monitor = procs(flexbridge("monitor", "--json", *secure, "--identity", "monitor.nurse"))
+        time.sleep(1.0)
+        done = subprocess.run(
+            flexbridge(
+                "list", "--json", "--instrument", "lap1", *secure, "--identity", "monitor.other"
+            ),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 0, done.stderr
+        (lap1,) = json.loads(done.stdout)["instruments"]
+        assert lap1["masters"] == ["m1"] and "nurse" in lap1["monitors"]
+        assert lap1["owner"] == "m1" and len(lap1["slaves"]) == 1
+        assert json.loads(done.stdout)["routers"]
+        monitor.kill()
