@@ -24,6 +24,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "config": ("flexbridge.common.configcli:main", "show the effective master or slave config"),
     "router": ("flexbridge.common.router:main", "run an embedded Zenoh router"),
     "certs": ("flexbridge.common.certs:main", "make the CA and certificates for mutual TLS"),
+    "deploy": (
+        "flexbridge.slave.deploy:main",
+        "print the systemd units, the udev rule, a config or a zenohd file for this install",
+    ),
     "list": ("flexbridge.common.console.listing:main", "instruments, masters, monitors seen"),
     "slave": (
         "flexbridge.slave.cli:slave_main",
@@ -58,6 +62,18 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 EXIT_USAGE = 2
 
+EXTRAS = {
+    "smbus2": "slave",
+    "gpiod": "pi",
+    "hid": "master",
+    "hidraw": "master",
+    "foxglove": "bridges",
+    "rosbags": "bridges",
+    "mcap_ros2": "bridges",
+    "matplotlib": "plot",
+}
+"""An optional dependency's module -> the extra that installs it."""
+
 
 def resolve_object(target: str) -> Any:
     """Import ``"module:name"`` and return the named object."""
@@ -86,7 +102,7 @@ def usage() -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:  # noqa: PLR0911 - one exit per outcome
     """Dispatch to a subcommand."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help"):
@@ -99,9 +115,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         print(f"flexbridge: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return EXIT_USAGE
-    function = resolve(SUBCOMMANDS[name][0])
     try:
+        function = resolve(SUBCOMMANDS[name][0])
         return function(rest, f"flexbridge {name}")
+    except ModuleNotFoundError as e:
+        extra = EXTRAS.get((e.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(
+            f"flexbridge {name}: error: needs {e.name}, which this install lacks: "
+            f"pip install 'flexbridge[{extra}]'",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # the reader went away (| head): stop quietly, as Unix tools do

@@ -4,7 +4,7 @@ On Linux the ``hidraw`` module of the PyPI ``hidapi`` package is used: it shares
 device with every other reader (spacenavd keeps working). The ``hid`` module of the same
 package is the **libusb** backend, which detaches the kernel driver; it is used only
 where hidraw does not exist, or when ``[spacemouse] backend = "libusb"`` asks for it
-(reference/spacemouse.md §5.4).
+(docs/master.md).
 
 A device is anything with hidapi's ``read(size, timeout_ms)`` and ``close()``; the
 simulated ones in :mod:`flexbridge.master.sim` are the same shape.
@@ -83,7 +83,7 @@ def hid_module(backend: str = "auto") -> Any:
         return importlib.import_module(name)
     except ImportError as e:
         raise DeviceError(
-            f"hidapi's {name} module is not available ({e}); pip install hidapi"
+            f"hidapi's {name} module is not available ({e}); pip install 'flexbridge[master]'"
         ) from None
 
 

@@ -2,7 +2,7 @@
 
 Both have hidapi's ``read(size, timeout_ms)`` and ``close()``, so the master cannot tell
 them from the device. Like the kernel's hidraw node they keep a ring of 64 reports and,
-when it is full, discard the **newest** (reference/spacemouse.md §6.2): a reader that does
+when it is full, discard the **newest** (docs/master.md, "Reading the device"): a reader that does
 not drain loses the release zeros, exactly as on hardware.
 
 A script (TOML) is a device format and a list of segments:

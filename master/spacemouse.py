@@ -1,4 +1,4 @@
-"""The SpaceMouse's USB HID reports, as pure functions (``../shared/reference/spacemouse.md``).
+"""The SpaceMouse's USB HID reports, as pure functions (``docs/master.md``).
 
 * :data:`DEVICES`: the 6-DoF devices by vendor and product id (both the Logitech-era
   046d and the 3Dconnexion 256f families); CadMice and keyboards are excluded.
@@ -83,7 +83,7 @@ DEVICES: dict[tuple[int, int], DeviceType] = {
         DeviceType(0x256F, 0xC652, "Universal Receiver", Format.SIX, 15),
     )
 }
-"""Every 6-DoF device in reference/spacemouse.md §1 (the format is only a hint: decoding
+"""Every 6-DoF device flexbridge knows (the format is only a hint: decoding
 goes by report length)."""
 
 EXCLUDED: frozenset[tuple[int, int]] = frozenset(
@@ -105,7 +105,7 @@ EXCLUDED: frozenset[tuple[int, int]] = frozenset(
 """CadMice, keyboards, the numpad and "Cassini": 3Dconnexion ids that are not 6-DoF."""
 
 BUTTONS = {"left": 0, "right": 1, "menu": 0, "fit": 1}
-"""Button names for configuration -> bit index in the ID 3 state (§4.2; Pro keys by bit)."""
+"""Button names for configuration -> bit index in the ID 3 state (Pro keys by bit)."""
 
 
 def is_spacemouse(vendor_id: int, product_id: int) -> bool:

@@ -71,6 +71,7 @@ from flexbridge.common.messages import (
 )
 from flexbridge.common.realtime import make_realtime, settle_heap
 from flexbridge.common.session import is_put, payload_encoding, state_qos
+from flexbridge.common.systemd import Notifier
 from flexbridge.slave import control, fsm, watchdog
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.encoders import EncoderError, EncoderSource
@@ -238,6 +239,7 @@ class Inbox:
                 self._last_seq.pop(master, None)
                 if master == self._owner:
                     self._events.append(OwnerLost(master))
+        log.debug("master %s's liveliness token %s", master, "appeared" if alive else "went away")
         if not alive:
             self.wake.set()
 
@@ -374,6 +376,7 @@ class Slave:
         wall_clock: Callable[[], float] = time.time,
         hardware: str = "sim",
         identity_of: Callable[[Command, str], str | None] | None = None,
+        notifier: Notifier | None = None,
     ) -> None:
         """A slave on ``bus`` and ``encoders``; nothing happens until :meth:`run`.
 
@@ -386,6 +389,8 @@ class Slave:
         self.clock = clock
         self.wall_clock = wall_clock
         self.identity_of = identity_of
+        self.notifier = notifier or Notifier()
+        """systemd's notify socket: READY once up, WATCHDOG from every loop cycle."""
         self.session_id = ""
         """This slave's Zenoh session id, once attached (its token is alive/slave/<id>)."""
         self.hardware = hardware
@@ -470,6 +475,7 @@ class Slave:
         if self.machine.state is FsmState.FAULT and before.state is not FsmState.FAULT:
             self.inbox.count("faults")
             log.error("FAULT: %s (%s)", self.machine.fault, self.machine.fault_detail)
+            self.notifier.status(f"FAULT {self.machine.fault}: {self.machine.fault_detail[:120]}")
         if self.machine != before:
             self.inbox.set_owner(self.machine.owner)
             self._publish_changed = True
@@ -478,6 +484,9 @@ class Slave:
                 latest = self.inbox.latest(self.machine.owner or "")
                 self.last_cmd_t = latest.t if latest else self.clock()
             log.info("state %s -> %s", before.state, self.machine.state)
+            if self.machine.state is not FsmState.FAULT:
+                owner = f", owner {self.machine.owner}" if self.machine.owner else ""
+                self.notifier.status(f"{self.machine.state}{owner}")
         return outcome
 
     def fault(self, cause: FaultCause, detail: str) -> None:
@@ -542,6 +551,15 @@ class Slave:
         self.motion = {role: watchdog.MotionWatch() for role in self.bank.motors}
         if cause is None:
             self.homed = True
+            for address, board in self.bank.boards.items():
+                log.debug(
+                    "INIT: board 0x%02X firmware %s, VIN %s V, flags 0x%04X",
+                    address,
+                    board.firmware,
+                    board.vin,
+                    board.flags,
+                )
+            log.debug("INIT: encoder counts %s", self.counts)
         self._apply(fsm.InitDone(cause, detail))
         try:  # encoded here, so that an info query is answered at once
             self._info = self.info().encode()
@@ -929,6 +947,13 @@ class Slave:
         counters = self.inbox.snapshot_counters()
         counters["i2c_errors"] = max(counters["i2c_errors"], self.bank.errors())
         counters["encoder_edges_missed"] = self.encoders.errors()
+        log.debug(
+            "loop: period mean %.2f ms, max %.2f ms, overruns %d; nonzero counters %s",
+            mean * 1000,
+            worst * 1000,
+            self.stats.overruns,
+            {k: v for k, v in counters.items() if v},
+        )
         return Diagnostics(
             stamp_mono=now,
             stamp_epoch=self.wall_clock(),
@@ -1155,6 +1180,7 @@ class Slave:
         start = self.clock()
         self.tick(start)  # INIT's checks: as long as the boards take, before the schedule
         self.publish(start)
+        self.notifier.ready(f"{self.machine.state}, loop {self.cfg.loop.rate_hz:g} Hz")
         settle_heap()
         cpu = CpuClock()
         cpu_before = cpu.sample()
@@ -1195,6 +1221,7 @@ class Slave:
                 cpu_before = cpu_now
                 self.tick(tick.now, tick.late_s)
                 self.publish(tick.now)
+                self.notifier.watchdog(tick.now)  # from the loop: a hung loop is restarted
         finally:
             cpu.close()
             self.shutdown()
@@ -1215,6 +1242,7 @@ class Slave:
 
     def shutdown(self) -> None:
         """Stop every motor (best effort, before anything else closes); refuse what waits."""
+        self.notifier.stopping()
         failed = self.bank.stop()
         if failed:
             log.error("could not stop %d board(s) on the way out: %s", len(failed), failed[0])

@@ -140,3 +140,35 @@ def test_the_shipped_zenoh_files_are_what_flexbridge_generates(name: str) -> Non
     if name in ("slave", "router"):
         assert '"deny"' in conf.get_json("access_control/default_permission")
     assert conf.get_json("transport/link/tls/enable_mtls") == "true"
+
+
+def _slug(heading: str) -> str:
+    """A heading's anchor as GitHub makes it."""
+    text = heading.strip().lower()
+    text = re.sub(r"[^\w\- ]", "", text)
+    return text.replace(" ", "-")
+
+
+def _anchors(path: Path) -> set[str]:
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return {_slug(m.group(1)) for m in re.finditer(r"^#+ (.*)$", text, re.M)}
+
+
+def test_every_link_in_the_docs_stays_in_the_repository_and_resolves() -> None:
+    docs = sorted((ROOT / "docs").glob("*.md"))
+    pages = [ROOT / "README.md", ROOT / "deploy" / "README.md", *docs]
+    broken = []
+    for page in pages:
+        text = page.read_text()
+        assert "../shared" not in text and "reference/" not in text, page
+        for target in re.findall(r"\]\(([^)\s]+)\)", text):
+            if re.match(r"[a-z]+://", target) or target.startswith("mailto:"):
+                continue
+            file_part, _, anchor = target.partition("#")
+            dest = (page.parent / file_part).resolve() if file_part else page
+            if not dest.exists() or (ROOT.resolve() not in dest.parents and dest != ROOT):
+                broken.append(f"{page.name}: {target}")
+                continue
+            if anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
+                broken.append(f"{page.name}: {target} (no such heading)")
+    assert not broken, broken

@@ -27,7 +27,7 @@ _NACK_ERRNOS = (errno.EIO, errno.EREMOTEIO)
 
 @dataclass(frozen=True, slots=True)
 class BoardSetup:
-    """How INIT configures a board (the careful sequence of reference/motoron.md §4.1).
+    """How INIT configures a board (the careful sequence of docs/motoron.md).
 
     Attributes:
         command_timeout_ms: the board's own command timeout; well under the 1.5 s default,

@@ -1,4 +1,4 @@
-"""The Pololu Motoron I2C protocol: frames, CRC-7, status flags (``reference/motoron.md``).
+"""The Pololu Motoron I2C protocol: frames, CRC-7, status flags (``docs/motoron.md``).
 
 Pure functions: they build the exact bytes a command puts on the bus and check the bytes
 a board sends back. The driver (:mod:`flexbridge.slave.motoron.driver`) and the emulator

@@ -1,4 +1,4 @@
-"""Every test vector of reference/spacemouse.md §7, the descriptor and the device table."""
+"""Every documented report test vector, the descriptor and the device table."""
 
 from __future__ import annotations
 

@@ -59,7 +59,7 @@ def test_powers_up_with_the_reset_flag_stopping_the_motors(board: MotoronEmulato
 def test_status_read_answers_the_reference_vector(board: MotoronEmulator) -> None:
     board.write(p.set_variable(0, Var.ERROR_MASK, 0))  # unmask: only the reset flag shows
     board.write(bytes.fromhex("9A 00 01 02 55"))
-    assert board.read(3) == bytes.fromhex("00 02 13")  # status 0x0200, motoron.md §7
+    assert board.read(3) == bytes.fromhex("00 02 13")  # status 0x0200 (docs/motoron.md)
 
 
 def test_vin_reads_back_the_reference_raw_value(board: MotoronEmulator) -> None:

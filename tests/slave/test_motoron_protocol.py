@@ -1,4 +1,4 @@
-"""Motoron frames against the test vectors of reference/motoron.md §7, byte for byte."""
+"""Motoron frames against the protocol's published test vectors, byte for byte."""
 
 from __future__ import annotations
 
