@@ -8,6 +8,7 @@ remaining arguments and its program name and returns the exit status.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import os
 import sys
@@ -113,7 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:  # noqa: PLR0911 - one exit 
         return 0
     name, rest = args[0], args[1:]
     if name not in SUBCOMMANDS:
-        print(f"flexbridge: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        close = difflib.get_close_matches(name, SUBCOMMANDS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        print(f"flexbridge: unknown command {name!r}{hint}\n\n{usage()}", file=sys.stderr)
         return EXIT_USAGE
     try:
         function = resolve(SUBCOMMANDS[name][0])

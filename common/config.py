@@ -310,6 +310,12 @@ def prefix_problem(value: str) -> str | None:
 def endpoint_problem(value: Any) -> str | None:
     if _ENDPOINT.fullmatch(value) is None:
         return "must be a Zenoh endpoint <protocol>/<address>, for example tcp/127.0.0.1:7447"
+    address = value.split("/", 1)[1].split("#", 1)[0]
+    port = (
+        address.rsplit(":", 1)[1] if ":" in address and "]" not in address.rsplit(":", 1)[1] else ""
+    )
+    if port and (not port.isdigit() or not 0 <= int(port) <= 65535):
+        return f"port {port}: must be 0 to 65535"
     return None
 
 

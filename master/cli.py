@@ -10,8 +10,10 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
+from flexbridge.common.argtypes import positive_int, seconds
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, IdentityInUseError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
@@ -206,7 +208,10 @@ def build_spacemouse_parser(prog: str) -> argparse.ArgumentParser:
     )
     dec.add_argument("--json", action="store_true", help="one JSON object per report")
     dec.add_argument(
-        "--logical-max", type=int, default=350, help="full-scale raw value (default 350)"
+        "--logical-max",
+        type=positive_int(32767),
+        default=350,
+        help="full-scale raw value (default 350)",
     )
     for name, text in (
         ("echo", "a live view of the six axes and the buttons"),
@@ -223,7 +228,7 @@ def build_spacemouse_parser(prog: str) -> argparse.ArgumentParser:
         )
         p.add_argument("--device", metavar="PATH|INDEX")
         p.add_argument("--config", metavar="FILE", help="master.toml")
-        p.add_argument("--seconds", type=float, help="stop after this long (default: at SIGINT)")
+        p.add_argument("--seconds", type=seconds, help="stop after this long (default: at SIGINT)")
     return parser
 
 
@@ -322,13 +327,23 @@ def _record(
     prog: str,
 ) -> int:
     try:
+        out = open(path, "x", encoding="utf-8")  # noqa: SIM115 - closed below
+    except FileExistsError:
+        print(f"{prog}: error: {path}: exists already (never overwritten)", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"{prog}: error: {path}: {e.strerror}", file=sys.stderr)
+        return 2
+    try:
         dev = device_open()
     except (DeviceError, OSError) as e:
+        out.close()
+        Path(path).unlink(missing_ok=True)
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     n = 0
     t0 = time.monotonic()
-    with open(path, "w", encoding="utf-8") as out:
+    with out:
         try:
             while not stop.is_set() and time.monotonic() < deadline:
                 data = dev.read(64, 50)

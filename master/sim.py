@@ -161,6 +161,8 @@ def load_script(path: str | Path) -> Script:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
         raise ConfigError(f"{path}: cannot read the script: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (a TOML session script)") from None
     return parse_script(text, str(path))
 
 
@@ -390,6 +392,10 @@ def load_recording(path: str | Path) -> list[tuple[float, bytes]]:
         lines = Path(path).read_text(encoding="utf-8").splitlines()
     except OSError as e:
         raise ConfigError(f"{path}: cannot read the recording: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(
+            f"{path}: not a text file (a JSON-lines recording from spacemouse record)"
+        ) from None
     records: list[tuple[float, bytes]] = []
     for n, line in enumerate(lines, 1):
         if not line.strip():

@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from flexbridge.common.argtypes import whole_number
 from flexbridge.common.config import load
 from flexbridge.common.errors import (
     ConfigError,
@@ -173,7 +174,9 @@ def build_motoron_parser(prog: str) -> argparse.ArgumentParser:
         description="Probe every address 0x08-0x77 with a one-byte read (harmless to other "
         "devices), then ask each one that answers for its firmware version, VIN and status.",
     )
-    scan.add_argument("--bus", type=int, help="I2C bus number (default: boards.bus from config)")
+    scan.add_argument(
+        "--bus", type=whole_number(0, 99), help="I2C bus number (default: boards.bus from config)"
+    )
     scan.add_argument(
         "--hardware", choices=("sim", "motoron"), default="motoron", help="default: motoron"
     )

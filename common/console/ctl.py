@@ -3,8 +3,8 @@
 CRTK's ``enable``, ``disable``, ``pause`` and ``resume`` go to ``state_command/<sender>``,
 flexbridge's ``reset`` and ``estop`` to ``safety/<command>/<sender>``, and the reply is
 printed; ``status`` prints the next ``operating_state``. Exit status: 0 when the
-command was accepted (or a state arrived), 1 when the slave refused it, 3 when no slave
-answered within ``--timeout``, 2 for bad arguments.
+command was accepted (or a state arrived), 1 when the slave refused it (or a reset left
+it in FAULT), 3 when no slave answered within ``--timeout``, 2 for bad arguments.
 
 The slave accepts ``enable`` only from a live master that is streaming at neutral, so
 ``ctl enable --as MASTER_ID`` asks on behalf of a running master; ``estop`` is accepted
@@ -21,6 +21,7 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from flexbridge.common.argtypes import seconds
 from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.config import id_problem
 from flexbridge.common.console.topics import as_json
@@ -64,7 +65,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="sender id (default: the --identity's id, else ctl-<host>; enable, pause and "
         "resume need a master's)",
     )
-    parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
+    parser.add_argument("--timeout", type=seconds, default=3.0, help="seconds to wait (default 3)")
     parser.add_argument("--json", action="store_true", help="print the reply as JSON")
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
@@ -123,6 +124,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
             f"{reply.command}: refused: {reply.reason} (the slave is {reply.fsm_state}, "
             f"CRTK {reply.state})"
         )
+    if reply.accepted and reply.command == "reset" and reply.fsm_state == "FAULT":
+        # accepted, but INIT's checks failed again: the reset did not bring it back
+        print(
+            f"{prog}: reset ran INIT's checks, which failed: the slave is still in FAULT "
+            f"(flexbridge ctl status says why)",
+            file=sys.stderr,
+        )
+        return EXIT_REFUSED
     return 0 if reply.accepted else EXIT_REFUSED
 
 

@@ -414,6 +414,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
         help="seconds of motion before the master is killed (0.3..5)",
     )
     args = parser.parse_args(argv)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        print(f"{prog}: error: --out {args.out}: exists and is not a directory", file=sys.stderr)
+        return 2
     if not 0.3 <= args.duration <= 5.0:
         print(
             f"{prog}: error: --duration {args.duration}: must be between 0.3 and 5", file=sys.stderr

@@ -29,6 +29,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from flexbridge.common.argtypes import seconds
 from flexbridge.common.console.topics import TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, MissingExtraError, SessionError
@@ -235,7 +236,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help=f"where Foxglove connects (default {DEFAULT_LISTEN}; ws://HOST:PORT)",
     )
-    parser.add_argument("--seconds", type=float, help="stop after this long (default: SIGINT)")
+    parser.add_argument("--seconds", type=seconds, help="stop after this long (default: SIGINT)")
     parser.add_argument(
         "--layout",
         action="store_true",

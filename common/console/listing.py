@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from flexbridge.common.argtypes import positive_float
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_PREFIX, ROLES
 from flexbridge.common.messages import OperatingState
@@ -83,7 +84,10 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "instrument's keys, not a wildcard over all of them)",
     )
     parser.add_argument(
-        "--timeout", type=float, default=1.5, help="seconds to listen for answers (default 1.5)"
+        "--timeout",
+        type=positive_float(60.0),
+        default=1.5,
+        help="seconds to listen for answers (default 1.5)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     add_zenoh_arguments(parser)

@@ -16,6 +16,7 @@ import time
 from collections.abc import Sequence
 from typing import Any, TextIO
 
+from flexbridge.common.argtypes import positive_float, positive_int, seconds
 from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.console.topics import STATE_TOPICS, as_json
 from flexbridge.common.console.watch import InstrumentView, Watch, presence_name
@@ -70,6 +71,8 @@ def _fetch_limits(session: Any, prefix: str, instrument: str, view: InstrumentVi
         view.limits = limits_text(request_info(session, Keys(instrument, prefix), timeout_s=2.0))
     except (NoReplyError, ProtocolError, ValueError, AttributeError, TypeError):
         return  # asked again later
+    except Exception:  # the session closed under it, the monitor is leaving: nothing to show
+        return
 
 
 def render(instrument: str, v: InstrumentView, now: float) -> str:
@@ -144,16 +147,21 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
     parser.add_argument("--json", action="store_true", help="one JSON object per state message")
     parser.add_argument(
-        "--rate", type=float, default=4.0, help="screen refreshes per second (default 4)"
+        "--rate",
+        type=positive_float(30.0),
+        default=4.0,
+        help="screen refreshes per second (default 4)",
     )
-    parser.add_argument("--seconds", type=float, help="stop after this long")
-    parser.add_argument("--count", type=int, help="--json: stop after this many messages")
+    parser.add_argument("--seconds", type=seconds, help="stop after this long")
+    parser.add_argument(
+        "--count", type=positive_int(), help="--json: stop after this many messages"
+    )
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
     return parser
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") -> int:  # noqa: PLR0915 - a CLI, read top to bottom
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") -> int:  # noqa: PLR0912, PLR0915 - a CLI, read top to bottom
     """Entry point of ``flexbridge monitor``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.2 <= args.rate <= 30:
@@ -197,6 +205,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                 presence=presence_name("monitor", profile.identity),
             )
             said = ""
+            fetchers: list[threading.Thread] = []
             tty = out.isatty() and not args.json
             try:
                 while not stop.is_set() and not done.is_set() and time.monotonic() < deadline:
@@ -207,11 +216,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                         for name, view in views.items():
                             if view.limits is None and now - view.limits_asked_at > 5.0:
                                 view.limits_asked_at = now
-                                threading.Thread(
+                                fetch = threading.Thread(
                                     target=_fetch_limits,
                                     args=(session, args.prefix, name, view),
                                     daemon=True,
-                                ).start()
+                                )
+                                fetch.start()
+                                fetchers.append(fetch)
                         texts = [render(i, v, now) for i, v in sorted(views.items())]
                     if args.json:
                         status = _status(views, now, instrument)
@@ -229,6 +240,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                     out.flush()
             finally:
                 watch.close()
+                for fetch in fetchers:  # before the session closes under them
+                    fetch.join(timeout=3.0)
     except SessionError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1

@@ -17,7 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from flexbridge.common.console.record import read_messages
+from flexbridge.common.argtypes import image_path
+from flexbridge.common.console.record import RecordError, check_recording, read_messages
 from flexbridge.common.console.topics import parse_channel
 from flexbridge.common.messages import JOINT_NAMES
 
@@ -160,7 +161,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         prog=prog, description="Plot a recording: joints, jaw, velocities, echo time, states."
     )
     parser.add_argument("recording", help="a .mcap file from flexbridge record")
-    parser.add_argument("-o", "--out", required=True, help="the image to write (.png)")
+    parser.add_argument(
+        "-o", "--out", required=True, type=image_path, help="the image to write (.png, .svg, .pdf)"
+    )
     parser.add_argument("--instrument", help="which instrument (default: the first in the file)")
     return parser
 
@@ -168,13 +171,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge plot") -> int:
     """Entry point of ``flexbridge plot``."""
     args = build_parser(prog).parse_args(argv)
-    if not Path(args.recording).is_file():
-        print(f"{prog}: error: {args.recording}: no such file", file=sys.stderr)
-        return 2
     try:
+        check_recording(args.recording)
         series = load_series(args.recording, args.instrument)
         plot(series, args.out, title=Path(args.recording).name)
-    except PlotError as e:
+    except (PlotError, RecordError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     except OSError as e:

@@ -36,6 +36,7 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from flexbridge.common.argtypes import seconds
 from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
@@ -52,6 +53,8 @@ from flexbridge.common.session import (
 from flexbridge.common.signals import stop_on_signals
 
 FLUSH_S = 1.0
+PROGRESS_S = 10.0
+"""How often a running recording says how much it holds (stderr)."""
 PROFILES = ("json", "ros2")
 """``json``: every topic, JSON with JSON schemas (profile-less MCAP, Foxglove opens it);
 ``ros2``: the state as CDR ROS 2 messages (ros2-profile MCAP, ros2 bag and rosbags read it)."""
@@ -286,8 +289,38 @@ class Recorded:
     data: dict[str, Any]
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_recording(path: str | Path) -> None:
+    """Refuse what is not an MCAP file, before reading it.
+
+    Raises:
+        RecordError: no such file, a directory, an empty file, or not MCAP.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise RecordError(f"{p}: is a directory, not a recording")
+    try:
+        with p.open("rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except FileNotFoundError:
+        raise RecordError(f"{p}: no such file") from None
+    except OSError as e:
+        raise RecordError(f"{p}: cannot read: {e.strerror}") from None
+    if not head:
+        raise RecordError(f"{p}: empty file, not a recording")
+    if head != MCAP_MAGIC:
+        raise RecordError(f"{p}: not an MCAP file (a recording from flexbridge record)")
+
+
 def read_messages(path: str | Path) -> Iterator[Recorded]:
-    """Every message in a recording, in file order; a torn tail (a crash) ends it quietly."""
+    """Every message in a recording, in file order; a torn tail (a crash) ends it quietly.
+
+    Raises:
+        RecordError: the file is missing, a directory, empty or not MCAP (checked first).
+    """
+    check_recording(path)
     channels: dict[int, str] = {}
     with open(path, "rb") as f:
         reader = StreamReader(f, skip_magic=False, emit_chunks=False)
@@ -312,7 +345,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         prog=prog, description="Record every topic as MCAP (Foxglove opens it)."
     )
     parser.add_argument("out", help="the .mcap file to create (never overwritten)")
-    parser.add_argument("--duration", type=float, help="seconds to record (default: until SIGINT)")
+    parser.add_argument(
+        "--duration", type=seconds, help="seconds to record (default: until SIGINT)"
+    )
     which = parser.add_mutually_exclusive_group()
     which.add_argument(
         "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
@@ -356,7 +391,7 @@ def summary(rec: Recorder) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:  # noqa: PLR0911 - one exit per outcome
     """Entry point of ``flexbridge record``."""
     args = build_parser(prog).parse_args(argv)
     if args.duration is not None and args.duration <= 0:
@@ -387,8 +422,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                 flush=True,
             )
             deadline = time.monotonic() + args.duration if args.duration else float("inf")
+            next_progress = time.monotonic() + PROGRESS_S
             while not stop.is_set() and time.monotonic() < deadline and not rec.error:
                 stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
+                if time.monotonic() >= next_progress:
+                    next_progress += PROGRESS_S
+                    total = sum(rec.counts.values())
+                    print(f"recording: {total} messages so far", file=sys.stderr, flush=True)
             watch.close()
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
@@ -398,7 +438,18 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         return 1
     finally:
         rec.finish()
+        if not any(t != ALIVE for t in rec.counts):
+            Path(args.out).unlink(missing_ok=True)  # an empty recording is no recording
     print(summary(rec))
+    if not any(t != ALIVE for t in rec.counts):
+        where = ", ".join(settings.connect or settings.listen) or "the default endpoint"
+        print(
+            f"{prog}: error: nothing recorded: no message from {args.prefix}/"
+            f"{instrument or '*'} (is the slave running, reachable at {where}, and the "
+            f"instrument id right?); {args.out} removed",
+            file=sys.stderr,
+        )
+        return 1
     if rec.error:
         print(f"{prog}: error: {rec.error}", file=sys.stderr)
         return 1

@@ -13,11 +13,11 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
+from flexbridge.common.argtypes import positive_float
 from flexbridge.common.config import ZenohSettings
-from flexbridge.common.console.record import read_messages
+from flexbridge.common.console.record import RecordError, check_recording, read_messages
 from flexbridge.common.console.topics import STATE_TOPICS, from_json, parse_channel
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_PREFIX, Keys
@@ -39,7 +39,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         prog=prog, description="Republish a recording's state topics (never commands)."
     )
     parser.add_argument("recording", help="a .mcap file from flexbridge record")
-    parser.add_argument("--speed", type=float, default=1.0, help="playback speed (default 1)")
+    parser.add_argument(
+        "--speed", type=positive_float(100.0), default=1.0, help="playback speed (default 1)"
+    )
     parser.add_argument("--instrument", help="publish under this instrument id instead")
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
@@ -74,8 +76,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
     if not 0.01 <= args.speed <= 100:
         print(f"{prog}: error: --speed {args.speed}: must be between 0.01 and 100", file=sys.stderr)
         return 2
-    if not Path(args.recording).is_file():
-        print(f"{prog}: error: {args.recording}: no such file", file=sys.stderr)
+    try:
+        check_recording(args.recording)
+    except RecordError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
     if args.instrument is not None:
         try:
@@ -101,6 +105,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
                 )
                 return 2
             publishers: dict[str, object] = {}
+            next_progress = time.monotonic() + 10.0
             start = time.monotonic()
             t0: int | None = None
             for rec in read_messages(args.recording):
@@ -131,6 +136,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
                     )
                 pub.put(payload)  # type: ignore[attr-defined]
                 sent += 1
+                if time.monotonic() >= next_progress:
+                    next_progress += 10.0
+                    print(f"replay: {sent} state messages so far", file=sys.stderr, flush=True)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
@@ -138,4 +146,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     print(f"replayed {sent} state messages ({skipped} commands and others left out)")
+    if not sent:
+        print(
+            f"{prog}: error: {args.recording}: no state message to replay (empty or torn "
+            "recording, or one without the slave's topics)",
+            file=sys.stderr,
+        )
+        return 1
     return 0

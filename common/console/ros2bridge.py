@@ -17,6 +17,7 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from flexbridge.common.argtypes import seconds
 from flexbridge.common.console.topics import STATE_TOPICS
 from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
@@ -100,7 +101,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="first chunk of the CDR copies' keys; run the ROS 2 bridge with namespace "
         f"/<this> (default {DEFAULT_NAMESPACE})",
     )
-    parser.add_argument("--seconds", type=float, help="stop after this long (default: SIGINT)")
+    parser.add_argument("--seconds", type=seconds, help="stop after this long (default: SIGINT)")
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
     return parser

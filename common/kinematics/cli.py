@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from flexbridge.common.argtypes import image_path
 from flexbridge.common.config import load_section
 from flexbridge.common.errors import ConfigError, ModelRangeError
 from flexbridge.common.kinematics import validate
@@ -247,7 +248,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "plot", parents=[common], help="plot theta_total, W and the force ratio against dL"
     )
-    p.add_argument("-o", "--output", required=True, metavar="FILE.png", help="image to write")
+    p.add_argument(
+        "-o", "--output", required=True, type=image_path, metavar="FILE.png", help="image to write"
+    )
     p.add_argument(
         "--from",
         dest="start",
