@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "config": ("flexbridge.common.configcli:main", "show the effective master or slave config"),
     "router": ("flexbridge.common.router:main", "run an embedded Zenoh router"),
     "certs": ("flexbridge.common.certs:main", "make the CA and certificates for mutual TLS"),
+    "doctor": ("flexbridge.common.doctor:main", "check this machine for a role, with the fixes"),
     "deploy": (
         "flexbridge.slave.deploy:main",
         "print the systemd units, the udev rule, a config or a zenohd file for this install",

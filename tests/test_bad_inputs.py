@@ -145,6 +145,8 @@ def _cases(f: dict[str, Path]) -> list[tuple[list[str], int]]:
         (["deploy", "unit", "slave", "--config", str(f["binary"])], 2),
         (["deploy", "unit", "slave", "--allow", "notacidr"], 2),
         (["deploy", "config", "slave", "--config", str(f["bad_toml"])], 2),
+        (["doctor", "--role", "bogus"], 2),
+        (["doctor", "--listen", "nonsense"], 2),
     ]
 
 
