@@ -12,7 +12,7 @@ OUT    ?= out
 PKG_LIST   := $(VENV)/.package-files
 STAMP      := $(VENV)/.installed
 
-.PHONY: help venv test lint format bench stress demo clean
+.PHONY: help venv test lint format bench stress demo wheelhouse clean
 
 help:
 	@echo "make demo    the end-to-end demo on this machine"
@@ -21,6 +21,7 @@ help:
 	@echo "make bench   benchmarks, printed as tables"
 	@echo "make stress  the demo and an idle slave beside CPU hogs (long: see bench/stress.py)"
 	@echo "make format  ruff format"
+	@echo "make wheelhouse  one archive for an offline install (Pi and workstation), verified"
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "flexbridge needs Python >= 3.11; set PYTHON=python3.11")'
@@ -55,6 +56,9 @@ bench: venv
 STRESS_ARGS ?=
 stress: venv
 	$(BIN)/python -m bench.stress --out $(OUT)/stress $(STRESS_ARGS)
+
+wheelhouse: venv
+	$(BIN)/python deploy/wheelhouse.py
 
 demo: venv
 	$(BIN)/flexbridge demo --out $(OUT)/demo
