@@ -31,7 +31,7 @@ $(BIN)/python:
 venv: $(BIN)/python
 	@find common master slave -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
 	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ]; then \
-		echo "installing flexbridge[dev,plot,bridges,master,slave] into $(VENV)"; \
+		echo "installing flexbridge[dev,plot,bridges,master,slave] into $(VENV) (the first time: a minute or two)"; \
 		$(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,master,slave]' --config-settings editable_mode=strict \
 		&& mv $(PKG_LIST).new $(PKG_LIST) && touch $(STAMP); \
 	else rm -f $(PKG_LIST).new; fi

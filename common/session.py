@@ -346,13 +346,22 @@ def latest_only() -> zenoh.handlers.RingChannel[zenoh.Sample]:
 # --- the common command-line flags ---
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser, listen_flag: str = "--listen") -> None:
+CONSOLE_NOTE = (
+    "Without --connect, --listen or a Zenoh file (--zenoh-config, ZENOH_CONFIG) it connects "
+    "to tcp/127.0.0.1:7447, a slave on this machine; told to listen, it listens only."
+)
+"""The console commands' default, said in their help."""
+
+
+def add_zenoh_arguments(
+    parser: argparse.ArgumentParser, listen_flag: str = "--listen", note: str = ""
+) -> None:
     """Add ``--mode --connect --listen --zenoh-config --multicast-scouting``.
 
     ``listen_flag``: the name of the listen flag (``--zenoh-listen`` where ``--listen``
     means something else, as for the Foxglove server's WebSocket).
     """
-    group = parser.add_argument_group("zenoh")
+    group = parser.add_argument_group("zenoh", note or None)
     group.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: from config)")
     group.add_argument(
         "--connect",

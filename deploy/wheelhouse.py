@@ -121,12 +121,13 @@ def verify(out: Path) -> None:
         )
         exe = str(venv / "bin" / "flexbridge")
         version = subprocess.run([exe, "--version"], capture_output=True, text=True, check=True)
-        model = subprocess.run([exe, "kinematics", "at", "2"], capture_output=True, text=True)
-        assert model.returncode == 0, model.stderr
-        unit = subprocess.run([exe, "deploy", "udev"], capture_output=True, text=True)
-        assert unit.returncode == 0 and "hidraw" in unit.stdout, unit.stderr
+        subprocess.run([exe, "kinematics", "at", "2"], capture_output=True, check=True)
+        udev = subprocess.run([exe, "deploy", "udev"], capture_output=True, text=True, check=True)
+        if "hidraw" not in udev.stdout:
+            raise SystemExit("the installed flexbridge printed no udev rule")
         docs = venv / "share" / "flexbridge" / "docs" / "slave.md"
-        assert docs.is_file(), f"{docs}: the unit's Documentation= would point nowhere"
+        if not docs.is_file():
+            raise SystemExit(f"{docs}: missing; the unit's Documentation= would point nowhere")
         print(f"workstation: installed with --no-index into a fresh venv: {version.stdout.strip()}")
 
 

@@ -29,6 +29,7 @@ from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import Command, OperatingState
 from flexbridge.common.session import (
+    CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
@@ -67,7 +68,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--timeout", type=seconds, default=3.0, help="seconds to wait (default 3)")
     parser.add_argument("--json", action="store_true", help="print the reply as JSON")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
     add_security_arguments(parser)
     return parser
 

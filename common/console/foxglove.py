@@ -37,6 +37,7 @@ from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
 from flexbridge.common.messages import Message, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.security import endpoint_is_loopback
 from flexbridge.common.session import (
+    CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
@@ -243,7 +244,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="print the Foxglove layout for --instrument (and --master) and exit",
     )
     parser.add_argument("--master", default="m1", help="the master the layout plots (default m1)")
-    add_zenoh_arguments(parser, listen_flag="--zenoh-listen")
+    add_zenoh_arguments(parser, listen_flag="--zenoh-listen", note=CONSOLE_NOTE)
     add_security_arguments(parser)
     return parser
 

@@ -23,6 +23,7 @@ from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
 from flexbridge.common.keys import DEFAULT_PREFIX, ROLES
 from flexbridge.common.messages import OperatingState
 from flexbridge.common.session import (
+    CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
@@ -90,7 +91,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="seconds to listen for answers (default 1.5)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
     add_security_arguments(parser)
     return parser
 

@@ -32,6 +32,7 @@ from flexbridge.common.messages import (
     SetpointJs,
 )
 from flexbridge.common.session import (
+    CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
@@ -156,7 +157,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--count", type=positive_int(), help="--json: stop after this many messages"
     )
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
     add_security_arguments(parser)
     return parser
 

@@ -44,6 +44,7 @@ from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
 from flexbridge.common.ros2 import msgdef, ros_topics, to_cdr, typestore
 from flexbridge.common.session import (
+    CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
@@ -361,7 +362,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="json (default): every topic, for Foxglove; ros2: the state as ROS 2 messages "
         "(JointState, CRTK OperatingState) for ros2 bag and rosbags",
     )
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
     add_security_arguments(parser)
     return parser
 

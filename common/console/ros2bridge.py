@@ -26,6 +26,7 @@ from flexbridge.common.messages import Message
 from flexbridge.common.ros2 import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
 from flexbridge.common.ros2 import typestore as ros_typestore
 from flexbridge.common.session import (
+    CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     cdr_encoding,
@@ -102,7 +103,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         f"/<this> (default {DEFAULT_NAMESPACE})",
     )
     parser.add_argument("--seconds", type=seconds, help="stop after this long (default: SIGINT)")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
     add_security_arguments(parser)
     return parser
 
