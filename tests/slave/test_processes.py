@@ -299,6 +299,14 @@ def test_a_fault_injected_from_the_command_line_and_cleared(
         assert "0x11" in fault.fault_detail
         reply = request_state(session, KEYS, Command.RESET, "console")
         assert reply.accepted and reply.fsm_state == "FAULT"  # INIT's checks fail: still unplugged
+        ctl = subprocess.run(
+            flexbridge("ctl", "reset", "--connect", loopback_endpoint),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert ctl.returncode == 1  # a reset that leaves it in FAULT did nothing useful
+        assert "still in FAULT" in ctl.stderr
         bad = subprocess.run(
             flexbridge("sim", "inject", "--socket", sock, "nack", "0x42"),
             capture_output=True,
