@@ -201,14 +201,19 @@ def test_command_subscriber_keeps_only_the_latest(loopback_endpoint: str) -> Non
         wait_for(lambda: has_subscribers(pub))
         for seq in range(1, 51):
             pub.put(servo(seq).encode())
-        # only once all 50 have reached session b is the ring looked at, however slowly a
-        # busy machine delivers them
-        wait_for(lambda: bool(seen) and seen[-1] == 50)
-        time.sleep(0.05)
+        # only once the burst has settled at session b is the ring looked at, however
+        # slowly a busy machine delivers it (the command QoS may drop some of a burst:
+        # the ring must then hold the newest that arrived)
+        wait_for(lambda: bool(seen))
+        settled = -1
+        while len(seen) != settled:
+            settled = len(seen)
+            time.sleep(0.3)
         sample = sub.try_recv()
         assert sample is not None
-        assert ServoJv.decode(sample.payload.to_bytes()).seq == 50  # only the newest is kept
+        assert ServoJv.decode(sample.payload.to_bytes()).seq == max(seen)  # only the newest
         assert sub.try_recv() is None
+        assert len(seen) > 1  # and it was a burst that arrived, not one sample
         probe.undeclare()  # type: ignore[no-untyped-call]
 
 
