@@ -5,7 +5,7 @@ from __future__ import annotations
 import platform
 import sys
 
-from bench import bench_bridges, bench_kinematics, bench_loop, bench_master, bench_messages
+from bench import bench_bridges, bench_kinematics, bench_loop, bench_master, bench_messages, e2e
 
 
 def main() -> int:
@@ -14,7 +14,7 @@ def main() -> int:
         f"## flexbridge benchmarks\n\npython {sys.version.split()[0]} on {platform.machine()}, "
         f"{platform.processor() or platform.platform()}\n"
     )
-    for module in (bench_messages, bench_kinematics, bench_loop, bench_master, bench_bridges):
+    for module in (bench_messages, bench_kinematics, bench_loop, bench_master, bench_bridges, e2e):
         print(module.run())
         print()
     return 0

@@ -7,7 +7,9 @@ import dataclasses
 import json
 import logging
 import sys
+import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from flexbridge.common.argtypes import whole_number
@@ -74,6 +76,12 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--i2c-log", metavar="FILE", help="append every I2C transfer as a JSON line"
     )
+    parser.add_argument(
+        "--trace",
+        metavar="FILE",
+        help="on exit, write every loop period, each command's stamp/arrival/frame times "
+        "and the publication counts as JSON (benchmarks; costs a little memory)",
+    )
     add_realtime_argument(parser)
     add_log_argument(parser)
     add_zenoh_arguments(parser)
@@ -122,7 +130,9 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                 hw.encoders,
                 hardware=args.hardware,
                 identity_of=identity_of if sec.enabled else None,
+                trace=bool(args.trace),
             )
+            started = (time.monotonic(), time.process_time())
             try:
                 with (
                     open_session(cfg.zenoh, "slave", profile) as session,
@@ -149,6 +159,10 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                     slave.run(stop)
             finally:
                 slave.shutdown()  # motors first, whatever happened
+                if slave.trace is not None:
+                    wall, cpu = time.monotonic() - started[0], time.process_time() - started[1]
+                    doc = slave.trace.document(slave.stats, cpu, wall)
+                    Path(args.trace).write_text(json.dumps(doc), encoding="utf-8")
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

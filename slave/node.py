@@ -335,6 +335,27 @@ class ReadTime:
 
 
 @dataclass
+class Trace:
+    """What ``flexbridge slave --trace FILE`` writes on exit (for the benchmarks)."""
+
+    periods: list[float] = field(default_factory=list)
+    published: collections.Counter[str] = field(default_factory=collections.Counter)
+    measured_stamps: list[float] = field(default_factory=list)
+    """``stamp_mono`` of every measured_js published: what an observer should have heard."""
+
+    def document(self, stats: LoopStats, cpu_s: float, wall_s: float) -> dict[str, Any]:
+        """The JSON document: periods, per-command latency, publications, CPU."""
+        return {
+            "periods_s": self.periods,
+            "commands": [list(x) for x in stats.latencies],
+            "published": dict(self.published),
+            "measured_stamps": self.measured_stamps,
+            "cpu_s": cpu_s,
+            "wall_s": wall_s,
+        }
+
+
+@dataclass
 class LoopStats:
     """Loop timing since the last diagnostics report, and since start."""
 
@@ -377,6 +398,7 @@ class Slave:
         hardware: str = "sim",
         identity_of: Callable[[Command, str], str | None] | None = None,
         notifier: Notifier | None = None,
+        trace: bool = False,
     ) -> None:
         """A slave on ``bus`` and ``encoders``; nothing happens until :meth:`run`.
 
@@ -390,6 +412,8 @@ class Slave:
         self.wall_clock = wall_clock
         self.identity_of = identity_of
         self.notifier = notifier or Notifier()
+        self.trace: Trace | None = Trace() if trace else None
+        """Every period, command latency and publication, for ``--trace`` (benchmarks)."""
         """systemd's notify socket: READY once up, WATCHDOG from every loop cycle."""
         self.session_id = ""
         """This slave's Zenoh session id, once attached (its token is alive/slave/<id>)."""
@@ -1000,6 +1024,8 @@ class Slave:
             return
         try:
             pub.put(self.setpoint(now).encode())
+            if self.trace is not None:
+                self.trace.published[self.keys.setpoint_js] += 1
         except Exception:  # a publication must never stop the loop
             self.inbox.count("publish_errors")
             log.exception("publishing setpoint_js failed")
@@ -1015,11 +1041,17 @@ class Slave:
                 or now - self._last_state_pub >= 1.0 / self.cfg.publish.state_rate_hz
             ):
                 pubs[self.keys.operating_state].put(self.operating_state(now).encode())
+                if self.trace is not None:
+                    self.trace.published[self.keys.operating_state] += 1
                 self._last_state_pub = now
                 self._publish_changed = False
             if now - self._last_telemetry >= 1.0 / self.cfg.publish.telemetry_rate_hz - 1e-4:
                 for key, payload in self.telemetry(now):
                     pubs[key].put(payload)
+                    if self.trace is not None:
+                        self.trace.published[key] += 1
+                        if key == self.keys.measured_js:
+                            self.trace.measured_stamps.append(now)
                 self._last_telemetry = now
             if now - self._last_diag >= 1.0 / self.cfg.publish.diagnostics_rate_hz:
                 pubs[self.keys.diagnostics].put(self.diagnostics(now).encode())
@@ -1199,6 +1231,8 @@ class Slave:
                 tick = schedule.tick(self.clock())
                 cpu_now = cpu.sample()
                 self.stats.periods.append(tick.period_s)
+                if self.trace is not None:
+                    self.trace.periods.append(tick.period_s)
                 if tick.late_s > self.period_s:
                     self.stats.overruns += 1
                     self.stats.late(tick.now, tick.late_s)

@@ -1,0 +1,316 @@
+"""End to end: a HID report at the master to the frame the slave writes, as observers grow.
+
+The master (``flexbridge master --input sim:...``) and the slave (``flexbridge slave
+--trace``) run as processes on loopback. The scripted SpaceMouse moves the puck back and
+forth, so nearly every report changes a speed. The slave's trace gives each command's
+master stamp (the master's monotonic time when it read the report), its arrival, and the
+moment its frame went to the emulated bus. Processes on one machine share
+CLOCK_MONOTONIC, so report -> frame is one subtraction. It runs with 0, 8 and 32
+observers (processes subscribed to everything), peer to peer and through a router. Each
+observer counts what it received, so the sequence gaps are counted too.
+
+The floors are measured in the same run:
+
+* bare zenoh-python, one process putting 64-byte payloads at 100 Hz to another;
+* the emulated I2C write of one Set all speeds frame.
+
+Then the slave's CPU per loop cycle and its period p99, from the same traces.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bench._timing import per_call_s, table
+
+SCRIPT = """format = "split"
+logical_max = 350
+[[segment]]
+seconds = 1.0
+[[segment]]
+seconds = 0.2
+buttons = ["left"]
+[[segment]]
+seconds = 0.4
+"""
+SEG = """[[segment]]
+seconds = 0.15
+tz = {tz}
+"""
+OBSERVER = r"""
+import json, signal, sys, threading, zenoh
+conf = zenoh.Config()
+conf.insert_json5("mode", json.dumps(sys.argv[1]))
+conf.insert_json5("connect/endpoints", json.dumps([sys.argv[2]]))
+conf.insert_json5("listen/endpoints", "[]")
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("scouting/gossip/enabled", "false")
+counts, seqs, stamps, lock, done = {}, [], [], threading.Lock(), threading.Event()
+import msgpack
+def on(sample):
+    key = str(sample.key_expr)
+    with lock:
+        counts[key] = counts.get(key, 0) + 1
+    if key.endswith("/operating_state"):
+        seqs.append(msgpack.unpackb(sample.payload.to_bytes())["seq"])
+    elif key.endswith("/measured_js"):
+        stamps.append(msgpack.unpackb(sample.payload.to_bytes())["stamp_mono"])
+signal.signal(signal.SIGTERM, lambda *_: done.set())
+with zenoh.open(conf) as s:
+    sub = s.declare_subscriber("flexbridge/lap1/**", on)
+    print("ready", flush=True)
+    done.wait()
+gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:]) if b > a + 1)
+window = [min(stamps), max(stamps)] if stamps else [0, 0]
+print(json.dumps({"counts": counts, "gaps": gaps, "window": window, "measured": len(set(stamps))}), flush=True)
+"""
+FLOOR = r"""
+import json, sys, time, zenoh
+conf = zenoh.Config()
+conf.insert_json5("scouting/multicast/enabled", "false")
+if sys.argv[1] == "sub":
+    conf.insert_json5("listen/endpoints", json.dumps([sys.argv[2]]))
+    got = []
+    with zenoh.open(conf) as s:
+        s.declare_subscriber("floor/x", lambda x: got.append(time.monotonic() - float(bytes(x.payload.to_bytes())[:20])))
+        print("ready", flush=True)
+        time.sleep(float(sys.argv[3]))
+    print(json.dumps(got), flush=True)
+else:
+    conf.insert_json5("connect/endpoints", json.dumps([sys.argv[2]]))
+    with zenoh.open(conf) as s:
+        pub = s.declare_publisher("floor/x", express=True, priority=zenoh.Priority.REAL_TIME)
+        time.sleep(1.0)
+        deadline = time.monotonic() + float(sys.argv[3]) - 2.0
+        while time.monotonic() < deadline:
+            pub.put(f"{time.monotonic():<20.9f}".encode() + b" " * 44)
+            time.sleep(0.01)
+"""
+
+
+def _free_port() -> int:
+    from tests.conftest import free_port
+
+    return free_port()
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+def _flex(*args: str) -> list[str]:
+    return [sys.executable, "-m", "flexbridge.common", *args]
+
+
+def _wait_line(proc: subprocess.Popen[str], word: str, timeout: float = 30.0) -> None:
+    assert proc.stdout is not None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if word in line:
+            return
+        if not line and proc.poll() is not None:
+            raise RuntimeError(f"{proc.args!r}: exited before {word!r}")
+    raise RuntimeError(f"{proc.args!r}: no {word!r} within {timeout} s")
+
+
+def zenoh_floor(seconds: float = 6.0) -> list[float]:
+    """Bare zenoh-python between two processes: 64-byte puts at 100 Hz, put -> callback."""
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    sub = subprocess.Popen(
+        [sys.executable, "-c", FLOOR, "sub", ep, str(seconds)], stdout=subprocess.PIPE, text=True
+    )
+    _wait_line(sub, "ready")
+    pub = subprocess.Popen([sys.executable, "-c", FLOOR, "pub", ep, str(seconds)])
+    out, _ = sub.communicate(timeout=seconds + 30)
+    pub.wait(timeout=30)
+    values: list[float] = json.loads(out.strip().splitlines()[-1])
+    return values
+
+
+def i2c_floor() -> float:
+    """One Set all speeds frame through the emulated bus (s)."""
+    from smbus2 import i2c_msg
+
+    from flexbridge.slave.motoron import protocol as p
+    from flexbridge.slave.sim.bus import SimI2CBus
+    from flexbridge.slave.sim.motoron import MotoronEmulator
+
+    bus = SimI2CBus([MotoronEmulator(0x10, time.monotonic)])
+    frame = p.set_all_speeds([100, -100], crc=True)
+
+    def write() -> None:
+        bus.i2c_rdwr(i2c_msg.write(0x10, frame))
+
+    return per_call_s(write)
+
+
+def run_one(
+    tmp: Path, observers: int, routed: bool, rate_hz: float, seconds: float
+) -> dict[str, Any]:
+    """One configuration: returns the slave's trace and the observers' reports."""
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    procs: list[subprocess.Popen[str]] = []
+    config = tmp / f"slave-{rate_hz:g}.toml"
+    config.write_text(f"[loop]\nrate_hz = {rate_hz}\n")
+    trace = tmp / f"trace-{observers}-{routed}-{rate_hz:g}.json"
+    script = tmp / "e2e.toml"
+    script.write_text(
+        SCRIPT
+        + "".join(SEG.format(tz=(0.5 if i % 2 else -0.5)) for i in range(int(seconds / 0.15)))
+    )
+    try:
+        if routed:
+            router = subprocess.Popen(
+                _flex("router", "--listen", ep), stdout=subprocess.PIPE, text=True
+            )
+            procs.append(router)
+            _wait_line(router, "listening on")
+            slave_net = ["--mode", "client", "--connect", ep]
+            obs_args = ("client", ep)
+            master_net = ["--connect", ep]
+        else:
+            slave_net = ["--listen", ep]
+            obs_args = ("peer", ep)
+            master_net = ["--connect", ep]
+        slave = subprocess.Popen(
+            _flex("slave", "--config", str(config), "--trace", str(trace), *slave_net),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        procs.append(slave)
+        _wait_line(slave, "INIT -> IDLE")
+        watchers = []
+        for _ in range(observers):
+            w = subprocess.Popen(
+                [sys.executable, "-c", OBSERVER, *obs_args], stdout=subprocess.PIPE, text=True
+            )
+            watchers.append(w)
+        for w in watchers:
+            _wait_line(w, "ready")
+        time.sleep(0.5)
+        master = subprocess.Popen(
+            _flex("master", "--input", f"sim:{script}", "--quiet", *master_net),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        time.sleep(1.6 + seconds)  # the script: rest, enable, then the back-and-forth
+        master.send_signal(signal.SIGTERM)  # zeros, disable, exit
+        master.wait(timeout=30)
+        time.sleep(0.3)
+        reports = []
+        for w in watchers:
+            w.send_signal(signal.SIGTERM)
+        for w in watchers:
+            out, _ = w.communicate(timeout=30)
+            reports.append(json.loads(out.strip().splitlines()[-1]))
+        slave.send_signal(signal.SIGTERM)
+        slave.communicate(timeout=30)
+        doc: dict[str, Any] = json.loads(trace.read_text())
+        doc["observers"] = reports
+        return doc
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def _ms(values: list[float]) -> list[str]:
+    return [f"{_pct(values, q) * 1e3:.3f}" for q in (0.5, 0.9, 0.99)] + [
+        f"{max(values) * 1e3:.3f}" if values else "-"
+    ]
+
+
+def run() -> str:
+    """Every configuration, then the tables."""
+    seconds = float(os.environ.get("FLEXBRIDGE_E2E_SECONDS", "5"))
+    floor = zenoh_floor()
+    i2c = i2c_floor()
+    floor_p99 = _pct(floor, 0.99) + i2c
+    rows, scale = [], []
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        for routed in (False, True):
+            base_cpu = None
+            for n in (0, 8, 32):
+                doc = run_one(tmp, n, routed, 200.0, seconds)
+                lat = [f - s for s, _, f in doc["commands"]]
+                where = "router" if routed else "peer"
+                p99 = _pct(lat, 0.99)
+                rows.append([where, str(n), str(len(lat)), *_ms(lat), f"{p99 / floor_p99:.2f}x"])
+                periods = doc["periods_s"]
+                cpu_cycle = doc["cpu_s"] / max(1, len(periods))  # every thread, from start
+                base_cpu = base_cpu or cpu_cycle
+                sent = doc["measured_stamps"]
+                gaps = sum(o["gaps"] for o in doc["observers"])
+                missing = 0
+                for o in doc["observers"]:  # within each observer's own window
+                    lo, hi = o["window"]
+                    expected = sum(1 for t in sent if lo <= t <= hi)
+                    missing += max(0, expected - o["measured"])
+                scale.append(
+                    [
+                        where,
+                        str(n),
+                        f"{cpu_cycle * 1e6:.0f}",
+                        f"{cpu_cycle / base_cpu:.2f}x",
+                        f"{_pct(periods, 0.99) * 1e3:.2f}",
+                        str(gaps),
+                        f"{missing}" if n else "-",
+                    ]
+                )
+    head = [
+        "### End to end: report -> frame, with observers (200 Hz, loopback, processes)",
+        "",
+        f"Floors, same run: zenoh put -> callback p50 {_pct(floor, 0.5) * 1e3:.3f} ms, "
+        f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts); emulated I2C frame "
+        f"{i2c * 1e3:.3f} ms; floor p99 = {floor_p99 * 1e3:.3f} ms.",
+        "",
+        table(
+            [
+                "topology",
+                "observers",
+                "commands",
+                "p50 [ms]",
+                "p90 [ms]",
+                "p99 [ms]",
+                "max [ms]",
+                "p99 / floor",
+            ],
+            rows,
+        ),
+        "",
+        "### Slave cost as observers grow (same runs)",
+        "",
+        table(
+            [
+                "topology",
+                "observers",
+                "CPU/cycle [us]",
+                "vs none",
+                "period p99 [ms]",
+                "operating_state gaps",
+                "measured_js missed",
+            ],
+            scale,
+        ),
+    ]
+    return "\n".join(head)
+
+
+if __name__ == "__main__":
+    print(run())
