@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -157,7 +158,13 @@ def i2c_floor() -> float:
 
 
 def run_one(
-    tmp: Path, observers: int, routed: bool, rate_hz: float, seconds: float
+    tmp: Path,
+    observers: int,
+    routed: bool,
+    rate_hz: float,
+    seconds: float,
+    pin: str = "",
+    record: bool = False,
 ) -> dict[str, Any]:
     """One configuration: returns the slave's trace and the observers' reports."""
     port = _free_port()
@@ -185,8 +192,9 @@ def run_one(
             slave_net = ["--listen", ep]
             obs_args = ("peer", ep)
             master_net = ["--connect", ep]
+        taskset = ["taskset", "-c", pin] if pin else []
         slave = subprocess.Popen(
-            _flex("slave", "--config", str(config), "--trace", str(trace), *slave_net),
+            [*taskset, *_flex("slave", "--config", str(config), "--trace", str(trace), *slave_net)],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -201,6 +209,17 @@ def run_one(
             watchers.append(w)
         for w in watchers:
             _wait_line(w, "ready")
+        recorder = None
+        if record:
+            rec_net = ["--mode", "client", "--connect", ep] if routed else ["--connect", ep]
+            recorder = subprocess.Popen(
+                _flex("record", str(tmp / f"soak-{time.monotonic_ns()}.mcap"), *rec_net),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+            procs.append(recorder)
+            _wait_line(recorder, "recording")
         time.sleep(0.5)
         master = subprocess.Popen(
             _flex("master", "--input", f"sim:{script}", "--quiet", *master_net),
@@ -217,10 +236,15 @@ def run_one(
         for w in watchers:
             out, _ = w.communicate(timeout=30)
             reports.append(json.loads(out.strip().splitlines()[-1]))
+        if recorder is not None:
+            recorder.send_signal(signal.SIGINT)
+            out, _ = recorder.communicate(timeout=60)
+            reports.append({"recorder": " ".join(out.strip().splitlines()[-3:])})
         slave.send_signal(signal.SIGTERM)
         slave.communicate(timeout=30)
         doc: dict[str, Any] = json.loads(trace.read_text())
-        doc["observers"] = reports
+        doc["observers"] = [r for r in reports if "recorder" not in r]
+        doc["recorder"] = next((r["recorder"] for r in reports if "recorder" in r), "")
         return doc
     finally:
         for p in procs:
@@ -309,8 +333,75 @@ def run() -> str:
             scale,
         ),
     ]
+    head += ["", pinned_table(seconds)]
     return "\n".join(head)
 
 
+PI5_SLOWDOWN = 2.5
+"""How much slower a Pi 5 core runs CPython than this machine's, for the projection."""
+
+
+def pinned_table(seconds: float) -> str:
+    """The slave pinned to one core (taskset): CPU per cycle as a share of the period."""
+    if shutil.which("taskset") is None:
+        return "(taskset not found: no pinned run)"
+    rows = []
+    with tempfile.TemporaryDirectory() as tmpdir:
+        for rate in (200.0, 1000.0):
+            doc = run_one(Path(tmpdir), 0, False, rate, seconds, pin="0")
+            periods = doc["periods_s"]
+            cpu = doc["cpu_s"] / max(1, len(periods))
+            share = cpu * rate
+            rows.append(
+                [
+                    f"{rate:g}",
+                    f"{cpu * 1e6:.0f}",
+                    f"{share * 100:.1f}",
+                    f"{_pct(periods, 0.99) * 1e3:.2f}",
+                    f"{min(100.0, share * PI5_SLOWDOWN * 100):.0f}",
+                ]
+            )
+    return "\n".join(
+        [
+            "### The slave pinned to one core (taskset -c 0), no observers; a Pi 5 projection",
+            "",
+            table(
+                [
+                    "rate [Hz]",
+                    "CPU/cycle [us]",
+                    "of the period [%]",
+                    "period p99 [ms]",
+                    f"Pi 5 at {PI5_SLOWDOWN:g}x slower [%]",
+                ],
+                rows,
+            ),
+            "",
+            f"The Pi 5 column assumes a Cortex-A76 core {PI5_SLOWDOWN:g}x slower than this "
+            "machine's for CPython (an assumption, not a measurement: rerun this table on "
+            "the Pi). CPU/cycle is the whole process's (every thread), from start.",
+        ]
+    )
+
+
+def soak(seconds: float, observers: int = 32) -> str:
+    """``observers`` observers and a recorder for ``seconds``, through a router: the gaps."""
+    with tempfile.TemporaryDirectory() as tmpdir:
+        doc = run_one(Path(tmpdir), observers, True, 200.0, seconds, record=True)
+    sent = doc["measured_stamps"]
+    lines = [f"soak: {observers} observers and a recorder, {seconds:g} s, through a router"]
+    for i, o in enumerate(doc["observers"]):
+        lo, hi = o["window"]
+        expected = sum(1 for t in sent if lo <= t <= hi)
+        lines.append(
+            f"  observer {i}: operating_state gaps {o['gaps']}, measured_js "
+            f"{o['measured']}/{expected}"
+        )
+    lines.append(f"  recorder: {doc['recorder']}")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    print(run())
+    if len(sys.argv) == 3 and sys.argv[1] == "--soak":
+        print(soak(float(sys.argv[2])))
+    else:
+        print(run())
