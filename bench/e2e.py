@@ -126,14 +126,26 @@ def _wait_line(proc: subprocess.Popen[str], word: str, timeout: float = 30.0) ->
     raise RuntimeError(f"{proc.args!r}: no {word!r} within {timeout} s")
 
 
+RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", "20"))
+"""SCHED_FIFO priority of the slave, the master and the floor's processes, as deployed
+(the unit and the demo run at 20; 0 for none). Without it the tail is the scheduler's:
+the slave's period p99 was 8.7 ms at 200 Hz, and 5.3 ms with it, in the same session."""
+
+
+def _chrt() -> list[str]:
+    return ["chrt", "-f", str(RT)] if RT and shutil.which("chrt") else []
+
+
 def zenoh_floor(seconds: float = 6.0) -> list[float]:
     """Bare zenoh-python between two processes: 64-byte puts at 100 Hz, put -> callback."""
     ep = f"tcp/127.0.0.1:{_free_port()}"
     sub = subprocess.Popen(
-        [sys.executable, "-c", FLOOR, "sub", ep, str(seconds)], stdout=subprocess.PIPE, text=True
+        [*_chrt(), sys.executable, "-c", FLOOR, "sub", ep, str(seconds)],
+        stdout=subprocess.PIPE,
+        text=True,
     )
     _wait_line(sub, "ready")
-    pub = subprocess.Popen([sys.executable, "-c", FLOOR, "pub", ep, str(seconds)])
+    pub = subprocess.Popen([*_chrt(), sys.executable, "-c", FLOOR, "pub", ep, str(seconds)])
     out, _ = sub.communicate(timeout=seconds + 30)
     pub.wait(timeout=30)
     values: list[float] = json.loads(out.strip().splitlines()[-1])
@@ -165,13 +177,14 @@ def run_one(
     seconds: float,
     pin: str = "",
     record: bool = False,
+    extra_toml: str = "",
 ) -> dict[str, Any]:
     """One configuration: returns the slave's trace and the observers' reports."""
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     procs: list[subprocess.Popen[str]] = []
     config = tmp / f"slave-{rate_hz:g}.toml"
-    config.write_text(f"[loop]\nrate_hz = {rate_hz}\n")
+    config.write_text(f"[loop]\nrate_hz = {rate_hz}\nrealtime_priority = {RT}\n{extra_toml}")
     trace = tmp / f"trace-{observers}-{routed}-{rate_hz:g}.json"
     script = tmp / "e2e.toml"
     script.write_text(
@@ -222,7 +235,15 @@ def run_one(
             _wait_line(recorder, "recording")
         time.sleep(0.5)
         master = subprocess.Popen(
-            _flex("master", "--input", f"sim:{script}", "--quiet", *master_net),
+            _flex(
+                "master",
+                "--input",
+                f"sim:{script}",
+                "--quiet",
+                "--realtime-priority",
+                str(RT),
+                *master_net,
+            ),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -268,14 +289,17 @@ def run() -> str:
     rows, scale = [], []
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        for routed in (False, True):
+        for rate, routed in ((200.0, False), (200.0, True), (1000.0, False), (1000.0, True)):
             base_cpu = None
             for n in (0, 8, 32):
-                doc = run_one(tmp, n, routed, 200.0, seconds)
+                doc = run_one(tmp, n, routed, rate, seconds)
                 lat = [f - s for s, _, f in doc["commands"]]
-                where = "router" if routed else "peer"
+                where = ("router" if routed else "peer") + f" {rate:g} Hz"
                 p99 = _pct(lat, 0.99)
-                rows.append([where, str(n), str(len(lat)), *_ms(lat), f"{p99 / floor_p99:.2f}x"])
+                if rate == 200.0:
+                    rows.append(
+                        [where, str(n), str(len(lat)), *_ms(lat), f"{p99 / floor_p99:.2f}x"]
+                    )
                 periods = doc["periods_s"]
                 cpu_cycle = doc["cpu_s"] / max(1, len(periods))  # every thread, from start
                 base_cpu = base_cpu or cpu_cycle
@@ -298,7 +322,8 @@ def run() -> str:
                     ]
                 )
     head = [
-        "### End to end: report -> frame, with observers (200 Hz, loopback, processes)",
+        f"### End to end: report -> frame, with observers (200 Hz, loopback, processes, "
+        f"SCHED_FIFO {RT})",
         "",
         f"Floors, same run: zenoh put -> callback p50 {_pct(floor, 0.5) * 1e3:.3f} ms, "
         f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts); emulated I2C frame "
