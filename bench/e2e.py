@@ -153,18 +153,22 @@ def zenoh_floor(seconds: float = 6.0) -> list[float]:
 
 
 def i2c_floor() -> float:
-    """One Set all speeds frame through the emulated bus (s)."""
+    """One Set all speeds frame through the simulated bench the slave runs on (s).
+
+    The bench advances its plant and emulators on every transfer, under the slave's GIL:
+    that is part of what a frame costs here, and none of it exists on the Pi.
+    """
     from smbus2 import i2c_msg
 
+    from flexbridge.slave.config import SlaveConfig
     from flexbridge.slave.motoron import protocol as p
-    from flexbridge.slave.sim.bus import SimI2CBus
-    from flexbridge.slave.sim.motoron import MotoronEmulator
+    from flexbridge.slave.sim.bench import SimBench
 
-    bus = SimI2CBus([MotoronEmulator(0x10, time.monotonic)])
+    bench = SimBench(SlaveConfig())
     frame = p.set_all_speeds([100, -100], crc=True)
 
     def write() -> None:
-        bus.i2c_rdwr(i2c_msg.write(0x10, frame))
+        bench.i2c_rdwr(i2c_msg.write(0x12, frame))
 
     return per_call_s(write)
 
@@ -178,6 +182,7 @@ def run_one(
     pin: str = "",
     record: bool = False,
     extra_toml: str = "",
+    remote_bench: bool = False,
 ) -> dict[str, Any]:
     """One configuration: returns the slave's trace and the observers' reports."""
     port = _free_port()
@@ -206,8 +211,24 @@ def run_one(
             obs_args = ("peer", ep)
             master_net = ["--connect", ep]
         taskset = ["taskset", "-c", pin] if pin else []
+        hardware: list[str] = []
+        if remote_bench:  # the simulated bench in a process of its own, off the slave's GIL
+            sock = str(tmp / f"bench-{time.monotonic_ns()}.sock")
+            served = subprocess.Popen(
+                [*_chrt(), *_flex("sim", "serve", "--socket", sock)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+            )
+            procs.append(served)
+            _wait_line(served, "serving")
+            hardware = ["--hardware", "sim-remote", "--sim-socket", sock]
         slave = subprocess.Popen(
-            [*taskset, *_flex("slave", "--config", str(config), "--trace", str(trace), *slave_net)],
+            [
+                *taskset,
+                *_flex("slave", "--config", str(config), "--trace", str(trace), *hardware),
+                *slave_net,
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -326,7 +347,8 @@ def run() -> str:
         f"SCHED_FIFO {RT})",
         "",
         f"Floors, same run: zenoh put -> callback p50 {_pct(floor, 0.5) * 1e3:.3f} ms, "
-        f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts); emulated I2C frame "
+        f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts); one frame through the "
+        "simulated bench (plant and emulators included) "
         f"{i2c * 1e3:.3f} ms; floor p99 = {floor_p99 * 1e3:.3f} ms.",
         "",
         table(
