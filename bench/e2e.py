@@ -199,7 +199,9 @@ def run_one(
     try:
         if routed:
             router = subprocess.Popen(
-                _flex("router", "--listen", ep), stdout=subprocess.PIPE, text=True
+                _flex("router", "--listen", ep, "--realtime-priority", str(RT)),
+                stdout=subprocess.PIPE,
+                text=True,
             )
             procs.append(router)
             _wait_line(router, "listening on")

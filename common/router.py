@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 from flexbridge.common.config import InstrumentSettings, ZenohSettings, load_section
 from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.realtime import add_realtime_argument, make_realtime
 from flexbridge.common.security import Profile, SlaveSecuritySettings, profile_for
 from flexbridge.common.session import (
     LOCAL_ENDPOINT,
@@ -47,12 +48,20 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--name", default="router", help="certificate router.<name> (default)")
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
+    add_realtime_argument(parser)
     return parser
 
 
-def run(settings: ZenohSettings, stop: threading.Event, profile: Profile | None = None) -> None:
+def run(
+    settings: ZenohSettings,
+    stop: threading.Event,
+    profile: Profile | None = None,
+    realtime_priority: int = 0,
+) -> None:
     """Serve as a router with ``settings`` until ``stop`` is set."""
     with open_session(settings, "router", profile) as session:
+        if realtime_priority:  # after the session: its runtime's threads too
+            print(make_realtime(realtime_priority).describe(), flush=True)
         endpoints = ", ".join(settings.listen) or "(none)"
         print(f"router {session.zid()} listening on {endpoints}", flush=True)
         while not stop.wait(0.5):
@@ -82,7 +91,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
         settings = dataclasses.replace(settings, listen=(listen,))
     try:
         with stop_on_signals() as stop:
-            run(settings, stop, profile)
+            run(settings, stop, profile, args.realtime_priority or 0)
     except ConfigError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
