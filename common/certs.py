@@ -88,6 +88,31 @@ def _refuse_existing(*paths: Path) -> None:
         raise CertError(f"{there[0]} exists: certs never overwrites a file (remove it first)")
 
 
+def _builder(
+    subject: x509.Name, issuer: x509.Name, key: ec.EllipticCurvePrivateKey, days: int, *, ca: bool
+) -> x509.CertificateBuilder:
+    """What every certificate here has: names, key, serial, lifetime, usage."""
+    now = _now()
+    return (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(issuer)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=days))
+        .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None), critical=True)
+        .add_extension(_usage(ca=ca), critical=True)
+    )
+
+
+def _write_pair(
+    cert_path: Path, key_path: Path, cert: x509.Certificate, key: ec.EllipticCurvePrivateKey
+) -> None:
+    _write_private(key_path, _key_bytes(key))
+    _write_public(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+
+
 def init_ca(folder: Path, name: str = "flexbridge CA") -> Path:
     """Make a CA in ``folder``; returns the certificate's path.
 
@@ -98,22 +123,12 @@ def init_ca(folder: Path, name: str = "flexbridge CA") -> Path:
     cert_path, key_path = folder / CA_FILE, folder / CA_KEY_FILE
     _refuse_existing(cert_path, key_path)
     key = ec.generate_private_key(ec.SECP256R1())
-    now = _now()
     cert = (
-        x509.CertificateBuilder()
-        .subject_name(_name(name))
-        .issuer_name(_name(name))
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=CA_DAYS))
-        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(_usage(ca=True), critical=True)
+        _builder(_name(name), _name(name), key, CA_DAYS, ca=True)
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .sign(key, hashes.SHA256())
     )
-    _write_private(key_path, _key_bytes(key))
-    _write_public(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+    _write_pair(cert_path, key_path, cert, key)
     return cert_path
 
 
@@ -150,17 +165,8 @@ def issue(folder: Path, role: str, ident: str, hosts: Sequence[str] = DEFAULT_HO
     cert_path, key_path = folder / f"{common_name}.pem", folder / f"{common_name}.key"
     _refuse_existing(cert_path, key_path)
     key = ec.generate_private_key(ec.SECP256R1())
-    now = _now()
     cert = (
-        x509.CertificateBuilder()
-        .subject_name(_name(common_name))
-        .issuer_name(ca_cert.subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=LEAF_DAYS))
-        .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(_usage(ca=False), critical=True)
+        _builder(_name(common_name), ca_cert.subject, key, LEAF_DAYS, ca=False)
         .add_extension(
             x509.ExtendedKeyUsage(
                 [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
@@ -174,8 +180,7 @@ def issue(folder: Path, role: str, ident: str, hosts: Sequence[str] = DEFAULT_HO
         )
         .sign(ca_key, hashes.SHA256())
     )
-    _write_private(key_path, _key_bytes(key))
-    _write_public(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+    _write_pair(cert_path, key_path, cert, key)
     return cert_path
 
 

@@ -3,7 +3,10 @@
 Each subcommand is named here as a ``"module:function"`` string and imported only when
 it is called, so ``flexbridge.common`` never imports master or slave code and a broken
 optional dependency of one subcommand cannot break another. Every function takes the
-remaining arguments and its program name and returns the exit status.
+remaining arguments and its program name and returns the exit status. A ``ConfigError``
+that reaches the dispatcher ends in one line and exit 2, a ``SessionError`` in one line
+and exit 1, a missing optional dependency in the extra to install: a command need not
+repeat those handlers.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from flexbridge.common import __version__
+from flexbridge.common.errors import ConfigError, SessionError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "kinematics": (
@@ -122,6 +126,12 @@ def main(argv: Sequence[str] | None = None) -> int:  # noqa: PLR0911 - one exit 
     try:
         function = resolve(SUBCOMMANDS[name][0])
         return function(rest, f"flexbridge {name}")
+    except ConfigError as e:  # a value or a file that cannot be used, whoever found it
+        print(f"flexbridge {name}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except SessionError as e:  # the network would not have it: the machine's failure
+        print(f"flexbridge {name}: error: {e}", file=sys.stderr)
+        return 1
     except ModuleNotFoundError as e:
         extra = EXTRAS.get((e.name or "").split(".")[0])
         if extra is None:

@@ -69,6 +69,8 @@ class Role:
     mode: str
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
+    listen_when_connecting: bool = True
+    """Keep the default listener when told where to connect (a replay then does not)."""
 
 
 LOCAL_ENDPOINT = "127.0.0.1:7447"
@@ -77,7 +79,9 @@ ROLES: dict[str, Role] = {
     "router": Role("router", "router", listen=(f"tcp/{LOCAL_ENDPOINT}",)),
     "master": Role("master", "peer", connect=(f"tcp/{LOCAL_ENDPOINT}",)),
     "console": Role("console", "peer", connect=(f"tcp/{LOCAL_ENDPOINT}",)),
-    "replay": Role("replay", "peer", listen=(f"tcp/{LOCAL_ENDPOINT}",)),
+    "replay": Role(
+        "replay", "peer", listen=(f"tcp/{LOCAL_ENDPOINT}",), listen_when_connecting=False
+    ),
 }
 """Each role's defaults: they apply only where neither a flag, the TOML nor the user's
 Zenoh file says otherwise. With security on, their tcp/ endpoints become tls/. Only the
@@ -152,19 +156,20 @@ def _apply_network(
         name: bool(getattr(settings, name)) or not unset(f"{name}/endpoints")
         for name in ("listen", "connect")
     }
+    client = (json.loads(conf.get_json("mode")) or r.mode) == "client"
+    defaults = {
+        # an empty listen list is no listener (Zenoh's peer default opens one everywhere);
+        # a client never listens, and a role told where to connect may not either
+        "listen": () if client or (told["connect"] and not r.listen_when_connecting) else r.listen,
+        # a process told where to listen connects nowhere it was not told
+        "connect": None if told["listen"] else r.connect,
+    }
     for name in ("listen", "connect"):
         mine: tuple[str, ...] = getattr(settings, name)
+        default = defaults[name]
         if mine:
             _insert(conf, f"{name}/endpoints", list(mine), name)
-        elif unset(f"{name}/endpoints"):
-            if name == "connect" and told["listen"]:
-                continue  # a process told where to listen connects nowhere it was not told
-            client = (settings.mode or json.loads(conf.get_json("mode")) or r.mode) == "client"
-            if name == "listen" and (client or (told["connect"] and r.name == "replay")):
-                _insert(conf, "listen/endpoints", [], name)  # told where to connect: no listener
-                continue
-            default: tuple[str, ...] = getattr(r, name)
-            # an empty listen list: no listener (Zenoh's peer default opens one everywhere)
+        elif unset(f"{name}/endpoints") and default is not None:
             _insert(conf, f"{name}/endpoints", list(_secure(default) if on else default), name)
 
 

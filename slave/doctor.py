@@ -23,24 +23,25 @@ from flexbridge.slave.motoron.driver import Motoron
 SERVICE = "flexbridge-slave"
 
 
+def _device(name: str, dev: Path, missing_fix: str, group: str) -> Check | None:
+    """A failure when ``dev`` is missing or this user may not open it; None when it may."""
+    if not dev.exists():
+        return Check(name, FAIL, f"{dev}: no such device", missing_fix)
+    if not os.access(dev, os.R_OK | os.W_OK):
+        return Check(
+            name,
+            FAIL,
+            f"{dev}: no read/write access for this user",
+            f"sudo usermod -aG {group} $USER (then log in again)",
+        )
+    return None
+
+
 def check_bus(cfg: SlaveConfig) -> Check:
     """``/dev/i2c-N`` exists and this user may open it."""
     dev = Path(f"/dev/i2c-{cfg.boards.bus}")
-    if not dev.exists():
-        return Check(
-            "i2c bus",
-            FAIL,
-            f"{dev}: no such device",
-            "sudo raspi-config nonint do_i2c 0 (then reboot), or set [boards] bus",
-        )
-    if not os.access(dev, os.R_OK | os.W_OK):
-        return Check(
-            "i2c bus",
-            FAIL,
-            f"{dev}: no read/write access for this user",
-            "sudo usermod -aG i2c $USER (then log in again)",
-        )
-    return Check("i2c bus", PASS, f"{dev}")
+    fix = "sudo raspi-config nonint do_i2c 0 (then reboot), or set [boards] bus"
+    return _device("i2c bus", dev, fix, "i2c") or Check("i2c bus", PASS, f"{dev}")
 
 
 def check_boards(cfg: SlaveConfig, hardware: str, sim_socket: str | None) -> list[Check]:
@@ -93,15 +94,10 @@ def check_boards(cfg: SlaveConfig, hardware: str, sim_socket: str | None) -> lis
 def check_chip(cfg: SlaveConfig) -> Check:
     """The encoders' GPIO chip exists, may be opened, and has the configured lines."""
     chip = Path(cfg.encoders.chip)
-    if not chip.exists():
-        return Check(
-            "gpio chip",
-            FAIL,
-            f"{chip}: no such device",
-            "set [encoders] chip (gpiochip0 on current Raspberry Pi OS, gpiochip4 on older)",
-        )
-    if not os.access(chip, os.R_OK | os.W_OK):
-        return Check("gpio chip", FAIL, f"{chip}: no access", "sudo usermod -aG gpio $USER")
+    fix = "set [encoders] chip (gpiochip0 on current Raspberry Pi OS, gpiochip4 on older)"
+    failed = _device("gpio chip", chip, fix, "gpio")
+    if failed:
+        return failed
     lines = [n for _, m in cfg.motors.enabled() for n in (m.encoder_a, m.encoder_b)]
     try:
         import gpiod  # noqa: PLC0415 - the pi extra

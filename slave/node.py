@@ -412,11 +412,9 @@ class Slave:
         self.wall_clock = wall_clock
         self.identity_of = identity_of
         self.notifier = notifier or Notifier()
+        """systemd's notify socket: READY once up, WATCHDOG from every loop cycle."""
         self.trace: Trace | None = Trace() if trace else None
         """Every period, command latency and publication, for ``--trace`` (benchmarks)."""
-        """systemd's notify socket: READY once up, WATCHDOG from every loop cycle."""
-        self.session_id = ""
-        """This slave's Zenoh session id, once attached (its token is alive/slave/<id>)."""
         self.hardware = hardware
         self.inbox = Inbox(clock, collections.Counter())
         self.bank = MotorBank(bus, cfg)
@@ -1128,8 +1126,7 @@ class Slave:
         """
         k = self.keys
         declared: list[Any] = []
-        self.session_id = str(session.zid())
-        own_token = k.alive_slave(self.session_id)
+        own_token = k.alive_slave(str(session.zid()))  # a twin's session id differs
         live = session.liveliness()
         self._refuse_twin(live)
 

@@ -32,7 +32,7 @@ from typing import Any
 from flexbridge.common.argtypes import seconds
 from flexbridge.common.console.topics import TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch, presence_name
-from flexbridge.common.errors import ConfigError, MissingExtraError, SessionError
+from flexbridge.common.errors import ConfigError, MissingExtraError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
 from flexbridge.common.messages import Message, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.security import endpoint_is_loopback
@@ -249,33 +249,23 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -> int:  # noqa: PLR0911 - one exit per outcome
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -> int:
     """Entry point of ``flexbridge foxglove``."""
     args = build_parser(prog).parse_args(argv)
+    # a ConfigError (a bad flag, a missing extra) is one line and exit 2 from the dispatcher
     if args.layout:
-        try:
-            sys.stdout.write(layout(args.prefix, args.instrument, args.master))
-        except MissingExtraError as e:
-            print(f"{prog}: error: {e}", file=sys.stderr)
-            return 2
+        sys.stdout.write(layout(args.prefix, args.instrument, args.master))
         return 0
-    if args.seconds is not None and not args.seconds > 0:
-        print(f"{prog}: error: --seconds {args.seconds}: must be > 0", file=sys.stderr)
-        return 2
-    try:
-        host, port = parse_listen(args.ws_listen)
-        if not endpoint_is_loopback(f"ws/{host}:{port}") and not args.insecure:
-            raise ConfigError(
-                f"--listen {args.ws_listen}: beyond loopback the Foxglove WebSocket is "
-                "plain and shows the instrument to anyone who reaches it; pass --insecure "
-                "on a network you trust, or keep it on 127.0.0.1 and tunnel (ssh -L)"
-            )
-        fox = _foxglove()
-        settings = console_settings_from_args(args)
-        profile = console_profile(args)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+    host, port = parse_listen(args.ws_listen)
+    if not endpoint_is_loopback(f"ws/{host}:{port}") and not args.insecure:
+        raise ConfigError(
+            f"--listen {args.ws_listen}: beyond loopback the Foxglove WebSocket is "
+            "plain and shows the instrument to anyone who reaches it; pass --insecure "
+            "on a network you trust, or keep it on 127.0.0.1 and tunnel (ssh -L)"
+        )
+    fox = _foxglove()
+    settings = console_settings_from_args(args)
+    profile = console_profile(args)
     instrument = None if args.all else args.instrument
     try:
         server = fox.start_server(name="flexbridge", host=host, port=port, capabilities=[])
@@ -305,12 +295,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
             )
             stop.wait(args.seconds)
             watch.close()
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
     finally:
         server.stop()
     print("served: " + ", ".join(f"{t} {n}" for t, n in sorted(view.counts.items())))

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from flexbridge.common.argtypes import positive_float
-from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import DEFAULT_PREFIX, ROLES
 from flexbridge.common.messages import OperatingState
 from flexbridge.common.session import (
@@ -102,21 +102,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge list") -> in
     if not 0.1 <= args.timeout <= 60:
         print(f"{prog}: error: --timeout {args.timeout}: must be 0.1 to 60 s", file=sys.stderr)
         return 2
-    try:
-        settings = console_settings_from_args(args)
-        profile = console_profile(args)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    try:
-        with open_session(settings, "console", profile) as session:
-            found, routers = _ask(session, args.prefix, args.timeout, args.instrument or "*")
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+    settings = console_settings_from_args(args)  # errors: one line from the dispatcher
+    profile = console_profile(args)
+    with open_session(settings, "console", profile) as session:
+        found, routers = _ask(session, args.prefix, args.timeout, args.instrument or "*")
     if args.json:
         doc = {"instruments": [asdict(i) for i in found.values()], "routers": routers}
         print(json.dumps(doc, indent=2))

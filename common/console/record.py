@@ -42,7 +42,7 @@ from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
-from flexbridge.common.ros2 import msgdef, ros_topics, to_cdr, typestore
+from flexbridge.common.ros2 import RosTopic, msgdef, ros_topics, to_cdr, typestore
 from flexbridge.common.session import (
     CONSOLE_NOTE,
     add_security_arguments,
@@ -114,6 +114,8 @@ class Recorder:
         self.profile = profile
         self.skipped = 0
         """Messages the profile has no form for (ros2: commands, diagnostics, liveliness)."""
+        self._ros_topics: dict[tuple[str, str], dict[str, RosTopic]] = {}
+        """ros2: each instrument's topic names, worked out on its first message."""
         self.path = Path(path)
         if stream is not None:
             self._stream = stream
@@ -242,7 +244,10 @@ class Recorder:
             self.skipped += 1
             return
         ros_type, cdr = converted
-        where = ros_topics(Keys(instrument, prefix=prefix))[topic]
+        topics = self._ros_topics.get((prefix, instrument))
+        if topics is None:  # once per instrument, not per message
+            topics = self._ros_topics[(prefix, instrument)] = ros_topics(Keys(instrument, prefix))
+        where = topics[topic]
         self.write(
             where.topic,
             topic,

@@ -50,24 +50,18 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 def _live_slaves(session: Any, recording: str, rename: str | None) -> list[str]:
     """The instruments this replay would publish under that a live slave holds."""
-    instruments = {rename} if rename else set()
-    if not rename:
-        for rec in read_messages(recording):
-            where = parse_channel(rec.topic)
-            if where is not None:
-                instruments.add(where[0])
-    prefix_of: dict[str, str] = {}
+    prefixes: dict[str, str] = {}  # recorded instrument -> its key prefix, in one pass
     for rec in read_messages(recording):
         where = parse_channel(rec.topic)
         if where is not None:
-            head = rec.topic[: -len(where[1]) - len(where[0]) - 2]
-            prefix_of.setdefault(where[0], head)
+            prefixes.setdefault(where[0], rec.topic[: -len(where[1]) - len(where[0]) - 2])
+    targets = {(rename, p) for p in prefixes.values()} if rename else set(prefixes.items())
     live = []
-    for instrument in sorted(instruments):
-        keys = Keys(instrument=instrument, prefix=prefix_of.get(instrument) or DEFAULT_PREFIX)
+    for instrument, prefix in sorted(targets):
+        keys = Keys(instrument=instrument, prefix=prefix or DEFAULT_PREFIX)
         if any(r.ok is not None for r in session.liveliness().get(keys.alive_slaves, timeout=0.5)):
             live.append(instrument)
-    return live
+    return sorted(set(live))
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0911, PLR0912, PLR0915 - one check per argument

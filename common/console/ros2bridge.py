@@ -20,7 +20,7 @@ from typing import Any
 from flexbridge.common.argtypes import seconds
 from flexbridge.common.console.topics import STATE_TOPICS
 from flexbridge.common.console.watch import Watch, presence_name
-from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import Message
 from flexbridge.common.ros2 import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
@@ -111,42 +111,33 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> int:
     """Entry point of ``flexbridge ros2``."""
     args = build_parser(prog).parse_args(argv)
-    if args.seconds is not None and not args.seconds > 0:
-        print(f"{prog}: error: --seconds {args.seconds}: must be > 0", file=sys.stderr)
-        return 2
     try:
         keys = Keys(instrument=args.instrument, prefix=args.prefix)
         ros_topics(keys, args.namespace)  # a bad namespace is refused before anything opens
-        ros_typestore()
-        settings = console_settings_from_args(args)
-        profile = console_profile(args)
-    except (ValueError, ConfigError) as e:
+    except ValueError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    try:
-        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
-            rep = Republisher(session, keys, args.namespace)
-            topics = {t: STATE_TOPICS[t] for t in ROS_TOPICS}
-            watch = Watch(
-                session,
-                keys.prefix,
-                keys.instrument,
-                lambda _i, topic, _now, msg: rep.message(topic, msg),
-                topics=topics,
-                presence=presence_name("ros2", profile.identity),
-            )
-            for where in rep.topics.values():
-                print(f"ros2: {where.topic} ({where.ros_type}) on {where.key}", file=sys.stderr)
-            print(f"ros2: republishing {keys.base}", file=sys.stderr, flush=True)
-            stop.wait(args.seconds)
-            watch.close()
-            rep.close()
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+    # a ConfigError (a missing extra, a bad flag) or a SessionError ends in the dispatcher
+    ros_typestore()
+    settings = console_settings_from_args(args)
+    profile = console_profile(args)
+    with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
+        rep = Republisher(session, keys, args.namespace)
+        topics = {t: STATE_TOPICS[t] for t in ROS_TOPICS}
+        watch = Watch(
+            session,
+            keys.prefix,
+            keys.instrument,
+            lambda _i, topic, _now, msg: rep.message(topic, msg),
+            topics=topics,
+            presence=presence_name("ros2", profile.identity),
+        )
+        for where in rep.topics.values():
+            print(f"ros2: {where.topic} ({where.ros_type}) on {where.key}", file=sys.stderr)
+        print(f"ros2: republishing {keys.base}", file=sys.stderr, flush=True)
+        stop.wait(args.seconds)
+        watch.close()
+        rep.close()
     counts = ", ".join(f"{t} {n}" for t, n in rep.counts.items())
     print(f"republished: {counts}; conversion errors {rep.errors}")
     return 0
