@@ -4,9 +4,9 @@ Each subcommand is named here as a ``"module:function"`` string and imported onl
 it is called, so ``flexbridge.common`` never imports master or slave code and a broken
 optional dependency of one subcommand cannot break another. Every function takes the
 remaining arguments and its program name and returns the exit status. A ``ConfigError``
-that reaches the dispatcher ends in one line and exit 2, a ``SessionError`` in one line
-and exit 1, a missing optional dependency in the extra to install: a command need not
-repeat those handlers.
+or an ``IdentityInUseError`` that reaches the dispatcher ends in one line and exit 2, a
+``SessionError`` in one line and exit 1, a missing optional dependency in the extra to
+install: a command need not repeat those handlers.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from flexbridge.common import __version__
-from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.errors import ConfigError, IdentityInUseError, SessionError
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "kinematics": (
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:  # noqa: PLR0911 - one exit 
     try:
         function = resolve(SUBCOMMANDS[name][0])
         return function(rest, f"flexbridge {name}")
-    except ConfigError as e:  # a value or a file that cannot be used, whoever found it
+    except (ConfigError, IdentityInUseError) as e:  # a value, a file or an id that cannot be used
         print(f"flexbridge {name}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except SessionError as e:  # the network would not have it: the machine's failure

@@ -16,7 +16,7 @@ import threading
 from collections.abc import Sequence
 
 from flexbridge.common.config import InstrumentSettings, ZenohSettings, load_section
-from flexbridge.common.errors import ConfigError, SessionError
+from flexbridge.common.errors import ConfigError
 from flexbridge.common.realtime import add_realtime_argument, make_realtime
 from flexbridge.common.security import Profile, SlaveSecuritySettings, profile_for
 from flexbridge.common.session import (
@@ -89,13 +89,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
     if not settings.listen:
         listen = "tls/" + LOCAL_ENDPOINT if sec.enabled else DEFAULT_LISTEN
         settings = dataclasses.replace(settings, listen=(listen,))
-    try:
-        with stop_on_signals() as stop:
-            run(settings, stop, profile, args.realtime_priority or 0)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+    with stop_on_signals() as stop:
+        run(settings, stop, profile, args.realtime_priority or 0)
     return 0

@@ -15,7 +15,7 @@ from typing import Any
 
 from flexbridge.common.argtypes import positive_int, seconds
 from flexbridge.common.config import load
-from flexbridge.common.errors import ConfigError, IdentityInUseError, SessionError
+from flexbridge.common.errors import ConfigError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.security import profile_for
@@ -114,33 +114,29 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
     """Entry point of ``flexbridge master``."""
     args = build_master_parser(prog).parse_args(argv)
     setup_logging(args.log_level)
-    try:
-        cfg = load(MasterConfig, args.config)
+    cfg = load(MasterConfig, args.config)
+    cfg = dataclasses.replace(
+        cfg,
+        zenoh=settings_from_args(args, cfg.zenoh),
+        security=security_from_args(args, cfg.security),
+    )
+    if args.device is not None:
+        cfg = dataclasses.replace(
+            cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
+        )
+    if args.id is not None:
+        from flexbridge.common.config import id_problem  # noqa: PLC0415
+
+        why = id_problem(args.id)
+        if why:
+            raise ConfigError(f"--id {args.id}: {why}")
+        cfg = dataclasses.replace(cfg, master=dataclasses.replace(cfg.master, id=args.id))
+    if args.realtime_priority is not None:
         cfg = dataclasses.replace(
             cfg,
-            zenoh=settings_from_args(args, cfg.zenoh),
-            security=security_from_args(args, cfg.security),
+            master=dataclasses.replace(cfg.master, realtime_priority=args.realtime_priority),
         )
-        if args.device is not None:
-            cfg = dataclasses.replace(
-                cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
-            )
-        if args.id is not None:
-            from flexbridge.common.config import id_problem  # noqa: PLC0415
-
-            why = id_problem(args.id)
-            if why:
-                raise ConfigError(f"--id {args.id}: {why}")
-            cfg = dataclasses.replace(cfg, master=dataclasses.replace(cfg.master, id=args.id))
-        if args.realtime_priority is not None:
-            cfg = dataclasses.replace(
-                cfg,
-                master=dataclasses.replace(cfg.master, realtime_priority=args.realtime_priority),
-            )
-        source = _source(args.input, cfg)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+    source = _source(args.input, cfg)
     from flexbridge.master.node import Master  # noqa: PLC0415
 
     master = Master(cfg, source)
@@ -175,15 +171,6 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
                 ", ".join(cfg.zenoh.connect or cfg.zenoh.listen) or "(peers)",
             )
             master.run(stop, show)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except IdentityInUseError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
     finally:
         source.close()
         if tty:
@@ -302,16 +289,12 @@ def spacemouse_main(argv: Sequence[str] | None = None, prog: str = "flexbridge s
         if blocked:
             print(UDEV_HINT)
         return 0
-    try:
-        cfg = load(MasterConfig, args.config)
-        if args.device is not None:
-            cfg = dataclasses.replace(
-                cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
-            )
-        device_open = input_opener(args.input, cfg)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+    cfg = load(MasterConfig, args.config)
+    if args.device is not None:
+        cfg = dataclasses.replace(
+            cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
+        )
+    device_open = input_opener(args.input, cfg)
     with stop_on_signals() as stop:
         deadline = time.monotonic() + args.seconds if args.seconds else float("inf")
         if args.action == "record":

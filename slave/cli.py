@@ -17,7 +17,6 @@ from flexbridge.common.config import load
 from flexbridge.common.errors import (
     ConfigError,
     FlexbridgeError,
-    IdentityInUseError,
     MotorBusError,
     SessionError,
 )
@@ -96,19 +95,15 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
     cfg = _load(prog, args.config)
     if cfg is None:
         return 2
-    try:
+    cfg = dataclasses.replace(
+        cfg,
+        zenoh=settings_from_args(args, cfg.zenoh),
+        security=security_from_args(args, cfg.security),
+    )
+    if args.realtime_priority is not None:
         cfg = dataclasses.replace(
-            cfg,
-            zenoh=settings_from_args(args, cfg.zenoh),
-            security=security_from_args(args, cfg.security),
+            cfg, loop=dataclasses.replace(cfg.loop, realtime_priority=args.realtime_priority)
         )
-        if args.realtime_priority is not None:
-            cfg = dataclasses.replace(
-                cfg, loop=dataclasses.replace(cfg.loop, realtime_priority=args.realtime_priority)
-            )
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
     from flexbridge.slave.node import Slave  # noqa: PLC0415 - after argument checks
 
     try:
@@ -163,12 +158,6 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                     wall, cpu = time.monotonic() - started[0], time.process_time() - started[1]
                     doc = slave.trace.document(slave.stats, cpu, wall)
                     Path(args.trace).write_text(json.dumps(doc), encoding="utf-8")
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except IdentityInUseError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
     except (SessionError, HardwareError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 1

@@ -25,7 +25,7 @@ from flexbridge.common.argtypes import seconds
 from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.config import id_problem
 from flexbridge.common.console.topics import as_json
-from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.errors import ConfigError, ProtocolError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import Command, OperatingState
 from flexbridge.common.session import (
@@ -88,34 +88,27 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
     except (ValueError, ConfigError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
-    try:
-        with open_session(settings, "console", profile) as session:
-            if args.action == "status":
-                return _status(session, keys, args.timeout, args.json, prog)
-            try:
-                reply = request_state(session, keys, Command(args.action), sender, args.timeout)
-            except NoReplyError as e:
-                where = ", ".join(settings.connect or settings.listen) or "a peer"
-                denied = (
-                    f"; or the access rules do not let {profile.identity} send {args.action} "
-                    f"as {sender}: a denied command gets no answer"
-                    if profile.settings.enabled
-                    else ""
-                )
-                print(
-                    f"{prog}: {e} (is it running, and reachable at {where}?{denied})",
-                    file=sys.stderr,
-                )
-                return EXIT_NO_ANSWER
-            except ProtocolError as e:
-                print(f"{prog}: error: {e}", file=sys.stderr)
-                return EXIT_REFUSED
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+    with open_session(settings, "console", profile) as session:
+        if args.action == "status":
+            return _status(session, keys, args.timeout, args.json, prog)
+        try:
+            reply = request_state(session, keys, Command(args.action), sender, args.timeout)
+        except NoReplyError as e:
+            where = ", ".join(settings.connect or settings.listen) or "a peer"
+            denied = (
+                f"; or the access rules do not let {profile.identity} send {args.action} "
+                f"as {sender}: a denied command gets no answer"
+                if profile.settings.enabled
+                else ""
+            )
+            print(
+                f"{prog}: {e} (is it running, and reachable at {where}?{denied})",
+                file=sys.stderr,
+            )
+            return EXIT_NO_ANSWER
+        except ProtocolError as e:
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return EXIT_REFUSED
     if args.json:
         print(json.dumps(as_json(reply)))
     elif reply.accepted:

@@ -20,7 +20,7 @@ from flexbridge.common.argtypes import positive_float, positive_int, seconds
 from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.console.topics import STATE_TOPICS, as_json
 from flexbridge.common.console.watch import InstrumentView, Watch, presence_name
-from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import (
     JOINT_NAMES,
@@ -162,18 +162,14 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") -> int:  # noqa: PLR0912, PLR0915 - a CLI, read top to bottom
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") -> int:  # noqa: PLR0915 - a CLI, read top to bottom
     """Entry point of ``flexbridge monitor``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.2 <= args.rate <= 30:
         print(f"{prog}: error: --rate {args.rate}: must be between 0.2 and 30", file=sys.stderr)
         return 2
-    try:
-        settings = console_settings_from_args(args)
-        profile = console_profile(args)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+    settings = console_settings_from_args(args)
+    profile = console_profile(args)
     instrument = None if args.all else args.instrument
     out: TextIO = sys.stdout
     printed = [0]
@@ -196,59 +192,52 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                 done.set()
 
     deadline = time.monotonic() + args.seconds if args.seconds else math.inf
-    try:
-        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
-            watch = Watch(
-                session,
-                args.prefix,
-                instrument,
-                on_message,
-                presence=presence_name("monitor", profile.identity),
-            )
-            said = ""
-            fetchers: list[threading.Thread] = []
-            tty = out.isatty() and not args.json
-            try:
-                while not stop.is_set() and not done.is_set() and time.monotonic() < deadline:
-                    stop.wait(1.0 / args.rate)
-                    now = time.monotonic()
-                    with watch.lock:
-                        views = dict(watch.views)
-                        for name, view in views.items():
-                            if view.limits is None and now - view.limits_asked_at > 5.0:
-                                view.limits_asked_at = now
-                                fetch = threading.Thread(
-                                    target=_fetch_limits,
-                                    args=(session, args.prefix, name, view),
-                                    daemon=True,
-                                )
-                                fetch.start()
-                                fetchers.append(fetch)
-                        texts = [render(i, v, now) for i, v in sorted(views.items())]
-                    if args.json:
-                        status = _status(views, now, instrument)
-                        if status != said:
-                            print(status, file=sys.stderr, flush=True)
-                            said = status
-                        continue
-                    screen = "\n\n".join(texts) or (
-                        "waiting for the slave" + (f" of {instrument}" if instrument else "s")
-                    )
-                    if tty:
-                        out.write("\x1b[H\x1b[2J" + screen + "\n")
-                    else:
-                        out.write(screen + "\n\n")
-                    out.flush()
-            finally:
-                watch.close()
-                for fetch in fetchers:  # before the session closes under them
-                    fetch.join(timeout=3.0)
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+    with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
+        watch = Watch(
+            session,
+            args.prefix,
+            instrument,
+            on_message,
+            presence=presence_name("monitor", profile.identity),
+        )
+        said = ""
+        fetchers: list[threading.Thread] = []
+        tty = out.isatty() and not args.json
+        try:
+            while not stop.is_set() and not done.is_set() and time.monotonic() < deadline:
+                stop.wait(1.0 / args.rate)
+                now = time.monotonic()
+                with watch.lock:
+                    views = dict(watch.views)
+                    for name, view in views.items():
+                        if view.limits is None and now - view.limits_asked_at > 5.0:
+                            view.limits_asked_at = now
+                            fetch = threading.Thread(
+                                target=_fetch_limits,
+                                args=(session, args.prefix, name, view),
+                                daemon=True,
+                            )
+                            fetch.start()
+                            fetchers.append(fetch)
+                    texts = [render(i, v, now) for i, v in sorted(views.items())]
+                if args.json:
+                    status = _status(views, now, instrument)
+                    if status != said:
+                        print(status, file=sys.stderr, flush=True)
+                        said = status
+                    continue
+                screen = "\n\n".join(texts) or (
+                    "waiting for the slave" + (f" of {instrument}" if instrument else "s")
+                )
+                if tty:
+                    out.write("\x1b[H\x1b[2J" + screen + "\n")
+                else:
+                    out.write(screen + "\n\n")
+                out.flush()
+        finally:
+            watch.close()
+            for fetch in fetchers:  # before the session closes under them
+                fetch.join(timeout=3.0)
     return 0
 
 

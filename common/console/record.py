@@ -39,7 +39,7 @@ from mcap.writer import CompressionType, Writer
 from flexbridge.common.argtypes import seconds
 from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch, presence_name
-from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
+from flexbridge.common.errors import ConfigError, FlexbridgeError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
 from flexbridge.common.ros2 import RosTopic, msgdef, ros_topics, to_cdr, typestore
@@ -397,7 +397,7 @@ def summary(rec: Recorder) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:  # noqa: PLR0911 - one exit per outcome
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:
     """Entry point of ``flexbridge record``."""
     args = build_parser(prog).parse_args(argv)
     if args.duration is not None and args.duration <= 0:
@@ -436,12 +436,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                     total = sum(rec.counts.values())
                     print(f"recording: {total} messages so far", file=sys.stderr, flush=True)
             watch.close()
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
     finally:
         rec.finish()
         if not any(t != ALIVE for t in rec.counts):

@@ -19,7 +19,7 @@ from flexbridge.common.argtypes import positive_float
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.console.record import RecordError, check_recording, read_messages
 from flexbridge.common.console.topics import STATE_TOPICS, from_json, parse_channel
-from flexbridge.common.errors import ConfigError, ProtocolError, SessionError
+from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import DEFAULT_PREFIX, Keys
 from flexbridge.common.session import (
     add_security_arguments,
@@ -64,7 +64,7 @@ def _live_slaves(session: Any, recording: str, rename: str | None) -> list[str]:
     return sorted(set(live))
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0911, PLR0912, PLR0915 - one check per argument
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> int:  # noqa: PLR0912, PLR0915 - one check per argument
     """Entry point of ``flexbridge replay``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.01 <= args.speed <= 100:
@@ -81,64 +81,53 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
         except ValueError as e:
             print(f"{prog}: error: --instrument: {e}", file=sys.stderr)
             return 2
-    try:
-        settings = settings_from_args(args, ZenohSettings())
-        profile = console_profile(args)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+    settings = settings_from_args(args, ZenohSettings())
+    profile = console_profile(args)
     sent = skipped = 0
-    try:
-        with stop_on_signals() as stop, open_session(settings, "replay", profile) as session:
-            live = _live_slaves(session, args.recording, args.instrument)
-            if live:
-                print(
-                    f"{prog}: error: a live slave holds instrument {live[0]}: a replay under "
-                    "its id would show monitors a false state; pass --instrument NEW_ID",
-                    file=sys.stderr,
+    with stop_on_signals() as stop, open_session(settings, "replay", profile) as session:
+        live = _live_slaves(session, args.recording, args.instrument)
+        if live:
+            print(
+                f"{prog}: error: a live slave holds instrument {live[0]}: a replay under "
+                "its id would show monitors a false state; pass --instrument NEW_ID",
+                file=sys.stderr,
+            )
+            return 2
+        publishers: dict[str, object] = {}
+        next_progress = time.monotonic() + 10.0
+        start = time.monotonic()
+        t0: int | None = None
+        for rec in read_messages(args.recording):
+            if stop.is_set():
+                break
+            where = parse_channel(rec.topic)
+            if where is None or where[1] not in STATE_TOPICS:  # never a command
+                skipped += 1
+                continue
+            instrument, topic = where
+            key = rec.topic
+            if args.instrument:
+                key = key[: -len(topic) - len(instrument) - 1] + f"{args.instrument}/{topic}"
+            try:
+                payload = from_json(STATE_TOPICS[topic], rec.data).encode()
+            except ProtocolError:
+                skipped += 1
+                continue
+            t0 = rec.log_time_ns if t0 is None else t0
+            due = start + (rec.log_time_ns - t0) / 1e9 / args.speed
+            delay = due - time.monotonic()
+            if delay > 0 and stop.wait(delay):
+                break
+            pub = publishers.get(key)
+            if pub is None:
+                pub = publishers[key] = session.declare_publisher(
+                    key, encoding=payload_encoding(STATE_TOPICS[topic]), **state_qos()
                 )
-                return 2
-            publishers: dict[str, object] = {}
-            next_progress = time.monotonic() + 10.0
-            start = time.monotonic()
-            t0: int | None = None
-            for rec in read_messages(args.recording):
-                if stop.is_set():
-                    break
-                where = parse_channel(rec.topic)
-                if where is None or where[1] not in STATE_TOPICS:  # never a command
-                    skipped += 1
-                    continue
-                instrument, topic = where
-                key = rec.topic
-                if args.instrument:
-                    key = key[: -len(topic) - len(instrument) - 1] + f"{args.instrument}/{topic}"
-                try:
-                    payload = from_json(STATE_TOPICS[topic], rec.data).encode()
-                except ProtocolError:
-                    skipped += 1
-                    continue
-                t0 = rec.log_time_ns if t0 is None else t0
-                due = start + (rec.log_time_ns - t0) / 1e9 / args.speed
-                delay = due - time.monotonic()
-                if delay > 0 and stop.wait(delay):
-                    break
-                pub = publishers.get(key)
-                if pub is None:
-                    pub = publishers[key] = session.declare_publisher(
-                        key, encoding=payload_encoding(STATE_TOPICS[topic]), **state_qos()
-                    )
-                pub.put(payload)  # type: ignore[attr-defined]
-                sent += 1
-                if time.monotonic() >= next_progress:
-                    next_progress += 10.0
-                    print(f"replay: {sent} state messages so far", file=sys.stderr, flush=True)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    except SessionError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+            pub.put(payload)  # type: ignore[attr-defined]
+            sent += 1
+            if time.monotonic() >= next_progress:
+                next_progress += 10.0
+                print(f"replay: {sent} state messages so far", file=sys.stderr, flush=True)
     print(f"replayed {sent} state messages ({skipped} commands and others left out)")
     if not sent:
         print(

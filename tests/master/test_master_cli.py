@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
+from flexbridge.common.cli import main as flexbridge
 from flexbridge.common.messages import ServoJv
 from flexbridge.common.session import open_session
-from flexbridge.master.cli import master_main, spacemouse_main
+from flexbridge.master.cli import spacemouse_main
 from flexbridge.master.config import ButtonSettings, MasterConfig
 from flexbridge.master.input import SpaceMouseInput
 from flexbridge.master.node import Master
@@ -67,13 +68,15 @@ def test_record_then_replay(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 def test_master_refuses_a_bad_input_spec(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    assert master_main(["--input", "joystick"]) == 2
+    # a ConfigError travels to the dispatcher, which prints it on one line: exit 2
+    assert flexbridge(["master", "--input", "joystick"]) == 2
     assert "must be spacemouse, sim:FILE or replay:FILE" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("[[segment]]\nseconds = -1\n")
-    assert master_main(["--input", f"sim:{bad}"]) == 2
+    assert flexbridge(["master", "--input", f"sim:{bad}"]) == 2
     assert "segment 1: seconds = -1" in capsys.readouterr().err
-    assert master_main(["--id", "a/b", "--input", f"sim:{bad}"]) == 2
+    assert flexbridge(["master", "--id", "a/b", "--input", f"sim:{bad}"]) == 2
+    assert "flexbridge master: error: --id a/b" in capsys.readouterr().err
 
 
 def master_on(text: str, cfg: MasterConfig | None = None) -> tuple[Master, FakeClock]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from flexbridge.common.cli import main as flexbridge
 from flexbridge.slave.cli import motoron_main, scan, sim_main, slave_main
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.sim.bench import SimBench
@@ -72,8 +73,11 @@ def test_slave_motoron_backend_without_hardware_fails_clearly(
 
 
 def test_slave_bad_endpoint_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
-    assert slave_main(["--listen", "localhost:7447"]) == 2
-    assert "must be a Zenoh endpoint" in capsys.readouterr().err
+    # the ConfigError travels to the dispatcher, which prints it on one line: exit 2
+    assert flexbridge(["slave", "--listen", "localhost:7447"]) == 2
+    err = capsys.readouterr().err
+    assert "must be a Zenoh endpoint" in err
+    assert err.startswith("flexbridge slave: error:")
 
 
 def test_sim_client_without_a_bench(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
