@@ -11,8 +11,11 @@ observer counts what it received, so the sequence gaps are counted too.
 
 The floors are measured in the same run:
 
-* bare zenoh-python, one process putting 64-byte payloads at 100 Hz to another;
-* the emulated I2C write of one Set all speeds frame.
+* bare zenoh-python, one process putting command-sized payloads at the SpaceMouse's
+  report rate to another;
+* the least a Python slave can do with the command (:data:`PIPELINE`): decode it in
+  Zenoh's callback, hand it to a loop thread, write one frame through the simulated bench;
+* one Set all speeds frame through the simulated bench, as the slave meets it.
 
 Then the slave's CPU per loop cycle and its period p99, from the same traces.
 """
@@ -30,7 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench._timing import per_call_s, table
+from bench._timing import table
+from flexbridge.master.sim import SPLIT_PERIOD_S
 
 SCRIPT = """format = "split"
 logical_max = 350
@@ -92,9 +96,77 @@ else:
         time.sleep(1.0)
         deadline = time.monotonic() + float(sys.argv[3]) - 2.0
         while time.monotonic() < deadline:
-            pub.put(f"{time.monotonic():<20.9f}".encode() + b" " * 44)
-            time.sleep(0.01)
+            pub.put(f"{time.monotonic():<20.9f}".encode() + b" " * (int(sys.argv[4]) - 20))
+            time.sleep(float(sys.argv[5]))
 """
+
+
+PIPELINE = r"""
+import json, sys, threading, time, msgpack, zenoh
+conf = zenoh.Config()
+conf.insert_json5("scouting/multicast/enabled", "false")
+mode, ep, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
+if mode == "pub":
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    with zenoh.open(conf) as s:
+        pub = s.declare_publisher("pipe/x", express=True, priority=zenoh.Priority.REAL_TIME)
+        time.sleep(1.0)
+        deadline, seq = time.monotonic() + seconds - 2.0, 0
+        while time.monotonic() < deadline:
+            seq += 1
+            pub.put(msgpack.packb({"v": 2, "seq": seq, "stamp_mono": time.monotonic(),
+                                   "master": "m1", "velocity": [0.1, -0.2, 0.3, -0.4],
+                                   "deadman": True}))
+            time.sleep(float(sys.argv[4]))
+    sys.exit(0)
+from smbus2 import i2c_msg
+from flexbridge.slave.config import SlaveConfig
+from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.sim.bench import SimBench
+bench = SimBench(SlaveConfig())
+bench.start()
+frame = p.set_all_speeds([100, -100], crc=True)
+got, lock, wake, slot = [], threading.Lock(), threading.Event(), []
+def write(stamp):
+    bench.i2c_rdwr(i2c_msg.write(0x12, frame))
+    got.append(time.monotonic() - stamp)
+def on(sample):
+    cmd = msgpack.unpackb(sample.payload.to_bytes())
+    if mode == "inline":
+        write(cmd["stamp_mono"])
+        return
+    with lock:
+        slot.append(cmd["stamp_mono"])
+    wake.set()
+def loop(stop):
+    next_tick = time.monotonic()
+    while not stop.is_set():
+        if wake.wait(max(0.0, next_tick - time.monotonic())):
+            wake.clear()
+            with lock:
+                pending = slot[-1] if slot else None
+                slot.clear()
+            if pending is not None:
+                write(pending)
+        else:
+            next_tick += 1 / 200
+conf.insert_json5("listen/endpoints", json.dumps([ep]))
+stop = threading.Event()
+with zenoh.open(conf) as s:
+    s.declare_subscriber("pipe/x", on)
+    t = threading.Thread(target=loop, args=(stop,), daemon=True)
+    t.start()
+    print("ready", flush=True)
+    time.sleep(seconds)
+    stop.set()
+print(json.dumps(got), flush=True)
+"""
+"""The least a Python slave must do, in the slave's own structure: Zenoh's callback
+decodes the msgpack command and hands it to a loop thread, which wakes and writes one
+frame through the simulated bench (its stepping thread running, as in the slave). With
+``inline`` the callback writes the frame itself (no hand-off). No validation, no state
+machine, no controller, no telemetry: what remains of flexbridge's figure above this is
+flexbridge's own work."""
 
 
 def _free_port() -> int:
@@ -136,28 +208,60 @@ def _chrt() -> list[str]:
     return ["chrt", "-f", str(RT)] if RT and shutil.which("chrt") else []
 
 
-def zenoh_floor(seconds: float = 6.0) -> list[float]:
-    """Bare zenoh-python between two processes: 64-byte puts at 100 Hz, put -> callback."""
+def command_size() -> int:
+    """The bytes of one servo_jv as the master sends it."""
+    from flexbridge.common.messages import ServoJv
+
+    cmd = ServoJv(
+        seq=10**6,
+        stamp_mono=time.monotonic(),
+        master="master1",
+        velocity=(0.1, -0.2, 0.01, -0.4),
+        deadman=True,
+    )
+    return len(cmd.encode())
+
+
+def _pair(script: str, sub_mode: str, seconds: float, *pub_args: str) -> list[float]:
+    """``script`` as a subscriber process and a publisher process; the subscriber's list."""
     ep = f"tcp/127.0.0.1:{_free_port()}"
     sub = subprocess.Popen(
-        [*_chrt(), sys.executable, "-c", FLOOR, "sub", ep, str(seconds)],
+        [*_chrt(), sys.executable, "-c", script, sub_mode, ep, str(seconds)],
         stdout=subprocess.PIPE,
         text=True,
     )
     _wait_line(sub, "ready")
-    pub = subprocess.Popen([*_chrt(), sys.executable, "-c", FLOOR, "pub", ep, str(seconds)])
+    pub = subprocess.Popen(
+        [*_chrt(), sys.executable, "-c", script, "pub", ep, str(seconds), *pub_args]
+    )
     out, _ = sub.communicate(timeout=seconds + 30)
     pub.wait(timeout=30)
     values: list[float] = json.loads(out.strip().splitlines()[-1])
     return values
 
 
-def i2c_floor() -> float:
-    """One Set all speeds frame through the simulated bench the slave runs on (s).
+def zenoh_floor(seconds: float = 6.0) -> list[float]:
+    """Bare zenoh-python between two processes, put -> callback: payloads of a command's
+    size at the SpaceMouse's report rate (one report every 8 ms), as the master sends."""
+    return _pair(FLOOR, "sub", seconds, str(command_size()), str(SPLIT_PERIOD_S))
 
-    The bench advances its plant and emulators on every transfer, under the slave's GIL:
-    that is part of what a frame costs here, and none of it exists on the Pi.
+
+def pipeline_floor(mode: str, seconds: float = 6.0) -> list[float]:
+    """:data:`PIPELINE` between two processes (``handoff`` or ``inline``), put -> frame."""
+    return _pair(PIPELINE, mode, seconds, str(SPLIT_PERIOD_S))
+
+
+def i2c_floor(frames: int = 400) -> float:
+    """One Set all speeds frame through the simulated bench, as the slave meets it (s).
+
+    The bench runs its stepping thread and each write comes 2-4 ms after the last, as a
+    command does between the slave's ticks, so the write steps the plant as it does in
+    the slave; the median of ``frames`` writes. None of this exists on the Pi, where the
+    frame is the bus's own time instead (7 bytes with the address: about 0.65 ms at
+    100 kHz, 0.16 ms at 400 kHz, with the GIL released).
     """
+    import random
+
     from smbus2 import i2c_msg
 
     from flexbridge.slave.config import SlaveConfig
@@ -165,12 +269,19 @@ def i2c_floor() -> float:
     from flexbridge.slave.sim.bench import SimBench
 
     bench = SimBench(SlaveConfig())
+    bench.start()
     frame = p.set_all_speeds([100, -100], crc=True)
-
-    def write() -> None:
-        bench.i2c_rdwr(i2c_msg.write(0x12, frame))
-
-    return per_call_s(write)
+    rng = random.Random(13)
+    took = []
+    try:
+        for _ in range(frames):
+            time.sleep(rng.uniform(0.002, 0.004))
+            t = time.perf_counter()
+            bench.i2c_rdwr(i2c_msg.write(0x12, frame))
+            took.append(time.perf_counter() - t)
+    finally:
+        bench.stop()
+    return _pct(took, 0.5)
 
 
 def run_one(
@@ -309,6 +420,9 @@ def run() -> str:
     floor = zenoh_floor()
     i2c = i2c_floor()
     floor_p99 = _pct(floor, 0.99) + i2c
+    handoff = pipeline_floor("handoff")
+    inline = pipeline_floor("inline")
+    pipe_p99 = _pct(handoff, 0.99)
     rows, scale = [], []
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
@@ -321,10 +435,17 @@ def run() -> str:
                 p99 = _pct(lat, 0.99)
                 if rate == 200.0:
                     rows.append(
-                        [where, str(n), str(len(lat)), *_ms(lat), f"{p99 / floor_p99:.2f}x"]
+                        [
+                            where,
+                            str(n),
+                            str(len(lat)),
+                            *_ms(lat),
+                            f"{p99 / floor_p99:.2f}x",
+                            f"{p99 / pipe_p99:.2f}x",
+                        ]
                     )
                 periods = doc["periods_s"]
-                cpu_cycle = doc["cpu_s"] / max(1, len(periods))  # every thread, from start
+                cpu_cycle = doc["cpu_s"] / max(1, len(periods))  # from the loop's start
                 base_cpu = base_cpu or cpu_cycle
                 sent = doc["measured_stamps"]
                 gaps = sum(o["gaps"] for o in doc["observers"])
@@ -349,9 +470,17 @@ def run() -> str:
         f"SCHED_FIFO {RT})",
         "",
         f"Floors, same run: zenoh put -> callback p50 {_pct(floor, 0.5) * 1e3:.3f} ms, "
-        f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts); one frame through the "
-        "simulated bench (plant and emulators included) "
-        f"{i2c * 1e3:.3f} ms; floor p99 = {floor_p99 * 1e3:.3f} ms.",
+        f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts of {command_size()} B every "
+        f"{SPLIT_PERIOD_S * 1e3:g} ms); one frame through the simulated bench as the slave "
+        f"meets it (plant step and emulator) {i2c * 1e3:.3f} ms; floor p99 = "
+        f"{floor_p99 * 1e3:.3f} ms (the target is 1.5x this).",
+        "",
+        "The least a Python slave can do, same run (put -> frame: decode in Zenoh's callback, "
+        "hand to a loop thread, one frame through the simulated bench): p50 "
+        f"{_pct(handoff, 0.5) * 1e3:.3f} ms, p99 {pipe_p99 * 1e3:.3f} ms "
+        f"({pipe_p99 / floor_p99:.2f}x the floor); with the frame written in the callback "
+        f"(no hand-off) p50 {_pct(inline, 0.5) * 1e3:.3f} ms, p99 "
+        f"{_pct(inline, 0.99) * 1e3:.3f} ms.",
         "",
         table(
             [
@@ -363,11 +492,15 @@ def run() -> str:
                 "p99 [ms]",
                 "max [ms]",
                 "p99 / floor",
+                "p99 / least Python",
             ],
             rows,
         ),
         "",
         "### Slave cost as observers grow (same runs)",
+        "",
+        "CPU/cycle: the slave process's CPU (every thread: the loop, Zenoh's callbacks and "
+        "runtime) from the loop's start to its end, less the simulated bench's, per cycle.",
         "",
         table(
             [
@@ -427,7 +560,8 @@ def pinned_table(seconds: float) -> str:
             "",
             f"The Pi 5 column assumes a Cortex-A76 core {PI5_SLOWDOWN:g}x slower than this "
             "machine's for CPython (an assumption, not a measurement: rerun this table on "
-            "the Pi). CPU/cycle is the whole process's (every thread), from start.",
+            "the Pi). CPU/cycle is the whole process's (every thread) from the loop's start, "
+            "less the simulated bench's own CPU (which the Pi does not run).",
         ]
     )
 

@@ -7,7 +7,6 @@ import dataclasses
 import json
 import logging
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -127,7 +126,8 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                 identity_of=identity_of if sec.enabled else None,
                 trace=bool(args.trace),
             )
-            started = (time.monotonic(), time.process_time())
+            if slave.trace is not None and hasattr(hw.bench, "cpu_seconds"):
+                slave.trace.simulation_cpu = hw.bench.cpu_seconds
             try:
                 with (
                     open_session(cfg.zenoh, "slave", profile) as session,
@@ -155,8 +155,7 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
             finally:
                 slave.shutdown()  # motors first, whatever happened
                 if slave.trace is not None:
-                    wall, cpu = time.monotonic() - started[0], time.process_time() - started[1]
-                    doc = slave.trace.document(slave.stats, cpu, wall)
+                    doc = slave.trace.document(slave.stats)
                     Path(args.trace).write_text(json.dumps(doc), encoding="utf-8")
     except (SessionError, HardwareError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)

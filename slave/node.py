@@ -342,16 +342,31 @@ class Trace:
     published: collections.Counter[str] = field(default_factory=collections.Counter)
     measured_stamps: list[float] = field(default_factory=list)
     """``stamp_mono`` of every measured_js published: what an observer should have heard."""
+    simulation_cpu: Callable[[], float] = lambda: 0.0
+    """CPU seconds the simulated bench has used (in this process), excluded from ``cpu_s``."""
+    _start: tuple[float, float, float] | None = None
 
-    def document(self, stats: LoopStats, cpu_s: float, wall_s: float) -> dict[str, Any]:
-        """The JSON document: periods, per-command latency, publications, CPU."""
+    def loop_started(self) -> None:
+        """Start the CPU window here: start-up (imports, INIT, the first collection) is out."""
+        self._start = (time.monotonic(), time.process_time(), self.simulation_cpu())
+
+    def document(self, stats: LoopStats) -> dict[str, Any]:
+        """The JSON document: periods, per-command latency, publications, CPU.
+
+        ``cpu_s`` is the process's CPU (every thread: the loop, Zenoh's callbacks and its
+        runtime) from the loop's start to now, less the simulated bench's; ``wall_s`` is
+        the same window's length.
+        """
+        wall, cpu, sim = self._start or (time.monotonic(), time.process_time(), 0.0)
+        sim_s = self.simulation_cpu() - sim
         return {
             "periods_s": self.periods,
             "commands": [list(x) for x in stats.latencies],
             "published": dict(self.published),
             "measured_stamps": self.measured_stamps,
-            "cpu_s": cpu_s,
-            "wall_s": wall_s,
+            "cpu_s": time.process_time() - cpu - sim_s,
+            "simulation_cpu_s": sim_s,
+            "wall_s": time.monotonic() - wall,
         }
 
 
@@ -683,6 +698,9 @@ class Slave:
         with self._faults_named("the control cycle"):
             arrival = self.inbox.take_pending()  # heard before silence is judged
             self._sense()
+            # a command that came while the bus was read goes out with this cycle's frame,
+            # not after the telemetry and the next wake-up (that wait was the p99's tail)
+            arrival = self.inbox.take_pending() or arrival
             self._watchdog(now, arrival, late_s)
             self._drive(now, arrival)
         if self._silence is not None:
@@ -1211,6 +1229,8 @@ class Slave:
         self.publish(start)
         self.notifier.ready(f"{self.machine.state}, loop {self.cfg.loop.rate_hz:g} Hz")
         settle_heap()
+        if self.trace is not None:
+            self.trace.loop_started()
         cpu = CpuClock()
         cpu_before = cpu.sample()
         schedule = FixedRate(self.period_s, self.clock())

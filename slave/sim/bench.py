@@ -23,10 +23,11 @@ through :mod:`flexbridge.slave.sim.remote`):
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from smbus2 import i2c_msg
@@ -40,6 +41,10 @@ FAULTS = ("nack", "corrupt", "brownout", "reset", "motor_fault", "stuck", "slip"
 """What :meth:`SimBench.inject` can do."""
 
 _STEP_S = 0.004  # the Motoron timeout's own resolution; every bus access also advances
+_MIN_STEP_S = 0.0005
+"""The plant steps only once this much time has passed: a loop cycle makes several bus
+transfers within tens of microseconds, and stepping the plant for each cost more than the
+slave's own work (its encoders are then at most this stale, well under one loop period)."""
 _ROTATION_MARGIN_DEG = 10.0
 _TENDON_MARGIN_MM = 0.5
 
@@ -102,18 +107,41 @@ class SimBench:
         self._last = clock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._cpu_s = 0.0
+        self._depth = 0
+
+    def cpu_seconds(self) -> float:
+        """CPU time spent simulating so far (every thread): what the slave's figures exclude.
+
+        On the Pi there is no plant or emulator; a benchmark of the slave subtracts this.
+        """
+        with self._lock:
+            return self._cpu_s
+
+    @contextlib.contextmanager
+    def _simulating(self) -> Iterator[None]:
+        """Hold the lock and count this thread's CPU time (once, however deeply nested)."""
+        with self._lock:
+            self._depth += 1
+            start = time.thread_time() if self._depth == 1 else 0.0
+            try:
+                yield
+            finally:
+                self._depth -= 1
+                if self._depth == 0:
+                    self._cpu_s += time.thread_time() - start
 
     # --- the seams the slave uses ---
 
     def i2c_rdwr(self, *msgs: i2c_msg) -> None:
         """smbus2's combined transfer, on the emulated bus."""
-        with self._lock:
+        with self._simulating():
             self.advance()
             self.bus.i2c_rdwr(*msgs)
 
     def read(self) -> dict[str, int]:
         """Every motor's encoder count (the simulated encoder source)."""
-        with self._lock:
+        with self._simulating():
             self.advance()
             return {name: c.counts for name, c in self.plant.channels.items()}
 
@@ -129,11 +157,14 @@ class SimBench:
 
     def advance(self) -> None:
         """Bring the plant and the boards to the clock's now."""
-        with self._lock:
+        with self._simulating():
             now = self._clock()
-            dt, self._last = now - self._last, max(now, self._last)
+            dt = now - self._last
+            if dt < _MIN_STEP_S:
+                return
+            self._last = now
             # long gaps are cut into steps, so the hard stops and ramps stay accurate
-            steps = max(1, math.ceil(dt / 0.002)) if dt > 0 else 0
+            steps = max(1, math.ceil(dt / 0.002))
             for _ in range(min(steps, 1000)):
                 self.plant.step(dt / steps)
 

@@ -30,6 +30,21 @@ from dataclasses import dataclass, field
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, MotorVar, Status, Var
 
+# The status bits as plain ints: IntFlag arithmetic was a quarter of the bench's CPU.
+_COMMAND_TIMEOUT = int(Status.COMMAND_TIMEOUT)
+_COMMAND_TIMEOUT_LATCHED = int(Status.COMMAND_TIMEOUT_LATCHED)
+_CRC_ERROR = int(Status.CRC_ERROR)
+_ERROR_ACTIVE = int(Status.ERROR_ACTIVE)
+_MOTOR_DRIVING = int(Status.MOTOR_DRIVING)
+_MOTOR_FAULTING = int(Status.MOTOR_FAULTING)
+_MOTOR_FAULT_LATCHED = int(Status.MOTOR_FAULT_LATCHED)
+_MOTOR_OUTPUT_ENABLED = int(Status.MOTOR_OUTPUT_ENABLED)
+_NO_POWER = int(Status.NO_POWER)
+_NO_POWER_LATCHED = int(Status.NO_POWER_LATCHED)
+_PROTOCOL_ERROR = int(Status.PROTOCOL_ERROR)
+_RESET = int(Status.RESET)
+
+
 Clock = Callable[[], float]
 
 PRODUCT_ID = 0x00CC
@@ -106,7 +121,7 @@ class MotoronEmulator:
     def _power_up(self) -> None:
         now = self._clock()
         self.protocol_options = p.DEFAULT_PROTOCOL_OPTIONS
-        self.latched = int(Status.RESET)
+        self.latched = _RESET
         self.command_timeout_units = 1500 // p.COMMAND_TIMEOUT_UNIT_MS
         self.error_response = p.ErrorResponse.COAST
         self.error_mask = p.DEFAULT_ERROR_MASK
@@ -141,26 +156,26 @@ class MotoronEmulator:
         """The status-flag word as the board reports it now."""
         live = 0
         if self._timed_out:
-            live |= Status.COMMAND_TIMEOUT
+            live |= _COMMAND_TIMEOUT
         if any(m.faulting for m in self.motors):
-            live |= Status.MOTOR_FAULTING
+            live |= _MOTOR_FAULTING
         if self.vin_volts < NO_POWER_BELOW_V:
-            live |= Status.NO_POWER
+            live |= _NO_POWER
         flags = self.latched | live
         if flags & self.error_mask:
-            flags |= Status.ERROR_ACTIVE
+            flags |= _ERROR_ACTIVE
         if any(round(m.speed) != 0 for m in self.motors):
-            flags |= Status.MOTOR_DRIVING | Status.MOTOR_OUTPUT_ENABLED
+            flags |= _MOTOR_DRIVING | _MOTOR_OUTPUT_ENABLED
         elif any(m.vars[MotorVar.TARGET_BRAKE_AMOUNT] for m in self.motors) and not (
-            flags & Status.ERROR_ACTIVE
+            flags & _ERROR_ACTIVE
         ):
-            flags |= Status.MOTOR_OUTPUT_ENABLED
-        return int(flags)
+            flags |= _MOTOR_OUTPUT_ENABLED
+        return flags
 
     @property
     def error_active(self) -> bool:
         """Whether a masked error is stopping the motors."""
-        return bool(self.status & Status.ERROR_ACTIVE)
+        return bool(self.status & _ERROR_ACTIVE)
 
     def current_speed(self, motor: int) -> int:
         """Motor 1 or 2's current speed, -800..800: the duty the plant sees."""
@@ -186,7 +201,7 @@ class MotoronEmulator:
         m.fault_cause = active
         if active:
             m.faulting = True
-            self.latched |= Status.MOTOR_FAULT_LATCHED
+            self.latched |= _MOTOR_FAULT_LATCHED
 
     def inject_brown_out(self, volts: float) -> None:
         """Drop VIN to ``volts``; under 4.5 V the board reports no power."""
@@ -217,12 +232,12 @@ class MotoronEmulator:
     def _receive(self, byte: int) -> None:
         if byte & 0x80:
             if self._command is not None:
-                self.latched |= Status.PROTOCOL_ERROR  # a command cut short by another
+                self.latched |= _PROTOCOL_ERROR  # a command cut short by another
             self._data = []
             known = byte in p.DATA_LENGTH
             self._command = byte if known else None
             if not known:
-                self.latched |= Status.PROTOCOL_ERROR  # its data bytes are then ignored
+                self.latched |= _PROTOCOL_ERROR  # its data bytes are then ignored
                 return
         else:
             if self._command is None:
@@ -236,14 +251,14 @@ class MotoronEmulator:
         self._command, self._data = None, []
         if self.crc_commands:
             if data[-1] != p.crc7([command, *data[:-1]]):
-                self.latched |= Status.CRC_ERROR
+                self.latched |= _CRC_ERROR
                 return
             data = data[:-1]
         if self._execute(command, data):
             self._last_valid = self._clock()
             self._timed_out = False
         else:
-            self.latched |= Status.PROTOCOL_ERROR
+            self.latched |= _PROTOCOL_ERROR
 
     def _respond(self, data: bytes) -> None:
         wire = p.response(data, crc=self.crc_responses)
@@ -392,9 +407,9 @@ class MotoronEmulator:
         timeout_s = self.command_timeout_units * p.COMMAND_TIMEOUT_UNIT_MS / 1000
         if timeout_s > 0 and now - self._last_valid >= timeout_s:
             self._timed_out = True
-            self.latched |= Status.COMMAND_TIMEOUT_LATCHED
+            self.latched |= _COMMAND_TIMEOUT_LATCHED
         if self.vin_volts < NO_POWER_BELOW_V:
-            self.latched |= Status.NO_POWER_LATCHED
+            self.latched |= _NO_POWER_LATCHED
         stopping = self.error_active
         for m in self.motors:
             if m.faulting:

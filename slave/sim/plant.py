@@ -70,6 +70,18 @@ class Channel:
     current_a: float = 0.0
     encoder_revs: float = 0.0
     """The shaft angle the encoder believes (equal to ``revs`` while healthy)."""
+    _bounds: tuple[float, float, float, float] | None = field(
+        default=None, repr=False, compare=False
+    )
+    """(travel_min, travel_max, and their shaft angles): recomputed when a stop moves."""
+
+    def revs_bounds(self) -> tuple[float, float]:
+        """The shaft angles (revolutions) of the two hard stops, lower first."""
+        b = self._bounds
+        if b is None or b[0] != self.travel_min or b[1] != self.travel_max:
+            lo, hi = sorted((self.revs_at(self.travel_min), self.revs_at(self.travel_max)))
+            b = self._bounds = (self.travel_min, self.travel_max, lo, hi)
+        return b[2], b[3]
 
     def __post_init__(self) -> None:
         """Start at zero travel, which must lie between the stops."""
@@ -130,7 +142,7 @@ class Plant:
         target = duty * m.max_speed_rps
         c.speed_rps = target + (c.speed_rps - target) * math.exp(-dt / m.time_constant_s)
         revs = c.revs + c.speed_rps * dt
-        lo, hi = sorted((c.revs_at(c.travel_min), c.revs_at(c.travel_max)))
+        lo, hi = c.revs_bounds()
         if not lo <= revs <= hi:
             revs = min(hi, max(lo, revs))
             c.speed_rps = 0.0

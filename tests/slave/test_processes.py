@@ -364,3 +364,41 @@ def test_sigterm_stops_the_motors_first_and_exits_cleanly(
     last = {r["addr"]: r for r in records if r["op"] == "write"}
     assert {a: r["data"] for a, r in last.items()} == dict.fromkeys((0x10, 0x11, 0x12), coast)
     assert not any("error" in r for r in last.values())
+
+
+PUCK_SCRIPT = """format = "split"
+logical_max = 350
+[[segment]]
+seconds = 1.0
+[[segment]]
+seconds = 0.2
+buttons = ["left"]
+""" + "".join(f"[[segment]]\nseconds = 0.15\ntz = {0.5 if i % 2 else -0.5}\n" for i in range(12))
+
+
+def test_trace_times_each_command_from_its_report_to_its_frame(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
+) -> None:
+    """``--trace``: what the end-to-end benchmark reads, with the simulation's CPU kept out."""
+    trace, script = tmp_path / "trace.json", tmp_path / "puck.toml"
+    script.write_text(PUCK_SCRIPT)
+    slave = procs(flexbridge("slave", "--trace", str(trace), "--listen", loopback_endpoint))
+    slave.expect("INIT -> IDLE")
+    master = procs(flexbridge("master", "--input", f"sim:{script}", "--connect", loopback_endpoint))
+    time.sleep(1.2 + 12 * 0.15 + 0.5)
+    master.kill(signal.SIGTERM)
+    master.p.wait(timeout=10)
+    slave.kill(signal.SIGTERM)
+    assert slave.p.wait(timeout=10) == 0
+    doc = json.loads(trace.read_text())
+    commands = doc["commands"]
+    assert len(commands) >= 10  # the puck reversed 12 times: the gripper's speed changed
+    for stamp, arrival, frame in commands:
+        assert stamp <= arrival <= frame < stamp + 1.0  # one clock across the processes
+    # the window starts at the loop, so the periods fill it at 200 Hz
+    assert abs(len(doc["periods_s"]) - doc["wall_s"] * 200) < 0.1 * doc["wall_s"] * 200
+    assert doc["wall_s"] > 2.0
+    assert doc["simulation_cpu_s"] > 0.0  # the bench stepped, and was counted apart
+    assert 0.0 < doc["cpu_s"] < doc["wall_s"] * 2
+    measured = doc["published"][KEYS.measured_js]
+    assert measured == len(doc["measured_stamps"]) > 0
