@@ -5,7 +5,15 @@ from __future__ import annotations
 import platform
 import sys
 
-from bench import bench_bridges, bench_kinematics, bench_loop, bench_master, bench_messages, e2e
+from bench import (
+    bench_bridges,
+    bench_kinematics,
+    bench_loop,
+    bench_master,
+    bench_messages,
+    e2e,
+    link,
+)
 
 
 def main() -> int:
@@ -14,7 +22,15 @@ def main() -> int:
         f"## flexbridge benchmarks\n\npython {sys.version.split()[0]} on {platform.machine()}, "
         f"{platform.processor() or platform.platform()}\n"
     )
-    for module in (bench_messages, bench_kinematics, bench_loop, bench_master, bench_bridges, e2e):
+    for module in (
+        bench_messages,
+        bench_kinematics,
+        bench_loop,
+        bench_master,
+        bench_bridges,
+        e2e,
+        link,
+    ):
         print(module.run())
         print()
     return 0

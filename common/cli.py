@@ -28,6 +28,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "config": ("flexbridge.common.configcli:main", "show the effective master or slave config"),
     "router": ("flexbridge.common.router:main", "run an embedded Zenoh router"),
+    "netem": (
+        "flexbridge.common.netem:main",
+        "a TCP proxy that adds delay, jitter, loss, a rate limit or a blackhole",
+    ),
     "certs": ("flexbridge.common.certs:main", "make the CA and certificates for mutual TLS"),
     "doctor": ("flexbridge.common.doctor:main", "check this machine for a role, with the fixes"),
     "deploy": (

@@ -5,17 +5,27 @@ A state command goes to the key of its kind with the sender's id last
 
 These take an open Zenoh session (from :func:`flexbridge.common.session.open_session`)
 and never import zenoh themselves; every request carries its payload's encoding.
+:class:`PingAnswerer` is every master's answer to the slave's link probes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Callable
 from typing import Any
 
 from flexbridge.common.errors import FlexbridgeError, ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Command, Info, StateCommand, StateCommandReply
-from flexbridge.common.session import payload_encoding
+from flexbridge.common.messages import (
+    Command,
+    Info,
+    LinkPing,
+    LinkPong,
+    StateCommand,
+    StateCommandReply,
+)
+from flexbridge.common.session import command_qos, payload_encoding
 
 
 class NoReplyError(FlexbridgeError):
@@ -59,3 +69,48 @@ def request_info(session: Any, keys: Keys, timeout_s: float = 2.0) -> Info:
     """
     replies = session.get(keys.info, timeout=timeout_s)
     return Info.decode(_first_payload(replies, "info"))
+
+
+class PingAnswerer:
+    """A master's duty: answer the slave's link probes at once, from Zenoh's thread.
+
+    The slave times the answers on its own clock (``link/ping`` -> ``link/pong/<id>``);
+    a master that does not answer leaves the slave's link unmeasured, and it then holds
+    every joint still. ``on_ping`` (optional) sees each valid probe and its arrival time.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        keys: Keys,
+        master: str,
+        clock: Callable[[], float] = time.monotonic,
+        on_ping: Callable[[LinkPing, float], None] | None = None,
+    ) -> None:
+        """Declare the answer publisher and the probe subscriber."""
+        self.master, self.clock, self.on_ping = master, clock, on_ping
+        self.answered = 0
+        self.malformed = 0
+        self._pub = session.declare_publisher(
+            keys.link_pong(master), encoding=payload_encoding(LinkPong), **command_qos()
+        )
+        self._sub = session.declare_subscriber(keys.link_ping, self._on_ping)
+
+    def _on_ping(self, sample: Any) -> None:
+        now = self.clock()
+        try:
+            ping = LinkPing.decode(bytes(sample.payload.to_bytes()))
+        except ProtocolError:
+            self.malformed += 1
+            return
+        pong = LinkPong(master=self.master, seq=ping.seq, nonce=ping.nonce, stamp_mono=now)
+        self._pub.put(pong.encode())
+        self.answered += 1
+        if self.on_ping is not None:
+            self.on_ping(ping, now)
+
+    def undeclare(self) -> None:
+        """Stop answering."""
+        for entity in (self._sub, self._pub):
+            with contextlib.suppress(Exception):
+                entity.undeclare()

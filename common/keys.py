@@ -140,6 +140,31 @@ class Keys:
         """The slave's info queryable."""
         return self._key("info")
 
+    @property
+    def link_ping(self) -> str:
+        """The slave's probes of the link, slave -> every master."""
+        return self._key("link/ping")
+
+    def link_pong(self, master: str) -> str:
+        """One master's answers to the probes, master -> slave."""
+        _check_chunk("master id", master)
+        return self._key(f"link/pong/{master}")
+
+    @property
+    def link_pong_all(self) -> str:
+        """Selector of every master's answers (the slave's subscription)."""
+        return self._key("link/pong/*")
+
+    def link_quality(self, observer: str) -> str:
+        """One end's view of the link: ``slave`` or a master's id."""
+        _check_chunk("observer id", observer)
+        return self._key(f"link/quality/{observer}")
+
+    @property
+    def link_quality_all(self) -> str:
+        """Selector of every view of the link (monitors, the live view)."""
+        return self._key("link/quality/*")
+
     def alive(self, role: str, ident: str) -> str:
         """The liveliness token of one process: ``alive/<role>/<id>``."""
         if role not in ROLES:

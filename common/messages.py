@@ -692,6 +692,93 @@ class SetpointJs(Message):
 
 
 @dataclass(frozen=True, slots=True)
+class LinkPing(Message):
+    """The slave's probe of the link (key ``link/ping``), about 20 times a second.
+
+    Every master answers at once with a :class:`LinkPong`; the slave times the answer on
+    its own clock. ``nonce`` is random, so no one can answer a ping before receiving it.
+
+    Attributes:
+        stamp_mono: seconds on the slave's monotonic clock when it was sent.
+        seq: the slave's ping counter.
+        nonce: a random 64-bit number the answer must carry back.
+    """
+
+    KEY: ClassVar[str] = "link/ping"
+    MAX_BYTES: ClassVar[int] = 256
+    stamp_mono: float = spec(_stamp)
+    seq: int = spec(_uint64)
+    nonce: int = spec(_uint64)
+
+
+@dataclass(frozen=True, slots=True)
+class LinkPong(Message):
+    """A master's answer to one :class:`LinkPing` (key ``link/pong/<master>``).
+
+    Attributes:
+        master: the answering master's id; must equal the last chunk of the key.
+        seq: the ping's ``seq``.
+        nonce: the ping's ``nonce``.
+        stamp_mono: seconds on the master's monotonic clock when it answered (shown only:
+            the slave times the round trip on its own clock).
+    """
+
+    KEY: ClassVar[str] = "link/pong"
+    MAX_BYTES: ClassVar[int] = 256
+    master: str = spec(_ident)
+    seq: int = spec(_uint64)
+    nonce: int = spec(_uint64)
+    stamp_mono: float = spec(_stamp)
+
+
+@dataclass(frozen=True, slots=True)
+class LinkQuality(Message):
+    """One end's view of the link over a sliding window (key ``link/quality/<observer>``).
+
+    The slave's (``observer`` = ``slave``) times its pings' answers from the master it
+    follows and carries the speed scale it applies; a master's (``observer`` = its id)
+    times the echo of its own commands in setpoint_js, and counts the pings it missed.
+
+    Attributes:
+        stamp_mono: seconds on the observer's monotonic clock.
+        stamp_epoch: seconds since the Unix epoch on the observer's wall clock.
+        seq: the observer's publication counter.
+        observer: ``slave`` or the master's id.
+        peer: the other end (the master the slave follows, or the instrument), nil if none.
+        window_s: the window's length.
+        samples: round trips measured in the window.
+        rtt_p50_s: their median (s), nil without samples.
+        rtt_p90_s: their 90th percentile (s), nil without samples.
+        jitter_s: the mean change between consecutive round trips (s), nil below two.
+        loss: the fraction of probes in the window that went unanswered (0..1).
+        speed_scale: the fraction of every joint's speed limit the slave allows (0..1);
+            nil in a master's view.
+        reason: why the scale is what it is (``good``, or the figure over its bound).
+    """
+
+    KEY: ClassVar[str] = "link/quality"
+    stamp_mono: float = spec(_stamp)
+    stamp_epoch: float = spec(_stamp)
+    seq: int = spec(_uint64)
+    observer: str = spec(_ident)
+    peer: str | None = spec(_optional(_ident))
+    window_s: float = spec(_float(0.0, 3600.0))
+    samples: int = spec(_int(0, 1_000_000))
+    rtt_p50_s: float | None = spec(_optional(_float(0.0, 3600.0)))
+    rtt_p90_s: float | None = spec(_optional(_float(0.0, 3600.0)))
+    jitter_s: float | None = spec(_optional(_float(0.0, 3600.0)))
+    loss: float = spec(_float(0.0, 1.0))
+    speed_scale: float | None = spec(_optional(_float(0.0, 1.0)))
+    reason: str = spec(_text())
+
+    def _check_consistency(self) -> None:
+        if (self.rtt_p50_s is None) != (self.samples == 0):
+            raise ProtocolError("rtt_p50_s is nil exactly when samples = 0")
+        if (self.rtt_p90_s is None) != (self.rtt_p50_s is None):
+            raise ProtocolError("rtt_p50_s and rtt_p90_s are given together")
+
+
+@dataclass(frozen=True, slots=True)
 class AuditEntry(Message):
     """One state command the slave accepted or refused (key ``diagnostics/audit``).
 
@@ -780,6 +867,8 @@ DIAGNOSTICS_COUNTERS = (
     "silences_master_side",
     "silences_link_side",
     "twin_slaves",
+    "rejected_link_pong",
+    "link_holds",
 )
 """Every counter the slave reports in ``diagnostics.counters``, each always present
 (their meanings: docs/protocol.md)."""
@@ -844,6 +933,9 @@ PAYLOADS: tuple[type[Message], ...] = (
     Diagnostics,
     AuditEntry,
     Info,
+    LinkPing,
+    LinkPong,
+    LinkQuality,
 )
 """Every message type that travels as a payload of its own."""
 

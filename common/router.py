@@ -4,7 +4,9 @@ It listens where told, forwards between every session that connects, and on SIGI
 SIGTERM closes its session and exits 0. With the security profile (``--certs`` or
 ``[security] enabled`` in the ``--config`` file, the slave's TOML) it runs mutual TLS and
 enforces the access rules of that file's roster for its instrument: behind a router the
-rules live on the router, which every process reaches.
+rules live on the router, which every process reaches. Given one ``--config`` per
+instrument, it carries them all, each with its own roster's rules (two hands, two
+instruments, one router: a master's certificate is bound to its own instrument).
 """
 
 from __future__ import annotations
@@ -18,7 +20,13 @@ from collections.abc import Sequence
 from flexbridge.common.config import InstrumentSettings, ZenohSettings, load_section
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.realtime import add_realtime_argument, make_realtime
-from flexbridge.common.security import Profile, SlaveSecuritySettings, profile_for
+from flexbridge.common.security import (
+    Profile,
+    SlaveSecuritySettings,
+    acl_section,
+    merge_acl,
+    profile_for,
+)
 from flexbridge.common.session import (
     LOCAL_ENDPOINT,
     add_security_arguments,
@@ -43,7 +51,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--config",
         metavar="FILE",
-        help="the slave's TOML: its [instrument] and [security] roster give the rules",
+        action="append",
+        help="a slave's TOML: its [instrument] and [security] roster give the rules; once "
+        "per instrument the router carries (the first file's [security] table is used)",
     )
     parser.add_argument("--name", default="router", help="certificate router.<name> (default)")
     add_zenoh_arguments(parser)
@@ -76,13 +86,22 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
         print(f"{prog}: error: --mode must be router here, not {args.mode}", file=sys.stderr)
         return 2
     try:
-        instrument, security = InstrumentSettings(), SlaveSecuritySettings()
-        if args.config:  # the slave's file: only the two tables the rules need are read
-            instrument = load_section(InstrumentSettings, args.config, "instrument")
-            security = load_section(SlaveSecuritySettings, args.config, "security")
+        tables = [
+            (
+                load_section(InstrumentSettings, path, "instrument"),
+                load_section(SlaveSecuritySettings, path, "security"),
+            )
+            for path in args.config or ()  # only the two tables the rules need are read
+        ] or [(InstrumentSettings(), SlaveSecuritySettings())]
+        ids = [i.id for i, _ in tables]
+        if len(set(ids)) != len(ids):
+            raise ConfigError(f"--config: two files name the same instrument ({ids})")
         settings = settings_from_args(args, ZenohSettings(mode="router"))
-        sec = security_from_args(args, security)
-        profile = profile_for(sec, "router", args.name, instrument.keys, sec.roster)
+        sec = security_from_args(args, tables[0][1])
+        profile = profile_for(sec, "router", args.name, tables[0][0].keys, sec.roster)
+        if profile.acl is not None and len(tables) > 1:
+            acls = [acl_section(i.keys, s.roster, slave_behind=True) for i, s in tables]
+            profile = dataclasses.replace(profile, acl=merge_acl(acls))
     except (ConfigError, ValueError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

@@ -186,8 +186,11 @@ READ_KEYS = (
     "setpoint_js",
     "diagnostics",
     "diagnostics/audit",
+    "link/ping",
+    "link/quality/*",
 )
-"""The slave's state and telemetry: what every authenticated reader may receive."""
+"""The slave's state, telemetry and link probes, and every end's view of the link: what
+every authenticated reader may receive."""
 
 
 def _rule(rule_id: str, flow: str, messages: list[str], keys: list[str]) -> dict[str, Any]:
@@ -217,7 +220,7 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
     policies: list[dict[str, Any]] = []
 
     def grant(kind: str, cn: str, own: list[dict[str, Any]]) -> None:
-        sid = f"{kind}:{_slug(cn)}"
+        sid = f"{_slug(keys.instrument)}:{kind}:{_slug(cn)}"  # unique across instruments
         subjects.append({"id": sid, "cert_common_names": [cn]})
         for r in own:
             r["id"] = f"{sid}:{r['id']}"
@@ -249,6 +252,7 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
     for m in roster.masters:
         own = [
             _rule("command", "ingress", ["put"], [keys.servo_jv(m)]),
+            _rule("link", "ingress", ["put"], [keys.link_pong(m), keys.link_quality(m)]),
             _rule("token", "ingress", ["liveliness_token"], [keys.alive_master(m)]),
             _rule(
                 "state_command",
@@ -312,6 +316,25 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
         "subjects": subjects,
         "policies": policies,
     }
+
+
+def merge_acl(sections: list[dict[str, Any]]) -> dict[str, Any]:
+    """One ``access_control`` from several instruments' (a router that carries them all).
+
+    Each instrument's rules, subjects and policies are kept as they are: a certificate
+    bound to one instrument's keys gains nothing on another's.
+    """
+    merged: dict[str, Any] = {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [],
+        "subjects": [],
+        "policies": [],
+    }
+    for one in sections:
+        for part in ("rules", "subjects", "policies"):
+            merged[part].extend(one[part])
+    return merged
 
 
 # --- where a process may listen ---

@@ -28,11 +28,19 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from flexbridge.common.client import NoReplyError, request_state
+from flexbridge.common.client import NoReplyError, PingAnswerer, request_state
 from flexbridge.common.errors import IdentityInUseError, ProtocolError
-from flexbridge.common.messages import Command, OperatingState, ServoJv, SetpointJs
+from flexbridge.common.link import RoundTrips, SeqLoss, link_words
+from flexbridge.common.messages import (
+    Command,
+    LinkPing,
+    LinkQuality,
+    OperatingState,
+    ServoJv,
+    SetpointJs,
+)
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.session import command_qos, is_put, payload_encoding
+from flexbridge.common.session import command_qos, is_put, payload_encoding, state_qos
 from flexbridge.master.config import MasterConfig, button_bit
 from flexbridge.master.filters import dead_zone, low_pass
 from flexbridge.master.input import SpaceMouseInput
@@ -43,6 +51,10 @@ log = logging.getLogger("flexbridge.master")
 
 Vector = tuple[float, float, float, float]
 ZERO: Vector = (0.0, 0.0, 0.0, 0.0)
+LINK_WINDOW_S = 2.0
+"""The window of this master's link figures (round trips, jitter, loss)."""
+LINK_RATE_HZ = 5.0
+"""How often the master publishes them on ``link/quality/<id>``."""
 
 
 @dataclass
@@ -58,7 +70,14 @@ class SlaveView:
     owner: str | None = None
     masters: tuple[str, ...] | None = None
     """The master ids the slave sees alive (None until its first operating_state)."""
-    rtt_s: deque[float] = field(default_factory=lambda: deque(maxlen=200))
+    trips: RoundTrips = field(default_factory=lambda: RoundTrips(LINK_WINDOW_S))
+    """The command round trips (now minus the echoed stamp of this master's command)."""
+    pings: SeqLoss = field(default_factory=lambda: SeqLoss(LINK_WINDOW_S))
+    """The slave's link probes heard: their seq gaps are the loss this master sees."""
+    link: LinkQuality | None = None
+    """The slave's own view of the link (its speed scale), from ``link/quality/slave``."""
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    """Guards ``trips`` and ``pings`` (Zenoh's threads write, the loop reads)."""
     last_reply: str = ""
     slaves: set[str] = field(default_factory=set)
     """The slave tokens seen for the instrument: more than one is a twin."""
@@ -78,9 +97,11 @@ class Master:
         source: SpaceMouseInput,
         *,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
         """A master reading ``source``; nothing is published until :meth:`attached`."""
         self.cfg = cfg
+        self.wall_clock = wall_clock
         self.keys = cfg.instrument.keys
         self.source = source
         self.clock = clock
@@ -113,6 +134,9 @@ class Master:
         self._publisher: Any = None
         self._requests: deque[Command] = deque()
         self._wake = threading.Event()
+        self._link_pub: Any = None
+        self._last_link = -1e9
+        self._link_seq = 0
 
     # --- the pure part of one step ---
 
@@ -203,7 +227,56 @@ class Master:
         except ProtocolError:
             return
         if s.master == self.id and s.cmd_stamp_mono is not None:
-            self.slave.rtt_s.append(self.clock() - s.cmd_stamp_mono)
+            now = self.clock()
+            with self.slave.lock:
+                self.slave.trips.add(now, now - s.cmd_stamp_mono)
+
+    def _on_ping(self, ping: LinkPing, now: float) -> None:
+        with self.slave.lock:
+            self.slave.pings.add(now, ping.seq)
+
+    def _on_slave_link(self, sample: Any) -> None:
+        try:
+            self.slave.link = LinkQuality.decode(bytes(sample.payload.to_bytes()))
+        except ProtocolError:
+            return
+
+    def link_quality(self, now: float) -> LinkQuality:
+        """The master's own view of the link over the window (on ``link/quality/<id>``)."""
+        with self.slave.lock:
+            stats = self.slave.trips.stats(now)
+            loss = self.slave.pings.loss(now)
+        self._link_seq += 1
+        if stats.samples:
+            reason = "command echoes timed"
+        elif self.slave.state == "?":
+            reason = "no slave heard"
+        else:
+            reason = "no echo of this master's commands in the window"
+        return LinkQuality(
+            stamp_mono=now,
+            stamp_epoch=self.wall_clock(),
+            seq=self._link_seq,
+            observer=self.id,
+            peer=self.keys.instrument,
+            window_s=LINK_WINDOW_S,
+            samples=stats.samples,
+            rtt_p50_s=stats.rtt_p50_s,
+            rtt_p90_s=stats.rtt_p90_s,
+            jitter_s=stats.jitter_s,
+            loss=loss,
+            speed_scale=None,
+            reason=reason,
+        )
+
+    def _publish_link(self, now: float) -> None:
+        if self._link_pub is None or now - self._last_link < 1.0 / LINK_RATE_HZ:
+            return
+        self._last_link = now
+        try:
+            self._link_pub.put(self.link_quality(now).encode())
+        except Exception:  # the link figures must never stop the commands
+            log.exception("publishing link/quality failed")
 
     def _on_slave_token(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -242,11 +315,20 @@ class Master:
                 live.declare_subscriber(k.alive_slaves, self._on_slave_token, history=True)
             )
             declared.append(session.declare_subscriber(k.setpoint_js, self._on_setpoint))
+            declared.append(PingAnswerer(session, k, self.id, self.clock, self._on_ping))
+            declared.append(
+                session.declare_subscriber(k.link_quality("slave"), self._on_slave_link)
+            )
+            self._link_pub = session.declare_publisher(
+                k.link_quality(self.id), encoding=payload_encoding(LinkQuality), **state_qos()
+            )
+            declared.append(self._link_pub)
             self._session = session
             yield
         finally:
             self._session = None
             self._publisher = None
+            self._link_pub = None
             for entity in reversed(declared):
                 with contextlib.suppress(Exception):
                     entity.undeclare()
@@ -311,6 +393,7 @@ class Master:
                 if taken or now >= next_publish:
                     self.publish(velocity if self.deadman else ZERO, self.deadman)
                     next_publish = now + self.period_s
+                self._publish_link(now)
                 if on_tick is not None:
                     on_tick(self)
                 if not self.source.connected:
@@ -325,10 +408,8 @@ class Master:
             worker.join(timeout=3)
 
     def status_line(self) -> str:
-        """One line for the terminal: slave state, fault, round-trip time, input."""
+        """One line for the terminal: slave state, fault, the link, input."""
         s = self.slave
-        rtt = sorted(s.rtt_s)
-        rtt_text = f"rtt {rtt[len(rtt) // 2] * 1000:.1f} ms" if rtt else "rtt -"
         fault = f" {s.fault}: {s.fault_detail}" if s.fault else ""
         owner = f" owner {s.owner}" if s.owner else ""
         device = (
@@ -340,4 +421,8 @@ class Master:
         dm = "deadman" if self.deadman else "released"
         twin = f" TWO SLAVES ({len(s.slaves)}): holding still" if s.twin else ""
         state = f"slave {s.state}{twin}{fault}{owner}"
-        return f"{state} | {rtt_text} | {device} | {dm} v [{v}] | {s.last_reply}"
+        link = "link " + link_words(self.link_quality(self.clock()))
+        if s.link is not None and s.link.speed_scale is not None:
+            scale = s.link.speed_scale
+            link += f" speed {scale:.0%}" + (f" ({s.link.reason})" if scale < 1.0 else "")
+        return f"{state} | {link} | {device} | {dm} v [{v}] | {s.last_reply}"

@@ -332,6 +332,75 @@ class SimSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class LinkSettings:
+    """Speed follows the link: the slave's probes, and the curve from link quality to speed.
+
+    The slave probes every master (``link/ping``) and times the answers on its own clock;
+    over the window it takes the 90th percentile round trip and the jitter of the master
+    it follows. Up to ``good_*`` the joints may use their full speed limits; the limits
+    fall linearly to ``floor_fraction`` at ``floor_*``; above ``hold_*`` every speed is
+    zero (held, not FAULT: the watchdog's FAULT on silence is separate and unchanged).
+    """
+
+    enabled: bool = setting(
+        True, "scale the speed limits by the link's quality (false: always full speed)"
+    )
+    ping_rate_hz: float = setting(20.0, "probes of the link per second", unit="Hz", range=(1, 200))
+    window_s: float = setting(
+        2.0, "sliding window of the round trips, jitter and loss", unit="s", range=(0.2, 60)
+    )
+    good_rtt_ms: float = setting(
+        30.0, "full speed up to this round trip (90th percentile)", unit="ms", range=(0.1, 1e4)
+    )
+    floor_rtt_ms: float = setting(
+        150.0,
+        "the speed limits reach floor_fraction at this round trip",
+        unit="ms",
+        range=(0.1, 1e4),
+    )
+    hold_rtt_ms: float = setting(
+        300.0, "above this round trip every speed is zero", unit="ms", range=(0.1, 1e4)
+    )
+    good_jitter_ms: float = setting(
+        10.0, "full speed up to this jitter", unit="ms", range=(0.01, 1e4)
+    )
+    floor_jitter_ms: float = setting(
+        50.0,
+        "the speed limits reach floor_fraction at this jitter",
+        unit="ms",
+        range=(0.01, 1e4),
+    )
+    hold_jitter_ms: float = setting(
+        100.0, "above this jitter every speed is zero", unit="ms", range=(0.01, 1e4)
+    )
+    floor_fraction: float = setting(
+        0.25, "the fraction of the speed limits between floor and hold", range=(0, 1)
+    )
+    hold_loss: float = setting(
+        0.5, "above this fraction of unanswered probes every speed is zero", range=(0, 1)
+    )
+    recover_per_s: float = setting(
+        0.5,
+        "how fast the scale may rise again, in fractions of full speed per second (it "
+        "falls at once)",
+        unit="1/s",
+        range=(0.01, 100),
+    )
+
+    def __post_init__(self) -> None:
+        """The thresholds must rise: good < floor < hold, for the round trip and the jitter."""
+        for what, good, floor, hold in (
+            ("rtt", self.good_rtt_ms, self.floor_rtt_ms, self.hold_rtt_ms),
+            ("jitter", self.good_jitter_ms, self.floor_jitter_ms, self.hold_jitter_ms),
+        ):
+            if not good < floor <= hold:
+                raise ValueError(
+                    f"link.good_{what}_ms = {good:g}, floor_{what}_ms = {floor:g}, "
+                    f"hold_{what}_ms = {hold:g}: must rise (good < floor <= hold)"
+                )
+
+
+@dataclass(frozen=True, slots=True)
 class GripperSettings:
     """The gripper q3: the scissor linkage."""
 
@@ -359,6 +428,7 @@ class SlaveConfig:
     watchdog: WatchdogSettings = section(WatchdogSettings)
     loop: LoopSettings = section(LoopSettings)
     publish: PublishSettings = section(PublishSettings)
+    link: LinkSettings = section(LinkSettings, "speed follows the link's quality")
     boards: BoardSettings = section(BoardSettings)
     motors: MotorTable = section(MotorTable)
     limits: LimitSettings = section(LimitSettings)

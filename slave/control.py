@@ -70,20 +70,23 @@ class JointLimits:
 
 
 def limit_velocities(
-    position: Vector, velocity: Vector, limits: JointLimits
+    position: Vector, velocity: Vector, limits: JointLimits, speed_scale: float = 1.0
 ) -> tuple[Vector, tuple[bool, bool, bool, bool]]:
     """The velocities allowed at ``position`` and, per joint, whether a limit acted.
 
-    A velocity is capped at the joint's speed limit; it is zeroed when the joint is at or
-    beyond a position limit and the velocity points further out. Moving back inside is
-    always allowed.
+    A velocity is capped at the joint's speed limit times ``speed_scale`` (0..1, the
+    link's verdict); it is zeroed when the joint is at or beyond a position limit and the
+    velocity points further out, and everywhere when the scale is 0. Moving back inside
+    is always allowed (within the scaled limit).
     """
+    scale = min(1.0, max(0.0, speed_scale))
     out: list[float] = []
     limited: list[bool] = []
-    for q, v, lo, hi, vmax in zip(
+    for q, v, lo, hi, vmax_full in zip(
         position, velocity, limits.lower, limits.upper, limits.max_speed, strict=True
     ):
-        if (q >= hi and v > 0) or (q <= lo and v < 0):
+        vmax = vmax_full * scale
+        if (q >= hi and v > 0) or (q <= lo and v < 0) or (vmax <= 0.0 and v != 0.0):
             out.append(0.0)
             limited.append(True)
         elif abs(v) > vmax:
@@ -243,15 +246,18 @@ class Controller:
         velocity: Vector,
         vin: dict[str, float | None],
         measured_rps: dict[str, float],
+        *,
+        speed_scale: float = 1.0,
     ) -> ControlOutput:
         """Motor speeds for the commanded ``velocity`` at the estimated ``position``.
 
         ``vin`` is each motor's board supply, ``measured_rps`` each motor's shaft speed
-        from its encoder (for the PI).
+        from its encoder (for the PI); ``speed_scale`` scales every speed limit (the
+        link's verdict; 0 holds every joint still).
         """
         if position is None or velocity == (0.0, 0.0, 0.0, 0.0):
             return self.reset()
-        applied, limited = limit_velocities(position, velocity, self.limits)
+        applied, limited = limit_velocities(position, velocity, self.limits, speed_scale)
         if "extension" in self.motors:
             tendons = antagonistic_rates(
                 position[0], applied[0], extension_travel_mm, self.bending, self.antagonistic

@@ -60,6 +60,9 @@ from flexbridge.common.messages import (
     Info,
     JawMeasuredJs,
     JawScissor,
+    LinkPing,
+    LinkPong,
+    LinkQuality,
     MeasuredJs,
     Message,
     OperatingState,
@@ -70,7 +73,7 @@ from flexbridge.common.messages import (
     crtk_view,
 )
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.session import is_put, payload_encoding, state_qos
+from flexbridge.common.session import command_qos, is_put, payload_encoding, state_qos
 from flexbridge.common.systemd import Notifier
 from flexbridge.slave import control, fsm, watchdog
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
@@ -84,6 +87,7 @@ from flexbridge.slave.estimate import (
     joint_velocities,
 )
 from flexbridge.slave.i2c import I2CBus
+from flexbridge.slave.link import LinkGuard
 from flexbridge.slave.motors import MotorBank, is_nack
 from flexbridge.slave.schedule import FixedRate
 
@@ -486,6 +490,10 @@ class Slave:
         self._info: bytes | None = None
         self._silence: tuple[Arrival, float] | None = None
         """The owner's last command before a command_timeout, and when the fault was."""
+        self.link = LinkGuard(cfg.link)
+        """The link's probes, their answers and the speed scale (slave/link.py)."""
+        self._link_seq = 0
+        self._ping_pub: Any = None
 
     @property
     def applied(self) -> Vector:
@@ -703,8 +711,65 @@ class Slave:
             arrival = self.inbox.take_pending() or arrival
             self._watchdog(now, arrival, late_s)
             self._drive(now, arrival)
+        with self._faults_named("the link's probe"):
+            self._probe(now)
         if self._silence is not None:
             self._explain_silence(now)
+
+    def followed(self) -> str | None:
+        """The master whose link sets the speed scale: the owner, else the first alive."""
+        if self.machine.owner is not None:
+            return self.machine.owner
+        alive = self.inbox.alive_masters()
+        return alive[0] if alive else None
+
+    def _probe(self, now: float) -> None:
+        """Every 1/ping_rate: send a probe, judge the followed master's link, publish it."""
+        ping = self.link.due(now)
+        if ping is None:
+            return
+        if self._ping_pub is not None:
+            try:
+                self._ping_pub.put(ping.encode())
+            except Exception:  # a publication must never stop the loop
+                self.inbox.count("publish_errors")
+                log.exception("publishing link/ping failed")
+        peer = self.followed()
+        before = self.link.scale
+        v = self.link.judge(peer, now)
+        if v.changed:
+            teleop = self.machine.state is FsmState.TELEOP
+            if v.scale == 0.0 and before > 0.0 and teleop:
+                self.inbox.count("link_holds")
+            (log.warning if v.scale < 1.0 and teleop else log.info)(
+                "link to %s: speed %.0f%%, %s", peer or "(no master)", v.scale * 100, v.reason
+            )
+        self._link_seq += 1
+        pub = self._publishers.get(self.keys.link_quality("slave"))
+        if pub is None:
+            return
+        msg = LinkQuality(
+            stamp_mono=now,
+            stamp_epoch=self.wall_clock(),
+            seq=self._link_seq,
+            observer="slave",
+            peer=peer,
+            window_s=self.cfg.link.window_s,
+            samples=v.stats.samples,
+            rtt_p50_s=v.stats.rtt_p50_s,
+            rtt_p90_s=v.stats.rtt_p90_s,
+            jitter_s=v.stats.jitter_s,
+            loss=v.loss,
+            speed_scale=v.scale,
+            reason=v.reason,
+        )
+        try:
+            pub.put(msg.encode())
+            if self.trace is not None:
+                self.trace.published[self.keys.link_quality("slave")] += 1
+        except Exception:  # a publication must never stop the loop
+            self.inbox.count("publish_errors")
+            log.exception("publishing link/quality failed")
 
     def _explain_silence(self, now: float) -> None:
         """After a command_timeout: once the master is heard again, say which side was silent."""
@@ -879,6 +944,7 @@ class Slave:
             velocity,
             vin,
             self.rps,
+            speed_scale=self.link.scale,
         )
         if any(self.output.limited) and not any(before.limited):
             self.inbox.count("limit_hits")
@@ -1089,6 +1155,7 @@ class Slave:
             k.setpoint_js: SetpointJs,
             k.diagnostics: Diagnostics,
             k.audit: AuditEntry,
+            k.link_quality("slave"): LinkQuality,
         }
 
     def _refuse_twin(self, live: Any) -> None:
@@ -1155,7 +1222,22 @@ class Slave:
         def on_alive(sample: Any) -> None:
             master = k.last_chunk(str(sample.key_expr), "alive/master")
             if master is not None:
-                self.inbox.on_liveliness(master, is_put(sample))
+                alive = is_put(sample)
+                self.inbox.on_liveliness(master, alive)
+                if not alive:
+                    self.link.prober.forget(master)
+
+        def on_pong(sample: Any) -> None:
+            now = self.clock()
+            try:
+                pong = LinkPong.decode(bytes(sample.payload.to_bytes()))
+            except ProtocolError:
+                self.inbox.count("rejected_malformed")
+                return
+            key_id = k.last_chunk(str(sample.key_expr), "link/pong")
+            refused = self.link.prober.answer(pong, key_id, now)
+            if refused:
+                self.inbox.count(refused)
 
         def on_slave_alive(sample: Any) -> None:
             key = str(sample.key_expr)
@@ -1202,6 +1284,11 @@ class Slave:
             declared.append(session.declare_queryable(k.state_commands, on_state_command))
             declared.append(session.declare_queryable(k.safety_commands, on_state_command))
             declared.append(session.declare_queryable(k.info, on_info))
+            declared.append(session.declare_subscriber(k.link_pong_all, on_pong))
+            self._ping_pub = session.declare_publisher(
+                k.link_ping, encoding=payload_encoding(LinkPing), **command_qos()
+            )
+            declared.append(self._ping_pub)
             for key, cls in self.published_keys().items():
                 self._publishers[key] = session.declare_publisher(
                     key, encoding=payload_encoding(cls), **state_qos()
@@ -1211,6 +1298,7 @@ class Slave:
             yield
         finally:
             self._publishers = {}
+            self._ping_pub = None
             for entity in reversed(declared):
                 with contextlib.suppress(Exception):
                     entity.undeclare()

@@ -343,9 +343,11 @@ def check_motion(
     expected = 0.5 * (travel_rate(before, motor, vin_v) + travel_rate(after, motor, vin_v)) * dt
     if held or expected * limits.grasp_direction > 0:
         return MotionWatch(after, watch.unseen), None
-    # with nothing commanded, motion is the lag catching up (coasting on)
+    # with nothing commanded, motion is the lag catching up (coasting on); motion against
+    # the command is the lag too (a reversal: the motor still turns the old way for a
+    # time constant) and explains nothing, but it is no evidence against the encoder
     along = (measured if expected > 0 else -measured) if expected != 0.0 else abs(measured)
-    unseen = max(0.0, watch.unseen + abs(expected) - along / limits.credit)
+    unseen = max(0.0, watch.unseen + abs(expected) - max(0.0, along) / limits.credit)
     if unseen >= limits.bound:
         return MotionWatch(after, 0.0), unseen
     return MotionWatch(after, unseen), None

@@ -78,7 +78,7 @@ def session_script() -> str:
     return "\n".join(lines)
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
@@ -166,7 +166,7 @@ class DemoError(Exception):
     """A step did not behave."""
 
 
-def _wait(pred: Any, timeout: float, what: str, observed: Observed | None = None) -> None:
+def wait_until(pred: Any, timeout: float, what: str, observed: Observed | None = None) -> None:
     """Poll ``pred``; with ``observed``, a FAULT while waiting is a failure of its own."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -191,11 +191,11 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         old.unlink(missing_ok=True)
     script = out / "demo_session.toml"
     script.write_text(session_script(), encoding="utf-8")
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     # the master opens no listener and the slave relays for no one, so the recorder
     # listens on a loopback port of its own and the master is told to reach it too: the
     # recording then holds the commands as well as the slave's state
-    record_endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    record_endpoint = f"tcp/127.0.0.1:{free_port()}"
     sock = out / "bench.sock"
     connect = ["--connect", endpoint]
     rt = ["--realtime-priority", str(realtime_priority)]
@@ -220,7 +220,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         threading.Thread(target=lambda: _follow(monitor, observed), daemon=True).start()
         if not recorder.wait_line("recording", 20):
             raise DemoError("the recorder did not start (see record.log)")
-        _wait(lambda: observed.states, 20, "the monitor's first state")
+        wait_until(lambda: observed.states, 20, "the monitor's first state")
         time.sleep(0.3)
         master = start(
             "master",
@@ -235,10 +235,12 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
                 record_endpoint,
             ],
         )
-        _wait(lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed)
+        wait_until(
+            lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed
+        )
         report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
         report.append("master's " + _realtime_line(out / "master.log"))
-        _wait(
+        wait_until(
             lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)", observed
         )
         first_part = list(observed.measured)
@@ -258,18 +260,20 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             raise DemoError(f"bending reached {bend_max:.1f} deg, not about {BEND_DEG:g}")
         if abs(jaw_max - OPEN_DEG) > 0.2 * OPEN_DEG or jaw_end > 5.0:
             raise DemoError(f"the jaws went to {jaw_max:.1f} deg and back to {jaw_end:.1f}")
-        _wait(
+        wait_until(
             lambda: observed.path()[-1] == "TELEOP" and observed.path().count("TELEOP") >= 2,
             20,
             "the second enable",
             observed,
         )
         until = time.monotonic() + motion_s  # mid-motion; a FAULT before the kill is named
-        _wait(lambda: time.monotonic() >= until, motion_s + 1, "the kill, mid-motion", observed)
+        wait_until(
+            lambda: time.monotonic() >= until, motion_s + 1, "the kill, mid-motion", observed
+        )
         master.p.send_signal(signal.SIGKILL)
         killed = time.monotonic()  # the master is gone once the signal is sent
         master.stop(signal.SIGKILL)
-        _wait(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
+        wait_until(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
         fault_t, fault = next((t, s) for t, s in observed.states if s["fsm_state"] == "FAULT")
         after = fault["stamp_mono"] - killed
         report.append(
@@ -299,7 +303,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         report.append(f"flexbridge ctl reset: {ctl.stdout.strip() or ctl.stderr.strip()}")
         if ctl.returncode != 0:
             raise DemoError("reset was refused")
-        _wait(lambda: observed.state() == "IDLE", 5, "IDLE after reset")
+        wait_until(lambda: observed.state() == "IDLE", 5, "IDLE after reset")
         report.append("states passed through: " + " -> ".join(observed.path()))
         final = observed.measured[-1][1]
         report.append(
@@ -408,6 +412,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
         f"(0: none; default {DEMO_PRIORITY})",
     )
     parser.add_argument(
+        "--bimanual",
+        action="store_true",
+        help="two instruments (lap1, lap2) and two scripted SpaceMice through one router: "
+        "each hand moves only its instrument, and killing one master faults only its own",
+    )
+    parser.add_argument(
         "--duration",
         type=float,
         default=1.5,
@@ -436,14 +446,23 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _interrupted)
     try:
-        run(out, report, args.duration, args.realtime_priority)
+        if args.bimanual:
+            from flexbridge.common.console.bimanual import run_bimanual  # noqa: PLC0415
+
+            run_bimanual(out, report, args.realtime_priority)
+        else:
+            run(out, report, args.duration, args.realtime_priority)
     except DemoError as e:
         for line in report:
             print(f"  {line}")
         print(f"{prog}: FAILED: {e} (logs in {out}/)", file=sys.stderr)
         return 1
     print(
-        "flexbridge demo: slave, master, recorder and monitor as processes over Zenoh on loopback"
+        "flexbridge demo --bimanual: two slaves, two masters, a router, a recorder and a "
+        "monitor as processes over Zenoh on loopback"
+        if args.bimanual
+        else "flexbridge demo: slave, master, recorder and monitor as processes over Zenoh "
+        "on loopback"
     )
     for line in report:
         print(f"  {line}")

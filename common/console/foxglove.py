@@ -34,7 +34,7 @@ from flexbridge.common.console.topics import TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, MissingExtraError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
-from flexbridge.common.messages import Message, OperatingState, ServoJv, SetpointJs
+from flexbridge.common.messages import LinkQuality, Message, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.security import endpoint_is_loopback
 from flexbridge.common.session import (
     CONSOLE_NOTE,
@@ -119,7 +119,14 @@ class LiveView:
         base = f"/{self.prefix}/{instrument}"
         cls = type(msg)
         epoch = getattr(msg, "stamp_epoch", None) or time.time()
-        name = f"{base}/{topic}" + (f"/{msg.master}" if isinstance(msg, ServoJv) else "")
+        sender = (
+            msg.master
+            if isinstance(msg, ServoJv)
+            else msg.observer
+            if isinstance(msg, LinkQuality)
+            else None
+        )
+        name = f"{base}/{topic}" + (f"/{sender}" if sender else "")  # one channel per sender
         self._log(name, json_schema(cls), as_json(msg), epoch)
         if isinstance(msg, OperatingState):
             state = {
@@ -153,7 +160,8 @@ def layout(
     """The Foxglove layout for one instrument (JSON), built with foxglove-sdk's layout types.
 
     Joints; the jaw angle and grasp force; commanded (``master``'s ``servo_jv``) against
-    applied (``setpoint_js``) velocities; the command round trip; the state.
+    applied (``setpoint_js``) velocities; the command round trip; the link as the slave
+    sees it (its speed scale, round trip and jitter); the state.
     """
     _foxglove()
     import foxglove.layouts as fl  # noqa: PLC0415 - optional: the bridges extra
@@ -185,6 +193,13 @@ def layout(
         + [(f"{base}/setpoint_js.velocity[{i}]", f"applied {JOINT_LABELS[i]}/s") for i in range(4)]
     )
     rtt = plot([(f"{base}/rtt.rtt_ms", "command round trip [ms]")])
+    link = plot(
+        [
+            (f"{base}/link/quality/slave.speed_scale", "speed scale (slave)"),
+            (f"{base}/link/quality/slave.rtt_p90_s", "link rtt p90 [s] (slave)"),
+            (f"{base}/link/quality/slave.jitter_s", "link jitter [s] (slave)"),
+        ]
+    )
     state = fl.StateTransitionsPanel(
         config=fl.StateTransitionsConfig(
             paths=[
@@ -197,7 +212,12 @@ def layout(
         direction="column",
         items=[
             item(fl.SplitContainer(direction="row", items=[item(joints), item(jaw)]), 2),
-            item(fl.SplitContainer(direction="row", items=[item(velocity, 2), item(rtt)]), 2),
+            item(
+                fl.SplitContainer(
+                    direction="row", items=[item(velocity, 2), item(rtt), item(link)]
+                ),
+                2,
+            ),
             item(state),
         ],
     )

@@ -22,6 +22,7 @@ from flexbridge.common.console.topics import STATE_TOPICS, as_json
 from flexbridge.common.console.watch import InstrumentView, Watch, presence_name
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.link import link_words
 from flexbridge.common.messages import (
     JOINT_NAMES,
     Diagnostics,
@@ -114,6 +115,11 @@ def render(instrument: str, v: InstrumentView, now: float) -> str:
     echo = v.echo_ms()
     echo_text = f"{echo[0]:.1f} / {echo[1]:.1f} ms (p50/p99)" if echo else "-"
     lines.append(f"commands     {v.command_rate(now):5.0f} /s   command->echo {echo_text}")
+    for observer in sorted(v.links, key=lambda o: (o != "slave", o)):
+        q = v.links[observer]
+        seen = now - v.links_at.get(observer, now)
+        stale = f"  (last {seen:.0f} s ago)" if seen > LOST_AFTER_S else ""
+        lines.append(f"link {observer:<8}{link_words(q)}{stale}")
     diag = v.latest.get("diagnostics")
     if isinstance(diag, Diagnostics):
         c = diag.counters

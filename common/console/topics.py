@@ -25,6 +25,7 @@ from flexbridge.common.messages import (
     Diagnostics,
     JawMeasuredJs,
     JawScissor,
+    LinkQuality,
     MeasuredJs,
     Message,
     OperatingState,
@@ -43,11 +44,17 @@ STATE_TOPICS: dict[str, type[Message]] = {
 }
 """What the slave publishes; a replay republishes these and nothing else."""
 
-TOPICS: dict[str, type[Message]] = {"servo_jv": ServoJv, **STATE_TOPICS}
-"""Every published topic (the queryables are not topics)."""
+TOPICS: dict[str, type[Message]] = {
+    "servo_jv": ServoJv,
+    **STATE_TOPICS,
+    "link/quality": LinkQuality,
+}
+"""Every topic watched and recorded (the queryables are not topics, and the link's probes
+and their answers, ``link/ping`` and ``link/pong/<master>``, are the link's plumbing)."""
 
-PER_SENDER = frozenset({"servo_jv"})
-"""Topics whose keys end in the sender's id: ``servo_jv/<master>``."""
+PER_SENDER = frozenset({"servo_jv", "link/quality"})
+"""Topics whose keys end in the sender's id: ``servo_jv/<master>``,
+``link/quality/<observer>``."""
 
 ALIVE = "alive"
 

@@ -37,7 +37,7 @@ from flexbridge.common.console.topics import (
 )
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Message, ServoJv, SetpointJs
+from flexbridge.common.messages import LinkQuality, Message, ServoJv, SetpointJs
 from flexbridge.common.session import is_put
 
 OnMessage = Callable[[str, str, float, Any], None]
@@ -72,6 +72,10 @@ class InstrumentView:
     echo_s: deque[float] = field(default_factory=lambda: deque(maxlen=500))
     limits: str | None = None
     """The joint limits from the slave's ``info`` (fetched once by the monitor)."""
+    links: dict[str, LinkQuality] = field(default_factory=dict)
+    """Each end's latest view of the link, by observer (``slave`` or a master's id)."""
+    links_at: dict[str, float] = field(default_factory=dict)
+    """When each of those arrived (this watcher's clock)."""
     limits_asked_at: float = -1e9
 
     def command_rate(self, now: float) -> float:
@@ -160,6 +164,8 @@ class Watch:
                     if len(v.sent) > 4000:
                         for key in list(v.sent)[:2000]:
                             del v.sent[key]
+                elif isinstance(msg, LinkQuality):
+                    v.links[msg.observer], v.links_at[msg.observer] = msg, now
                 elif isinstance(msg, SetpointJs) and msg.master is not None and msg.seq is not None:
                     t0 = v.sent.pop((msg.master, msg.seq), None)
                     if t0 is not None:

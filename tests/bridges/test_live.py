@@ -42,7 +42,11 @@ def test_every_put_says_what_it_carries(slave: str) -> None:
         s.declare_subscriber(
             f"{KEYS.base}/**", lambda x: seen.setdefault(str(x.key_expr), str(x.encoding))
         )
-        wait_for(lambda: len(seen) >= 5, 10, "the slave's topics")
+        wait_for(
+            lambda: {KEYS.operating_state, KEYS.measured_js} <= set(seen) and len(seen) >= 5,
+            10,
+            "the slave's topics",
+        )
     assert seen[KEYS.operating_state] == "application/msgpack;flexbridge.OperatingState.v2"
     assert seen[KEYS.measured_js] == "application/msgpack;flexbridge.MeasuredJs.v2"
     assert all(e.startswith("application/msgpack;flexbridge.") for e in seen.values())
@@ -131,6 +135,7 @@ def test_foxglove_serves_the_state_live_to_a_websocket_client(
             "/flexbridge/lap1/operating_state",
             "/flexbridge/lap1/state",
             "/flexbridge/lap1/measured_js",
+            "/flexbridge/lap1/link/quality/slave",  # the link beside the state
         }
         while time.monotonic() < deadline and not wanted <= set(channels):
             frame = ws.recv(timeout=5)
@@ -156,6 +161,8 @@ def test_foxglove_serves_the_state_live_to_a_websocket_client(
         first = _frames(ws, lambda got: len(got) == len(wanted), subs, 15)
         assert first[state_id][-1]["fsm_state"] == "IDLE"
         assert first[by_topic["/flexbridge/lap1/measured_js"]][-1]["name"][0] == "q1_bend"
+        link = first[by_topic["/flexbridge/lap1/link/quality/slave"]][-1]
+        assert link["observer"] == "slave" and "speed_scale" in link
         estop = subprocess.run(
             flexbridge("ctl", "estop", "--connect", slave),
             capture_output=True,
@@ -208,8 +215,9 @@ def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_make
                 walk(v)
 
     walk(json.loads(shipped))
-    served = {f"/flexbridge/lap1/{t}" for t in TOPICS if t != "servo_jv"}
+    served = {f"/flexbridge/lap1/{t}" for t in TOPICS if t not in ("servo_jv", "link/quality")}
     served |= {"/flexbridge/lap1/servo_jv/m1", "/flexbridge/lap1/state", "/flexbridge/lap1/rtt"}
+    served |= {"/flexbridge/lap1/link/quality/slave", "/flexbridge/lap1/link/quality/m1"}
     topics = {v.split(".", 1)[0] for v in values}
     assert topics <= served, topics - served
     assert {

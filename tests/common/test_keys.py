@@ -53,6 +53,9 @@ def test_every_payload_key_is_built_here() -> None:
         k.diagnostics,
         k.audit,
         k.info,
+        k.link_ping,
+        k.link_pong("m").rsplit("/", 1)[0],
+        k.link_quality("slave").rsplit("/", 1)[0],
     }
     assert {f"lab/or3/lap2/{cls.KEY}" for cls in PAYLOADS} == built
 

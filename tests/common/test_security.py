@@ -97,7 +97,11 @@ def test_the_rules_give_each_identity_its_own_keys_and_nothing_else() -> None:
     acl = acl_section(keys, ROSTER, slave_behind=False)
     assert acl["default_permission"] == "deny"
     b = keys.base
-    assert _allowed(acl, "master.m1", "ingress", "put") == {f"{b}/servo_jv/m1"}
+    assert _allowed(acl, "master.m1", "ingress", "put") == {
+        f"{b}/servo_jv/m1",
+        f"{b}/link/pong/m1",  # its answers to the slave's probes
+        f"{b}/link/quality/m1",  # its view of the link
+    }
     assert _allowed(acl, "master.m1", "ingress", "liveliness_token") == {f"{b}/alive/master/m1"}
     assert _allowed(acl, "master.m1", "ingress", "query") == {
         f"{b}/state_command/m1",
@@ -114,8 +118,11 @@ def test_the_rules_give_each_identity_its_own_keys_and_nothing_else() -> None:
     assert _allowed(acl, "monitor.nurse", "ingress", "liveliness_token") == {
         f"{b}/alive/monitor/nurse"
     }
-    # a monitor receives state, never another master's commands
+    # a monitor receives state and the link's views, never another master's commands
     assert f"{b}/servo_jv/m1" not in _allowed(acl, "monitor.nurse", "egress", "put")
+    assert f"{b}/link/pong/m1" not in _allowed(acl, "monitor.nurse", "egress", "put")
+    assert f"{b}/link/quality/*" in _allowed(acl, "monitor.nurse", "egress", "put")
+    assert f"{b}/link/ping" in _allowed(acl, "master.m1", "egress", "put")
     assert _rules_of(acl, "slave.lap1") == []  # on the slave itself its traffic is local
     behind = acl_section(keys, ROSTER, slave_behind=True)
     assert _allowed(behind, "slave.lap1", "ingress", "put") == {f"{b}/**"}

@@ -18,7 +18,7 @@ import pytest
 
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import MeasuredJs, OperatingState, ServoJv
+from flexbridge.common.messages import LinkQuality, MeasuredJs, OperatingState, ServoJv
 from flexbridge.common.session import open_session
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, wait_for
@@ -71,6 +71,10 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
             KEYS.measured_js,
             lambda s: opening.append(MeasuredJs.decode(s.payload.to_bytes()).position[2]),
         )
+        links: list[LinkQuality] = []
+        session.declare_subscriber(
+            KEYS.link_quality_all, lambda s: links.append(LinkQuality.decode(s.payload.to_bytes()))
+        )
         master = procs(
             flexbridge(
                 "master",
@@ -115,5 +119,14 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
     assert any(s.owner == "surgeon" for s in states if s.fsm_state == "TELEOP")
     # the slave opened the jaws: about 0.55 mm/s for most of a second
     assert 0.0003 < max(opening) < 0.0007
+    # the link: the master answered the slave's probes (the slave timed them, at full
+    # speed on loopback) and published its own view, timed from its commands' echoes
+    slave_view = [q for q in links if q.observer == "slave" and q.peer == "surgeon"]
+    assert slave_view and slave_view[-1].samples > 10
+    assert slave_view[-1].rtt_p90_s is not None and slave_view[-1].rtt_p90_s < 0.03
+    assert any(q.speed_scale == 1.0 and q.reason == "good" for q in slave_view)
+    master_view = [q for q in links if q.observer == "surgeon"]
+    assert master_view and max(q.samples for q in master_view) > 10
+    assert all(q.speed_scale is None and q.peer == "lap1" for q in master_view)
     slave.kill(signal.SIGTERM)
     assert slave.p.wait(timeout=10) == 0

@@ -14,7 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from flexbridge.common.client import NoReplyError, request_state
+from flexbridge.common.client import NoReplyError, PingAnswerer, request_state
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv
@@ -23,10 +23,14 @@ from flexbridge.common.security import SecuritySettings, profile_for
 from flexbridge.common.session import command_qos, open_session
 
 
-def stream_forever(send: Callable[[tuple[float, ...]], None], velocity: tuple[float, ...]) -> None:
-    """Send ``velocity`` at 100 Hz until the process ends."""
+def stream_forever(
+    send: Callable[[tuple[float, ...]], None], velocity: tuple[float, ...], reverse_s: float = 0.0
+) -> None:
+    """Send ``velocity`` at 100 Hz until the process ends (its sign flipped every ``reverse_s``)."""
+    start = time.monotonic()
     while True:
-        send(velocity)
+        flip = reverse_s > 0 and int((time.monotonic() - start) / reverse_s) % 2 == 1
+        send(tuple(-v for v in velocity) if flip else velocity)
         time.sleep(0.01)
 
 
@@ -34,8 +38,10 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--connect", required=True, action="append")
     parser.add_argument("--id", default="m1")
+    parser.add_argument("--instrument", default="lap1")
     parser.add_argument("--velocity", type=float, nargs=4, default=[0.0, 0.0, 0.001, 0.0])
     parser.add_argument("--realtime-priority", type=int, default=0)
+    parser.add_argument("--reverse-every", type=float, default=0.0, help="flip the sign (s)")
     parser.add_argument(
         "--commands", action="store_true", help="then read 'enable' lines from stdin"
     )
@@ -43,7 +49,7 @@ def main() -> None:
     parser.add_argument("--identity", help="the certificate to present (default master.<id>)")
     args = parser.parse_args()
     make_realtime(args.realtime_priority)
-    keys = Keys()
+    keys = Keys(args.instrument)
     settings = ZenohSettings(connect=tuple(args.connect), lease_ms=1000)
     security = SecuritySettings(
         enabled=bool(args.certs), certs_dir=args.certs or "", identity=args.identity or ""
@@ -51,6 +57,7 @@ def main() -> None:
     profile = profile_for(security, "master", args.id)
     with open_session(settings, "master", profile) as session:
         token = session.liveliness().declare_token(keys.alive_master(args.id))
+        PingAnswerer(session, keys, args.id)  # for the process's life, as a master must
         pub = session.declare_publisher(keys.servo_jv(args.id), **command_qos())
         seq = 0
 
@@ -76,7 +83,9 @@ def main() -> None:
         print("ENABLED" if reply.accepted else f"REFUSED {reply.reason}", flush=True)
         velocity = tuple(args.velocity)
         if args.commands:
-            threading.Thread(target=stream_forever, args=(send, velocity), daemon=True).start()
+            threading.Thread(
+                target=stream_forever, args=(send, velocity, args.reverse_every), daemon=True
+            ).start()
             for line in sys.stdin:  # each 'enable' asks until accepted (up to 10 s)
                 if line.strip() != "enable":
                     continue
@@ -94,7 +103,7 @@ def main() -> None:
             token.undeclare()  # type: ignore[no-untyped-call]
             return
         try:
-            stream_forever(send, velocity)
+            stream_forever(send, velocity, args.reverse_every)
         finally:
             token.undeclare()  # type: ignore[no-untyped-call]
 

@@ -12,7 +12,14 @@ import dataclasses
 import time
 from typing import Any
 
-from flexbridge.common.messages import Command, ServoJv, StateCommand, StateCommandReply
+from flexbridge.common.messages import (
+    Command,
+    LinkPing,
+    LinkPong,
+    ServoJv,
+    StateCommand,
+    StateCommandReply,
+)
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.node import Slave
 from flexbridge.slave.sim.bench import SimBench
@@ -73,6 +80,11 @@ class Rig:
         self.deadman = True
         self.streaming = False
         self._next_send = self.clock.t
+        self.answering = True
+        """Whether the master answers the slave's link probes."""
+        self.rtt = 0.0
+        """The round trip the answers take (a multiple of the period, in effect)."""
+        self._pings: list[LinkPing] = []
 
     # --- a master ---
 
@@ -127,12 +139,26 @@ class Rig:
     # --- time ---
 
     def tick(self) -> None:
-        """One control cycle after one period."""
+        """One control cycle after one period; the master answers the slave's probes."""
         self.clock.t += self.period
         if self.streaming and self.clock.t >= self._next_send:
             self.send()
             self._next_send = self.clock.t + 0.01
         self.slave.tick(self.clock.t)
+        self._answer_probe()
+
+    def _answer_probe(self) -> None:
+        """Answer the slave's probes, as a master does, ``self.rtt`` seconds after each."""
+        ping = self.slave.link.last_ping
+        if ping is not None and (not self._pings or self._pings[-1].seq < ping.seq):
+            self._pings.append(ping)
+        while self._pings and self.clock.t >= self._pings[0].stamp_mono + self.rtt - 1e-9:
+            ping = self._pings.pop(0)
+            if self.answering:
+                pong = LinkPong(
+                    master=self.MASTER, seq=ping.seq, nonce=ping.nonce, stamp_mono=self.clock.t
+                )
+                self.slave.link.prober.answer(pong, self.MASTER, self.clock.t)
 
     def run(self, seconds: float) -> None:
         """Tick for ``seconds``."""

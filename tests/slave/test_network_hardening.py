@@ -290,3 +290,105 @@ monitors = ["nurse", "other"]
         assert lap1["owner"] == "m1" and len(lap1["slaves"]) == 1
         assert json.loads(done.stdout)["routers"]
         monitor.kill()
+
+
+def test_one_router_two_instruments_each_masters_certificate_bound_to_its_own(
+    procs: Callable[[list[str]], Proc], tmp_path: Path
+) -> None:
+    """Two hands: the router carries lap1 and lap2, each with its own roster's rules."""
+    from flexbridge.common.client import NoReplyError, request_state
+    from flexbridge.common.messages import Command, ServoJv
+    from flexbridge.common.session import command_qos
+
+    certs = tmp_path / "certs"
+    _certs(
+        certs,
+        ("router", "router"),
+        ("slave", "lap1"),
+        ("slave", "lap2"),
+        ("master", "left"),
+        ("master", "right"),
+    )
+    router_ep = f"tls/127.0.0.1:{free_port()}"
+    configs = {}
+    for inst, hand in (("lap1", "left"), ("lap2", "right")):
+        configs[inst] = tmp_path / f"{inst}.toml"
+        configs[inst].write_text(
+            f"""
+[instrument]
+id = "{inst}"
+
+[zenoh]
+mode = "client"
+connect = ["{router_ep}"]
+listen = []
+
+[security]
+enabled = true
+certs_dir = "{certs}"
+
+[security.roster]
+masters = ["{hand}"]
+"""
+        )
+    router = procs(
+        flexbridge(
+            "router",
+            "--config",
+            str(configs["lap1"]),
+            "--config",
+            str(configs["lap2"]),
+            "--listen",
+            router_ep,
+        )
+    )
+    router.expect("listening on")
+    for cfg in configs.values():
+        procs(flexbridge("slave", "--config", str(cfg))).expect("INIT -> IDLE")
+    secure = ("--certs", str(certs))
+    for inst, hand in (("lap1", "left"), ("lap2", "right")):  # each hand on its own
+        master = procs(
+            master_command(
+                router_ep, 0, 0, 0, 0, master_id=hand, extra=(*secure, "--instrument", inst)
+            )
+        )
+        master.expect("ENABLED")
+    profile = Profile(SecuritySettings(enabled=True, certs_dir=str(certs)), "master.left")
+    lap2 = Keys("lap2")
+    with open_session(
+        ZenohSettings(mode="client", connect=(router_ep,), lease_ms=1000), "console", profile
+    ) as left:
+        heard = []
+        left.declare_subscriber(
+            lap2.operating_state,
+            lambda s: heard.append(OperatingState.decode(s.payload.to_bytes())),
+        )
+        # the left hand's certificate asks lap2 to stop, and streams motion at it: the
+        # router drops all of it (no key of lap2 is granted to master.left)
+        with pytest.raises(NoReplyError):
+            request_state(left, lap2, Command.DISABLE, "left", timeout_s=1.0)
+        pub = left.declare_publisher(lap2.servo_jv("left"), **command_qos())
+        for seq in range(1, 50):
+            cmd = ServoJv(
+                seq=seq,
+                stamp_mono=time.monotonic(),
+                master="left",
+                velocity=(0.0, 1.0, 0.0, 0.0),
+                deadman=True,
+            )
+            pub.put(cmd.encode())
+            time.sleep(0.005)
+        time.sleep(0.5)
+        assert heard == []  # it does not even hear lap2's state: not its instrument
+    with open_session(
+        ZenohSettings(mode="client", connect=(router_ep,), lease_ms=1000),
+        "console",
+        Profile(SecuritySettings(enabled=True, certs_dir=str(certs)), "master.right"),
+    ) as right:
+        states: list[OperatingState] = []
+        right.declare_subscriber(
+            lap2.operating_state,
+            lambda s: states.append(OperatingState.decode(s.payload.to_bytes())),
+        )
+        wait_for(lambda: states, 5, "lap2's state for its own hand")
+        assert states[-1].fsm_state == "TELEOP" and states[-1].owner == "right"

@@ -358,3 +358,26 @@ def test_travel_in_the_grasp_direction_is_never_unseen() -> None:
         if unseen is not None:
             break
     assert unseen is not None
+
+
+def test_motion_against_the_command_is_lag_not_evidence_against_the_encoder() -> None:
+    """A reversal: the board already drives the new way, the motor still turns the old way
+    for a time constant. That travel explains nothing, but it must not count as unseen
+    travel on top of the commanded one (it once did, twice over, and a full-speed rod
+    reversal faulted encoder_stuck)."""
+
+    def step(measured: float) -> MotionWatch:
+        return watchdog.check_motion(
+            MotionWatch(speed=100.0),  # the board's ramp is past zero, the new way
+            target_speed=300,
+            dt=0.005,
+            measured=measured,
+            vin_v=12.0,
+            motor=HEAD,
+            limits=CHECK,
+            held=False,
+        )[0]
+
+    still, back = step(0.0), step(-0.8)  # the motor still turning the old way
+    assert still.unseen > 0.0
+    assert back.unseen == pytest.approx(still.unseen)

@@ -1,0 +1,66 @@
+"""The monitor's text view: the jaw with its grasp force, and each end's view of the link."""
+
+from __future__ import annotations
+
+from flexbridge.common.console.monitor import render
+from flexbridge.common.console.watch import InstrumentView
+from flexbridge.common.messages import CrtkState, FsmState, JawScissor, LinkQuality, OperatingState
+
+
+def _link(observer: str, scale: float | None, reason: str) -> LinkQuality:
+    return LinkQuality(
+        stamp_mono=1.0,
+        stamp_epoch=1.0,
+        seq=1,
+        observer=observer,
+        peer="m1" if observer == "slave" else "lap1",
+        window_s=2.0,
+        samples=40,
+        rtt_p50_s=0.2015,
+        rtt_p90_s=0.2045,
+        jitter_s=0.0013,
+        loss=0.0,
+        speed_scale=scale,
+        reason=reason,
+    )
+
+
+def test_the_view_shows_the_grasp_force_and_the_link_with_its_speed_scale() -> None:
+    v = InstrumentView()
+    v.latest["operating_state"] = OperatingState(
+        stamp_mono=1.0,
+        stamp_epoch=1.0,
+        seq=1,
+        state=CrtkState.ENABLED,
+        is_homed=True,
+        is_busy=False,
+        fsm_state=FsmState.TELEOP,
+        fault=None,
+        fault_detail="",
+        owner="m1",
+        masters=("m1",),
+    )
+    v.received_at["operating_state"] = 10.0
+    v.latest["jaw/scissor"] = JawScissor(
+        stamp_mono=1.0,
+        stamp_epoch=1.0,
+        delta_l=0.002,
+        theta_total=0.66,
+        theta_jaw=0.33,
+        width=0.0145,
+        grasp_force=3.25,
+    )
+    v.links = {
+        "m1": _link("m1", None, "command echoes timed"),
+        "slave": _link("slave", 0.25, "degraded: rtt p90 204 ms"),
+    }
+    v.links_at = {"m1": 10.0, "slave": 10.0}
+    text = render("lap1", v, now=10.1)
+    jaw = next(line for line in text.splitlines() if line.startswith("jaw"))
+    assert "angle" in jaw and "grasp force 3.25 N" in jaw
+    lines = [line for line in text.splitlines() if line.startswith("link")]
+    assert lines[0].startswith("link slave") and "rtt 201.5/204.5 ms" in lines[0]
+    assert "speed 25% (degraded: rtt p90 204 ms)" in lines[0]
+    assert lines[1].startswith("link m1") and "speed" not in lines[1]
+    v.links_at["m1"] = 5.0  # a master's view that stopped coming is marked stale
+    assert "(last 5 s ago)" in render("lap1", v, now=10.1)
