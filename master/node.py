@@ -246,7 +246,6 @@ class Master:
         with self.slave.lock:
             stats = self.slave.trips.stats(now)
             loss = self.slave.pings.loss(now)
-        self._link_seq += 1
         if stats.samples:
             reason = "command echoes timed"
         elif self.slave.state == "?":
@@ -256,7 +255,7 @@ class Master:
         return LinkQuality(
             stamp_mono=now,
             stamp_epoch=self.wall_clock(),
-            seq=self._link_seq,
+            seq=self._link_seq + 1,  # the next publication's (the status line shows it too)
             observer=self.id,
             peer=self.keys.instrument,
             window_s=LINK_WINDOW_S,
@@ -274,7 +273,9 @@ class Master:
             return
         self._last_link = now
         try:
-            self._link_pub.put(self.link_quality(now).encode())
+            msg = self.link_quality(now)
+            self._link_seq = msg.seq
+            self._link_pub.put(msg.encode())
         except Exception:  # the link figures must never stop the commands
             log.exception("publishing link/quality failed")
 

@@ -128,5 +128,7 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
     master_view = [q for q in links if q.observer == "surgeon"]
     assert master_view and max(q.samples for q in master_view) > 10
     assert all(q.speed_scale is None and q.peer == "lap1" for q in master_view)
+    seqs = [q.seq for q in master_view]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # the status line skips none
     slave.kill(signal.SIGTERM)
     assert slave.p.wait(timeout=10) == 0
