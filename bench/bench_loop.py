@@ -32,7 +32,7 @@ from typing import Any
 
 import msgpack
 
-from bench._timing import per_call_s, table
+from bench._timing import pct, per_call_s, table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Command, ServoJv, StateCommand
@@ -46,11 +46,6 @@ from flexbridge.slave.sim.bench import SimBench
 
 RATES = (200.0, 500.0, 1000.0)
 SECONDS = 2.0
-
-
-def _pct(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
 def bare_loop(rate_hz: float, seconds: float) -> tuple[list[float], float]:
@@ -238,8 +233,8 @@ def _timing_rows() -> list[list[str]]:
                     f"{rate:g}",
                     name,
                     str(len(periods)),
-                    f"{_pct(err, 0.5):.0f}",
-                    f"{_pct(err, 0.99):.0f}",
+                    f"{pct(err, 0.5):.0f}",
+                    f"{pct(err, 0.99):.0f}",
                     f"{max(err):.0f}",
                     f"{cpu * 1e6:.0f}",
                     f"{sim * 1e6:.0f}",
@@ -384,8 +379,8 @@ def _ms(values: list[float]) -> list[str]:
     if not values:
         return ["-", "-", "-"]
     return [
-        f"{_pct(values, 0.5) * 1e3:.3f}",
-        f"{_pct(values, 0.99) * 1e3:.3f}",
+        f"{pct(values, 0.5) * 1e3:.3f}",
+        f"{pct(values, 0.99) * 1e3:.3f}",
         f"{max(values) * 1e3:.3f}",
     ]
 
@@ -466,7 +461,7 @@ def security_table(rate_hz: float = 200.0, commands: int = 300) -> str:
     for name, pairs in runs.items():
         inbox = [x for z, _ in pairs for x in z]
         frame = [x for _, t in pairs for x in t]
-        p50 = _pct(inbox, 0.5) * 1000 if inbox else float("nan")
+        p50 = pct(inbox, 0.5) * 1000 if inbox else float("nan")
         base.setdefault("p50", p50)
         rows.append(
             [name, "put -> slave inbox", str(len(inbox)), *_ms(inbox), f"{p50 / base['p50']:.2f}x"]

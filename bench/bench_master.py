@@ -20,7 +20,7 @@ import time
 from collections import deque
 from typing import Any
 
-from bench._timing import table
+from bench._timing import pct, table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.master.config import MasterConfig
 from flexbridge.master.input import SpaceMouseInput
@@ -76,11 +76,6 @@ class TimedPublisher:
 
     def undeclare(self) -> None:
         self.inner.undeclare()
-
-
-def _pct(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
 def baseline(n: int) -> tuple[list[float], float]:
@@ -166,16 +161,16 @@ def run() -> str:
         [
             "bare read -> UDP send (baseline)",
             str(len(base)),
-            f"{_pct(base, 0.5) * 1e3:.3f}",
-            f"{_pct(base, 0.99) * 1e3:.3f}",
+            f"{pct(base, 0.5) * 1e3:.3f}",
+            f"{pct(base, 0.99) * 1e3:.3f}",
             f"{base_cpu * 1e6:.0f}",
             "1.0x",
         ],
         [
             "master: read -> filter -> map -> servo_jv put",
             str(len(lat)),
-            f"{_pct(lat, 0.5) * 1e3:.3f}",
-            f"{_pct(lat, 0.99) * 1e3:.3f}",
+            f"{pct(lat, 0.5) * 1e3:.3f}",
+            f"{pct(lat, 0.99) * 1e3:.3f}",
             f"{cpu * 1e6:.0f}",
             f"{cpu / base_cpu:.1f}x" if base_cpu else "-",
         ],

@@ -33,7 +33,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench._timing import table
+from bench._procs import flex, wait_line
+from bench._timing import pct, table
 from flexbridge.master.sim import SPLIT_PERIOD_S
 
 SCRIPT = """format = "split"
@@ -175,29 +176,6 @@ def _free_port() -> int:
     return free_port()
 
 
-def _pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
-
-
-def _flex(*args: str) -> list[str]:
-    return [sys.executable, "-m", "flexbridge.common", *args]
-
-
-def _wait_line(proc: subprocess.Popen[str], word: str, timeout: float = 30.0) -> None:
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if word in line:
-            return
-        if not line and proc.poll() is not None:
-            raise RuntimeError(f"{proc.args!r}: exited before {word!r}")
-    raise RuntimeError(f"{proc.args!r}: no {word!r} within {timeout} s")
-
-
 RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", "20"))
 """SCHED_FIFO priority of the slave, the master and the floor's processes, as deployed
 (the unit and the demo run at 20; 0 for none). Without it the tail is the scheduler's:
@@ -230,7 +208,7 @@ def _pair(script: str, sub_mode: str, seconds: float, *pub_args: str) -> list[fl
         stdout=subprocess.PIPE,
         text=True,
     )
-    _wait_line(sub, "ready")
+    wait_line(sub, "ready")
     pub = subprocess.Popen(
         [*_chrt(), sys.executable, "-c", script, "pub", ep, str(seconds), *pub_args]
     )
@@ -281,7 +259,7 @@ def i2c_floor(frames: int = 400) -> float:
             took.append(time.perf_counter() - t)
     finally:
         bench.stop()
-    return _pct(took, 0.5)
+    return pct(took, 0.5)
 
 
 def run_one(
@@ -310,12 +288,12 @@ def run_one(
     try:
         if routed:
             router = subprocess.Popen(
-                _flex("router", "--listen", ep, "--realtime-priority", str(RT)),
+                flex("router", "--listen", ep, "--realtime-priority", str(RT)),
                 stdout=subprocess.PIPE,
                 text=True,
             )
             procs.append(router)
-            _wait_line(router, "listening on")
+            wait_line(router, "listening on")
             slave_net = ["--mode", "client", "--connect", ep]
             obs_args = ("client", ep)
             master_net = ["--connect", ep]
@@ -328,18 +306,18 @@ def run_one(
         if remote_bench:  # the simulated bench in a process of its own, off the slave's GIL
             sock = str(tmp / f"bench-{time.monotonic_ns()}.sock")
             served = subprocess.Popen(
-                [*_chrt(), *_flex("sim", "serve", "--socket", sock)],
+                [*_chrt(), *flex("sim", "serve", "--socket", sock)],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
                 text=True,
             )
             procs.append(served)
-            _wait_line(served, "serving")
+            wait_line(served, "serving")
             hardware = ["--hardware", "sim-remote", "--sim-socket", sock]
         slave = subprocess.Popen(
             [
                 *taskset,
-                *_flex("slave", "--config", str(config), "--trace", str(trace), *hardware),
+                *flex("slave", "--config", str(config), "--trace", str(trace), *hardware),
                 *slave_net,
             ],
             stdout=subprocess.PIPE,
@@ -347,7 +325,7 @@ def run_one(
             text=True,
         )
         procs.append(slave)
-        _wait_line(slave, "INIT -> IDLE")
+        wait_line(slave, "INIT -> IDLE")
         watchers = []
         for _ in range(observers):
             w = subprocess.Popen(
@@ -355,21 +333,21 @@ def run_one(
             )
             watchers.append(w)
         for w in watchers:
-            _wait_line(w, "ready")
+            wait_line(w, "ready")
         recorder = None
         if record:
             rec_net = ["--mode", "client", "--connect", ep] if routed else ["--connect", ep]
             recorder = subprocess.Popen(
-                _flex("record", str(tmp / f"soak-{time.monotonic_ns()}.mcap"), *rec_net),
+                flex("record", str(tmp / f"soak-{time.monotonic_ns()}.mcap"), *rec_net),
                 stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT,
                 text=True,
             )
             procs.append(recorder)
-            _wait_line(recorder, "recording")
+            wait_line(recorder, "recording")
         time.sleep(0.5)
         master = subprocess.Popen(
-            _flex(
+            flex(
                 "master",
                 "--input",
                 f"sim:{script}",
@@ -409,7 +387,7 @@ def run_one(
 
 
 def _ms(values: list[float]) -> list[str]:
-    return [f"{_pct(values, q) * 1e3:.3f}" for q in (0.5, 0.9, 0.99)] + [
+    return [f"{pct(values, q) * 1e3:.3f}" for q in (0.5, 0.9, 0.99)] + [
         f"{max(values) * 1e3:.3f}" if values else "-"
     ]
 
@@ -419,10 +397,10 @@ def run() -> str:
     seconds = float(os.environ.get("FLEXBRIDGE_E2E_SECONDS", "5"))
     floor = zenoh_floor()
     i2c = i2c_floor()
-    floor_p99 = _pct(floor, 0.99) + i2c
+    floor_p99 = pct(floor, 0.99) + i2c
     handoff = pipeline_floor("handoff")
     inline = pipeline_floor("inline")
-    pipe_p99 = _pct(handoff, 0.99)
+    pipe_p99 = pct(handoff, 0.99)
     rows, scale = [], []
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
@@ -432,7 +410,7 @@ def run() -> str:
                 doc = run_one(tmp, n, routed, rate, seconds)
                 lat = [f - s for s, _, f in doc["commands"]]
                 where = ("router" if routed else "peer") + f" {rate:g} Hz"
-                p99 = _pct(lat, 0.99)
+                p99 = pct(lat, 0.99)
                 if rate == 200.0:
                     rows.append(
                         [
@@ -460,7 +438,7 @@ def run() -> str:
                         str(n),
                         f"{cpu_cycle * 1e6:.0f}",
                         f"{cpu_cycle / base_cpu:.2f}x",
-                        f"{_pct(periods, 0.99) * 1e3:.2f}",
+                        f"{pct(periods, 0.99) * 1e3:.2f}",
                         str(gaps),
                         f"{missing}" if n else "-",
                     ]
@@ -469,18 +447,18 @@ def run() -> str:
         f"### End to end: report -> frame, with observers (200 Hz, loopback, processes, "
         f"SCHED_FIFO {RT})",
         "",
-        f"Floors, same run: zenoh put -> callback p50 {_pct(floor, 0.5) * 1e3:.3f} ms, "
-        f"p99 {_pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts of {command_size()} B every "
+        f"Floors, same run: zenoh put -> callback p50 {pct(floor, 0.5) * 1e3:.3f} ms, "
+        f"p99 {pct(floor, 0.99) * 1e3:.3f} ms ({len(floor)} puts of {command_size()} B every "
         f"{SPLIT_PERIOD_S * 1e3:g} ms); one frame through the simulated bench as the slave "
         f"meets it (plant step and emulator) {i2c * 1e3:.3f} ms; floor p99 = "
         f"{floor_p99 * 1e3:.3f} ms (the target is 1.5x this).",
         "",
         "The least a Python slave can do, same run (put -> frame: decode in Zenoh's callback, "
         "hand to a loop thread, one frame through the simulated bench): p50 "
-        f"{_pct(handoff, 0.5) * 1e3:.3f} ms, p99 {pipe_p99 * 1e3:.3f} ms "
+        f"{pct(handoff, 0.5) * 1e3:.3f} ms, p99 {pipe_p99 * 1e3:.3f} ms "
         f"({pipe_p99 / floor_p99:.2f}x the floor); with the frame written in the callback "
-        f"(no hand-off) p50 {_pct(inline, 0.5) * 1e3:.3f} ms, p99 "
-        f"{_pct(inline, 0.99) * 1e3:.3f} ms.",
+        f"(no hand-off) p50 {pct(inline, 0.5) * 1e3:.3f} ms, p99 "
+        f"{pct(inline, 0.99) * 1e3:.3f} ms.",
         "",
         table(
             [
@@ -539,7 +517,7 @@ def pinned_table(seconds: float) -> str:
                     f"{rate:g}",
                     f"{cpu * 1e6:.0f}",
                     f"{share * 100:.1f}",
-                    f"{_pct(periods, 0.99) * 1e3:.2f}",
+                    f"{pct(periods, 0.99) * 1e3:.2f}",
                     f"{min(100.0, share * PI5_SLOWDOWN * 100):.0f}",
                 ]
             )

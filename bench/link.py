@@ -23,14 +23,14 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from bench._timing import table
+from bench._procs import flex, wait_line
+from bench._timing import pct, table
 
 IMPAIRMENTS = ((0, 0), (20, 0), (50, 0), (100, 0), (200, 0), (0, 10))
 """(added delay each way, jitter) in ms."""
@@ -50,29 +50,6 @@ def _script(seconds: float) -> str:
     for i in range(int(seconds / 0.4)):
         lines += ["[[segment]]", "seconds = 0.4", f"rx = {1.0 if i % 2 else -1.0}"]
     return "\n".join(lines) + "\n"
-
-
-def _flex(*args: str) -> list[str]:
-    return [sys.executable, "-m", "flexbridge.common", *args]
-
-
-def _wait_line(proc: subprocess.Popen[str], word: str, timeout: float = 30.0) -> None:
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if word in line:
-            return
-        if not line and proc.poll() is not None:
-            raise RuntimeError(f"{proc.args!r}: exited before {word!r}")
-    raise RuntimeError(f"{proc.args!r}: no {word!r} within {timeout} s")
-
-
-def _pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
 class Heard:
@@ -137,9 +114,9 @@ def run_one(
         return p
 
     try:
-        _wait_line(start(_flex("slave", "--listen", slave_ep)), "INIT -> IDLE")
+        wait_line(start(flex("slave", "--listen", slave_ep)), "INIT -> IDLE")
         netem = start(
-            _flex(
+            flex(
                 "netem",
                 "--listen",
                 f"127.0.0.1:{proxy_port}",
@@ -155,11 +132,11 @@ def run_one(
                 "1",
             )
         )
-        _wait_line(netem, "netem: 127.0.0.1")
+        wait_line(netem, "netem: 127.0.0.1")
         with open_session(ZenohSettings(connect=(slave_ep,), lease_ms=1000)) as session:
             heard = Heard(session)
             start(
-                _flex(
+                flex(
                     "master",
                     "--config",
                     str(cfg),
@@ -234,7 +211,7 @@ def run() -> str:
                     f"{jitter:g}",
                     f"{_ms(r['rtt_p50'])} / {_ms(r['rtt_p90'])}",
                     _ms(r["jitter"]),
-                    f"{_pct(r['latency'], 0.5) * 1000:.1f} / {_pct(r['latency'], 0.99) * 1000:.1f}",
+                    f"{pct(r['latency'], 0.5) * 1000:.1f} / {pct(r['latency'], 0.99) * 1000:.1f}",
                     f"{min(scale):.2f}-{max(scale):.2f}" if scale else "-",
                     f"{r['peak']:.2f} of {ROD_CAP:g}",
                     _ms(r["to_zero"]),
