@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import queue
 import signal
 import subprocess
 import sys
@@ -251,8 +252,6 @@ def _check_recording(recording: Path, report: list[str]) -> None:
 
 
 def _follow(monitor: Child, views: Views) -> None:
-    import queue  # noqa: PLC0415
-
     while monitor.p.poll() is None or not monitor.lines.empty():
         try:
             views.take(monitor.lines.get(timeout=0.1))
