@@ -28,6 +28,37 @@ def positive_float(limit: float = math.inf) -> Callable[[str], float]:
     return parse
 
 
+def number(lo: float, hi: float) -> Callable[[str], float]:
+    """A number within [lo, hi] (a delay, a probability, a duration with a floor)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not lo <= value <= hi:  # NaN fails this too
+            raise argparse.ArgumentTypeError(f"{text}: must be between {lo:g} and {hi:g}")
+        return value
+
+    return parse
+
+
+def split_host_port(text: str) -> tuple[str, int] | None:
+    """``HOST:PORT`` (``[::1]:PORT`` too) -> (host, port), or None when it is not one."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host.strip("[]") or not port.isdigit() or not 0 <= int(port) <= 65535:
+        return None
+    return host.strip("[]"), int(port)
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """A ``HOST:PORT`` argument."""
+    found = split_host_port(text)
+    if found is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be HOST:PORT, for example 127.0.0.1:7448")
+    return found
+
+
 def positive_int(limit: int = 2**31) -> Callable[[str], int]:
     """A whole number of at least 1 and at most ``limit`` (a count)."""
 

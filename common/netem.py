@@ -39,6 +39,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from flexbridge.common.argtypes import host_port, number
+from flexbridge.common.security import endpoint_is_loopback
+
 CHUNK = 65536
 
 
@@ -219,26 +222,6 @@ class Proxy:
             writer.close()
 
 
-def _hostport(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be HOST:PORT")
-    return host.strip("[]") or "127.0.0.1", int(port)
-
-
-def _number(lo: float, hi: float) -> Any:
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r}: must be a number") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{value:g}: must be between {lo:g} and {hi:g}")
-        return value
-
-    return parse
-
-
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """``flexbridge netem`` (run), ``set`` and ``show``."""
     parser = argparse.ArgumentParser(
@@ -258,39 +241,39 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def _run_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--listen", type=_hostport, required=True, metavar="HOST:PORT")
-    p.add_argument("--upstream", type=_hostport, required=True, metavar="HOST:PORT")
+    p.add_argument("--listen", type=host_port, required=True, metavar="HOST:PORT")
+    p.add_argument("--upstream", type=host_port, required=True, metavar="HOST:PORT")
     p.add_argument(
         "--delay",
-        type=_number(0, 600_000),
+        type=number(0, 600_000),
         default=0.0,
         metavar="MS",
         help="added delay each way (ms)",
     )
     p.add_argument(
         "--jitter",
-        type=_number(0, 600_000),
+        type=number(0, 600_000),
         default=0.0,
         metavar="MS",
         help="uniform +-jitter on each chunk's delay (ms)",
     )
     p.add_argument(
         "--loss",
-        type=_number(0, 1),
+        type=number(0, 1),
         default=0.0,
         metavar="P",
         help="probability that a chunk is lost (and retransmitted late)",
     )
     p.add_argument(
         "--loss-ms",
-        type=_number(0, 600_000),
+        type=number(0, 600_000),
         default=200.0,
         metavar="MS",
         help="how late a lost chunk arrives (default 200: Linux's minimum RTO)",
     )
     p.add_argument(
         "--rate",
-        type=_number(0, 10_000_000),
+        type=number(0, 10_000_000),
         default=0.0,
         metavar="KBPS",
         help="bandwidth each way in kbit/s (0: unlimited)",
@@ -403,7 +386,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge netem") -> i
         argv = ["run", *argv]
     args = build_parser(prog).parse_args(argv)
     if args.action == "run":
-        if args.listen[0] not in ("127.0.0.1", "::1", "localhost") and not args.insecure:
+        host, port = args.listen
+        if not endpoint_is_loopback(f"tcp/{host}:{port}") and not args.insecure:
             print(
                 f"{prog}: error: --listen {args.listen[0]}: beyond loopback it relays "
                 "anything to the upstream; add --insecure if that is meant",

@@ -23,6 +23,8 @@ import resource
 from dataclasses import dataclass
 from pathlib import Path
 
+from flexbridge.common.argtypes import whole_number
+
 HOW_TO_GRANT = (
     "grant it with an rtprio limit for the user (/etc/security/limits.conf: "
     "'USER - rtprio 20', then log in again), with CAP_SYS_NICE "
@@ -102,21 +104,11 @@ def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
     """Add ``--realtime-priority N``, which overrides the configuration's priority."""
     parser.add_argument(
         "--realtime-priority",
-        type=_priority,
+        type=whole_number(0, 99),
         metavar="N",
         help="SCHED_FIFO priority 1-99 for every thread of the process, 0 for none "
         "(default: from config)",
     )
-
-
-def _priority(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a whole number 0-99") from None
-    if not 0 <= value <= 99:
-        raise argparse.ArgumentTypeError(f"{value}: must be between 0 and 99")
-    return value
 
 
 def leave_realtime() -> None:

@@ -711,8 +711,10 @@ class Slave:
             arrival = self.inbox.take_pending() or arrival
             self._watchdog(now, arrival, late_s)
             self._drive(now, arrival)
-        with self._faults_named("the link's probe"):
-            self._probe(now)
+        ping = self.link.due(now)  # 20 times a second: the rest of the ticks do nothing here
+        if ping is not None:
+            with self._faults_named("the link's probe"):
+                self._probe(now, ping)
         if self._silence is not None:
             self._explain_silence(now)
 
@@ -723,11 +725,8 @@ class Slave:
         alive = self.inbox.alive_masters()
         return alive[0] if alive else None
 
-    def _probe(self, now: float) -> None:
-        """Every 1/ping_rate: send a probe, judge the followed master's link, publish it."""
-        ping = self.link.due(now)
-        if ping is None:
-            return
+    def _probe(self, now: float, ping: LinkPing) -> None:
+        """Send ``ping``, judge the followed master's link, publish the verdict."""
         if self._ping_pub is not None:
             try:
                 self._ping_pub.put(ping.encode())

@@ -21,13 +21,18 @@ import json
 import math
 import queue
 import signal
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
-from flexbridge.common.console.demo import Child, DemoError, Observed, free_port, wait_until
+from flexbridge.common.console.demo import (
+    Child,
+    DemoError,
+    Observed,
+    bench_speeds,
+    free_port,
+    wait_until,
+)
 from flexbridge.common.console.record import read_messages
 from flexbridge.common.console.topics import parse_channel
 
@@ -160,7 +165,7 @@ class _Run:
         )
         if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 0.020:
             raise DemoError(f"{inst}: FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
-        speeds = _bench_speeds(self.socks[inst])
+        speeds = bench_speeds(self.socks[inst])
         report.append(f"{inst}'s motors stopped: board speeds {speeds}")
         if any(speeds):
             raise DemoError(f"{inst}'s motors still turning in FAULT: {speeds}")
@@ -214,17 +219,6 @@ def _check_hand(inst: str, hand: str, view: Observed, report: list[str]) -> None
         raise DemoError(
             f"{inst}: {', '.join(names[j] for j in others)} moved though no hand asked it to"
         )
-
-
-def _bench_speeds(sock: Path) -> list[int]:
-    status = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "sim", "status", "--socket", str(sock)],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        check=False,
-    )
-    return [v for b in json.loads(status.stdout)["boards"].values() for v in b["speed"]]
 
 
 def _check_recording(recording: Path, report: list[str]) -> None:

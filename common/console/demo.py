@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flexbridge.common.argtypes import number, whole_number
 from flexbridge.common.console.plot import PlotError, load_series, plot
 from flexbridge.common.console.record import read_messages
 from flexbridge.common.console.topics import TOPICS, parse_channel
@@ -282,14 +283,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         )
         if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 2 * 0.005:
             raise DemoError(f"FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
-        status = subprocess.run(
-            [sys.executable, "-m", "flexbridge.common", "sim", "status", "--socket", str(sock)],
-            capture_output=True,
-            text=True,
-            timeout=20,
-            check=False,
-        )
-        speeds = [v for b in json.loads(status.stdout)["boards"].values() for v in b["speed"]]
+        speeds = bench_speeds(sock)
         report.append(f"every motor stopped: board speeds {speeds}")
         if any(speeds):
             raise DemoError(f"motors still turning in FAULT: {speeds}")
@@ -334,6 +328,18 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             if child.p.poll() is None:
                 child.stop(signal.SIGINT if child.name == "record" else signal.SIGTERM)
     _summarize_recording(recording, image, report)
+
+
+def bench_speeds(sock: Path) -> list[int]:
+    """Every board's two speeds on a simulated bench, as ``flexbridge sim status`` reads them."""
+    status = subprocess.run(
+        [sys.executable, "-m", "flexbridge.common", "sim", "status", "--socket", str(sock)],
+        capture_output=True,
+        text=True,
+        timeout=20,
+        check=False,
+    )
+    return [v for b in json.loads(status.stdout)["boards"].values() for v in b["speed"]]
 
 
 def _interrupted(signum: int, _frame: object) -> None:
@@ -405,7 +411,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     )
     parser.add_argument(
         "--realtime-priority",
-        type=int,
+        type=whole_number(0, 99),
         default=DEMO_PRIORITY,
         metavar="N",
         help="SCHED_FIFO priority for the slave and the master where the machine allows it "
@@ -419,24 +425,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     )
     parser.add_argument(
         "--duration",
-        type=float,
+        type=number(0.3, 5.0),
         default=1.5,
         help="seconds of motion before the master is killed (0.3..5)",
     )
     args = parser.parse_args(argv)
     if Path(args.out).exists() and not Path(args.out).is_dir():
         print(f"{prog}: error: --out {args.out}: exists and is not a directory", file=sys.stderr)
-        return 2
-    if not 0.3 <= args.duration <= 5.0:
-        print(
-            f"{prog}: error: --duration {args.duration}: must be between 0.3 and 5", file=sys.stderr
-        )
-        return 2
-    if not 0 <= args.realtime_priority <= 99:
-        print(
-            f"{prog}: error: --realtime-priority {args.realtime_priority}: must be 0 to 99",
-            file=sys.stderr,
-        )
         return 2
     out = Path(args.out)
     report: list[str] = []

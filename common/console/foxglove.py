@@ -29,7 +29,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from flexbridge.common.argtypes import seconds
+from flexbridge.common.argtypes import seconds, split_host_port
 from flexbridge.common.console.topics import TOPICS, as_json, json_schema
 from flexbridge.common.console.watch import Watch, presence_name
 from flexbridge.common.errors import ConfigError, MissingExtraError
@@ -231,10 +231,10 @@ def parse_listen(text: str) -> tuple[str, int]:
     Raises:
         ConfigError: not a host and a port 0-65535.
     """
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+    found = split_host_port(text)
+    if found is None:
         raise ConfigError(f"--listen {text}: must be HOST:PORT, for example {DEFAULT_LISTEN}")
-    return host.strip("[]"), int(port)
+    return found
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:

@@ -206,6 +206,23 @@ def test_list_tells_the_instrument_its_state_and_owner(
     assert text.stdout.startswith("lap1: TELEOP (CRTK ENABLED), owner m1")
 
 
+def _behind_router(router_ep: str, certs: Path, roster: str) -> str:
+    """A slave's TOML behind a router with the security profile, ``roster`` its roster."""
+    return f"""
+[zenoh]
+mode = "client"
+connect = ["{router_ep}"]
+listen = []
+
+[security]
+enabled = true
+certs_dir = "{certs}"
+
+[security.roster]
+{roster}
+"""
+
+
 def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
     procs: Callable[[list[str]], Proc], tmp_path: Path
 ) -> None:
@@ -222,20 +239,7 @@ def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
     config = tmp_path / "slave.toml"
     router_ep = f"tls/127.0.0.1:{free_port()}"
     config.write_text(
-        f"""
-[zenoh]
-mode = "client"
-connect = ["{router_ep}"]
-listen = []
-
-[security]
-enabled = true
-certs_dir = "{certs}"
-
-[security.roster]
-masters = ["m1"]
-monitors = ["nurse", "other"]
-"""
+        _behind_router(router_ep, certs, 'masters = ["m1"]\nmonitors = ["nurse", "other"]')
     )
     router = procs(flexbridge("router", "--config", str(config), "--listen", router_ep))
     router.expect("listening on")
@@ -314,22 +318,8 @@ def test_one_router_two_instruments_each_masters_certificate_bound_to_its_own(
     for inst, hand in (("lap1", "left"), ("lap2", "right")):
         configs[inst] = tmp_path / f"{inst}.toml"
         configs[inst].write_text(
-            f"""
-[instrument]
-id = "{inst}"
-
-[zenoh]
-mode = "client"
-connect = ["{router_ep}"]
-listen = []
-
-[security]
-enabled = true
-certs_dir = "{certs}"
-
-[security.roster]
-masters = ["{hand}"]
-"""
+            f'[instrument]\nid = "{inst}"\n'
+            + _behind_router(router_ep, certs, f'masters = ["{hand}"]')
         )
     router = procs(
         flexbridge(
