@@ -34,6 +34,7 @@ import json
 import os
 import random
 import signal
+import socket
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -150,6 +151,11 @@ class Proxy:
             writer.close()
             return
         self.counters.connections += 1
+        for w in (writer, up_writer):  # asyncio's default, said here: without it Nagle's
+            # algorithm would add delay of its own (small writes held until acknowledged)
+            sock = w.get_extra_info("socket")
+            if sock is not None:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         pumps = [
             asyncio.create_task(self._pump(reader, up_writer)),
             asyncio.create_task(self._pump(up_reader, writer)),
@@ -349,8 +355,6 @@ def ask(control: str, changes: dict[str, Any], timeout_s: float = 5.0) -> dict[s
     Raises:
         OSError: no proxy listens there.
     """
-    import socket  # noqa: PLC0415 - only the client needs it
-
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout_s)
         s.connect(control)

@@ -40,6 +40,11 @@ class BlackholeProxy:
             except OSError:
                 down.close()
                 continue
+            for s in (down, up):  # as Zenoh's own sockets: without it, Nagle's algorithm
+                # holds each small write until the last is acknowledged, and a receiver that
+                # also sends (the slave's link probes) delays its acknowledgements to ride on
+                # them: commands then arrived in bursts every 50 ms, up to 47 ms late
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with self._lock:
                 self._sockets += [down, up]
             for a, b in ((down, up), (up, down)):
