@@ -78,6 +78,11 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
         (m.publish_time_ns / 1e9, m.data) for m in msgs if m.topic.endswith("/setpoint_js")
     ]
 
+    # no FAULT while the commands arrived, however slow the link (its cause named if one came)
+    enabled = next(t for t, d in states if d["fsm_state"] == "TELEOP")
+    early = [d for t, d in states if enabled <= t < cut and d["fsm_state"] != "TELEOP"]
+    assert not early, (early[0]["fault"], early[0]["fault_detail"])
+
     def scale_at(t0: float, t1: float) -> list[float]:
         return [d["speed_scale"] for t, d in link if t0 <= t <= t1]
 
@@ -98,9 +103,6 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
     assert rod_peak(cut - 1.0, cut) == 0.0
     held = [d for t, d in link if cut - 1.5 <= t <= cut]
     assert all(d["reason"].startswith("hold: rtt") for d in held)
-    # no FAULT while the commands arrived, however slow the link
-    enabled = next(t for t, d in states if d["fsm_state"] == "TELEOP")
-    assert all(d["fsm_state"] == "TELEOP" for t, d in states if enabled <= t < cut)
     # the blackhole: the commands stop, and the slave faults on silence within its timeout
     # (after the last command in flight, 200 ms behind, has arrived)
     fault = next((t, d) for t, d in states if d["fsm_state"] == "FAULT")
