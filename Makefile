@@ -29,7 +29,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 venv: $(BIN)/python
-	@find common master slave -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
+	@find common master slave console tools -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
 	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ]; then \
 		echo "installing flexbridge[dev,plot,bridges,master,slave] into $(VENV) (the first time: a minute or two)"; \
 		$(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,master,slave]' --config-settings editable_mode=strict \
@@ -42,8 +42,9 @@ test: venv
 lint: venv
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy -p flexbridge.common -p flexbridge.master -p flexbridge.slave
+	$(BIN)/mypy -p flexbridge.common -p flexbridge.master -p flexbridge.slave -p flexbridge.console -p flexbridge.tools
 	$(BIN)/mypy tests bench
+	$(BIN)/lint-imports
 
 format: venv
 	$(BIN)/ruff format .

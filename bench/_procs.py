@@ -9,7 +9,7 @@ import time
 
 def flex(*args: str) -> list[str]:
     """The command line of ``flexbridge ARGS`` with this interpreter."""
-    return [sys.executable, "-m", "flexbridge.common", *args]
+    return [sys.executable, "-m", "flexbridge.tools", *args]
 
 
 def wait_line(proc: subprocess.Popen[str], word: str, timeout: float = 30.0) -> None:

@@ -25,17 +25,17 @@ from typing import Any
 
 from bench._timing import per_call_s, table
 from flexbridge.common.config import ZenohSettings
-from flexbridge.common.console.record import Recorder
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Message
 from flexbridge.common.session import open_session
+from flexbridge.console.record import Recorder
 
 MIX_PER_S = 4 * 100 + 10
 """Messages per second of the slave's telemetry at its default rates."""
 
 
 def _mix() -> list[tuple[str, Message]]:
-    from flexbridge.common.console.topics import STATE_TOPICS
+    from flexbridge.console.topics import STATE_TOPICS
     from tests.common.test_messages import EXAMPLES
 
     picks = ["setpoint_js", "measured_js", "jaw/measured_js", "jaw/scissor"] * 10
@@ -67,7 +67,7 @@ def _foxglove_sink(mix: list[tuple[str, Message]]) -> tuple[Any, Any]:
     from websockets.sync.client import connect
     from websockets.typing import Subprotocol
 
-    from flexbridge.common.console.foxglove import LiveView
+    from flexbridge.console.foxglove import LiveView
     from tests.conftest import free_port
 
     port = free_port()
@@ -106,7 +106,7 @@ def _foxglove_sink(mix: list[tuple[str, Message]]) -> tuple[Any, Any]:
 
 def rows() -> list[list[str]]:
     """One row per sink: us per message, vs the recorder, share of a core at the mix rate."""
-    from flexbridge.common.console.ros2bridge import Republisher
+    from flexbridge.console.ros2bridge import Republisher
 
     mix = _mix()
     out: list[tuple[str, float]] = []

@@ -35,10 +35,11 @@ import msgpack
 from bench._timing import pct, per_call_s, table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Command, ServoJv, StateCommand
+from flexbridge.common.messages import ServoJv, StateCommand
 from flexbridge.common.realtime import leave_realtime
 from flexbridge.common.security import RosterSettings, SlaveSecuritySettings, profile_for
 from flexbridge.common.session import command_qos, open_session
+from flexbridge.common.states import Command
 from flexbridge.slave.config import LoopSettings, SlaveConfig
 from flexbridge.slave.node import Slave
 from flexbridge.slave.schedule import FixedRate
@@ -445,7 +446,7 @@ def security_table(rate_hz: float = 200.0, commands: int = 300) -> str:
     """put -> slave inbox and put -> frame, plain TCP then mTLS + ACL, interleaved twice."""
     with tempfile.TemporaryDirectory() as tmp:
         certs = Path(tmp)
-        flexbridge = [sys.executable, "-m", "flexbridge.common", "certs"]
+        flexbridge = [sys.executable, "-m", "flexbridge.tools", "certs"]
         subprocess.run([*flexbridge, "init", "--dir", tmp], check=True, capture_output=True)
         for role, ident in (("slave", "lap1"), ("master", "m1")):
             subprocess.run(

@@ -8,12 +8,8 @@ import msgpack
 
 from bench._timing import per_call_s, table
 from flexbridge.common.messages import (
-    JOINT_NAMES,
     BoardStatus,
-    Command,
-    CrtkState,
     Diagnostics,
-    FsmState,
     JawMeasuredJs,
     JawScissor,
     MeasuredJs,
@@ -23,6 +19,7 @@ from flexbridge.common.messages import (
     SetpointJs,
     StateCommand,
 )
+from flexbridge.common.states import JOINT_NAMES, Command, CrtkState, FsmState
 
 CONTROL_PERIOD_US = 5000.0  # the slave's default 200 Hz loop
 

@@ -96,8 +96,8 @@ def run_one(
 ) -> dict[str, Any]:
     """One impairment: the figures of the steady state, then of the cut."""
     from flexbridge.common.config import ZenohSettings
-    from flexbridge.common.netem import ask
     from flexbridge.common.session import open_session
+    from flexbridge.tools.netem import ask
     from tests.conftest import free_port
 
     slave_port, proxy_port = free_port(), free_port()

@@ -32,7 +32,7 @@ from typing import Any
 
 from bench._timing import table
 
-FLEXBRIDGE = [sys.executable, "-m", "flexbridge.common"]
+FLEXBRIDGE = [sys.executable, "-m", "flexbridge.tools"]
 
 
 @contextmanager

@@ -10,22 +10,15 @@ and never import zenoh themselves; every request carries its payload's encoding.
 
 from __future__ import annotations
 
-import contextlib
 import time
 from collections.abc import Callable
 from typing import Any
 
 from flexbridge.common.errors import FlexbridgeError, ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import (
-    Command,
-    Info,
-    LinkPing,
-    LinkPong,
-    StateCommand,
-    StateCommandReply,
-)
-from flexbridge.common.session import command_qos, payload_encoding
+from flexbridge.common.messages import Info, LinkPing, LinkPong, StateCommand, StateCommandReply
+from flexbridge.common.session import Declarations, command_qos, payload_encoding
+from flexbridge.common.states import Command
 
 
 class NoReplyError(FlexbridgeError):
@@ -91,10 +84,13 @@ class PingAnswerer:
         self.master, self.clock, self.on_ping = master, clock, on_ping
         self.answered = 0
         self.malformed = 0
-        self._pub = session.declare_publisher(
-            keys.link_pong(master), encoding=payload_encoding(LinkPong), **command_qos()
+        self._declared = Declarations()
+        self._pub = self._declared.add(
+            session.declare_publisher(
+                keys.link_pong(master), encoding=payload_encoding(LinkPong), **command_qos()
+            )
         )
-        self._sub = session.declare_subscriber(keys.link_ping, self._on_ping)
+        self._declared.add(session.declare_subscriber(keys.link_ping, self._on_ping))
 
     def _on_ping(self, sample: Any) -> None:
         now = self.clock()
@@ -111,6 +107,4 @@ class PingAnswerer:
 
     def undeclare(self) -> None:
         """Stop answering."""
-        for entity in (self._sub, self._pub):
-            with contextlib.suppress(Exception):
-                entity.undeclare()
+        self._declared.close()

@@ -29,7 +29,7 @@ from typing import Any, TypeVar
 
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
-from flexbridge.common.messages import ID_PATTERN
+from flexbridge.common.states import ID_PATTERN
 
 T = TypeVar("T")
 

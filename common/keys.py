@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from flexbridge.common.messages import CRTK_COMMANDS, ID_PATTERN, Command
+from flexbridge.common.states import CRTK_COMMANDS, ID_PATTERN, Command
 
 DEFAULT_PREFIX = "flexbridge"
 DEFAULT_INSTRUMENT = "lap1"

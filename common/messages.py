@@ -15,15 +15,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar, Self, TypeVar
 
 import msgpack
 
+from flexbridge.common import fields
 from flexbridge.common.errors import ProtocolError
+from flexbridge.common.fields import spec
+from flexbridge.common.states import (
+    CRTK_VIEW,
+    JAW_NAME,
+    Command,
+    CrtkState,
+    FaultCause,
+    FsmState,
+)
 
 SCHEMA_VERSION = 2
 """The wire version ``v`` every payload carries; a receiver rejects any other.
@@ -32,301 +41,6 @@ v2: the CRTK operating state in ``state`` (the paper's state in ``fsm_state``), 
 resume, a one-joint ``jaw/measured_js`` with the scissor details on ``jaw/scissor``,
 every stamp named for its clock, the sender's id in every command key.
 """
-
-
-@dataclass(frozen=True, slots=True)
-class JointSpec:
-    """Name, unit and physical bounds of one joint on the wire.
-
-    These bounds are sanity limits, well outside anything the instrument can do; a value
-    beyond them is a corrupted or hostile payload. The operating limits, which are
-    tighter, are the slave's configuration.
-    """
-
-    name: str
-    unit: str
-    position_min: float
-    position_max: float
-    velocity_max: float
-    effort_max: float
-
-
-JOINTS: tuple[JointSpec, ...] = (
-    JointSpec("q1_bend", "rad", -math.pi, math.pi, 2 * math.pi, 100.0),
-    JointSpec("q2_head", "rad", -4 * math.pi, 4 * math.pi, 4 * math.pi, 100.0),
-    JointSpec("q3_slider", "m", -0.05, 0.05, 0.05, 1000.0),
-    JointSpec("q4_rod", "rad", -4 * math.pi, 4 * math.pi, 4 * math.pi, 100.0),
-)
-JOINT_NAMES: tuple[str, ...] = tuple(j.name for j in JOINTS)
-N_JOINTS = len(JOINTS)
-
-ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
-"""Master and instrument ids: they become key-expression chunks, so no ``/ * $ ? #``."""
-
-_UINT64_MAX = 2**64 - 1
-_STAMP_MAX_S = 1e11  # year 5138; a larger stamp is garbage
-_TEXT_MAX = 256
-
-
-class FsmState(StrEnum):
-    """The slave's state machine (paper Sec. IV-C)."""
-
-    INIT = "INIT"
-    IDLE = "IDLE"
-    TELEOP = "TELEOP"
-    FAULT = "FAULT"
-
-
-class CrtkState(StrEnum):
-    """The CRTK operating state, as CRTK clients and the dVRK know it."""
-
-    DISABLED = "DISABLED"
-    ENABLED = "ENABLED"
-    PAUSED = "PAUSED"
-    FAULT = "FAULT"
-
-
-CRTK_VIEW: Mapping[FsmState, frozenset[CrtkState]] = {
-    FsmState.INIT: frozenset({CrtkState.DISABLED}),
-    FsmState.IDLE: frozenset({CrtkState.DISABLED}),
-    # PAUSED: in TELEOP after the owner's explicit ``pause``, until its ``resume``.
-    FsmState.TELEOP: frozenset({CrtkState.ENABLED, CrtkState.PAUSED}),
-    FsmState.FAULT: frozenset({CrtkState.FAULT}),
-}
-"""Which CRTK states each FSM state may be reported as; INIT is also ``is_busy``."""
-
-
-class Command(StrEnum):
-    """State commands: CRTK's four on ``state_command``, flexbridge's two on ``safety/*``."""
-
-    ENABLE = "enable"
-    DISABLE = "disable"
-    PAUSE = "pause"
-    RESUME = "resume"
-    RESET = "reset"
-    ESTOP = "estop"
-
-
-CRTK_COMMANDS = frozenset({Command.ENABLE, Command.DISABLE, Command.PAUSE, Command.RESUME})
-"""The commands CRTK defines; they travel on ``state_command/<sender>``."""
-SAFETY_COMMANDS = frozenset({Command.RESET, Command.ESTOP})
-"""flexbridge's safety extensions; each travels on its own key, ``safety/<command>/<sender>``."""
-
-
-class FaultCause(StrEnum):
-    """Every named reason the slave can be in FAULT for."""
-
-    INIT_FAILED = "init_failed"
-    BOARD_MISSING = "board_missing"
-    LOW_VIN = "low_vin"
-    COMMAND_TIMEOUT = "command_timeout"
-    MASTER_LOST = "master_lost"
-    I2C_ERROR = "i2c_error"
-    BOARD_RESET = "board_reset"
-    MOTOR_FAULT = "motor_fault"
-    NO_POWER = "no_power"
-    LATCHED_ERROR = "latched_error"
-    BOARD_TIMEOUT = "board_timeout"
-    ENCODER_STUCK = "encoder_stuck"
-    ENCODER_JUMP = "encoder_jump"
-    LOOP_OVERRUN = "loop_overrun"
-    ESTOP = "estop"
-    TWIN_SLAVE = "twin_slave"
-    INTERNAL_ERROR = "internal_error"
-
-
-# --- field checks: each takes (field name, raw value) and returns the normalized value ---
-
-Check = Callable[[str, Any], Any]
-E = TypeVar("E", bound=StrEnum)
-
-
-def _fail(name: str, value: Any, why: str) -> ProtocolError:
-    shown = repr(value)
-    if len(shown) > 80:
-        shown = shown[:77] + "..."
-    return ProtocolError(f"{name} = {shown}: {why}")
-
-
-def _int(lo: int, hi: int) -> Check:
-    def check(name: str, value: Any) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(name, value, "must be an integer")
-        if not lo <= value <= hi:
-            raise _fail(name, value, f"must be between {lo} and {hi}")
-        return value
-
-    return check
-
-
-def _float(lo: float, hi: float) -> Check:
-    def check(name: str, value: Any) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise _fail(name, value, "must be a number")
-        out = float(value)
-        if not math.isfinite(out):
-            raise _fail(name, out, "must be finite")
-        if not lo <= out <= hi:
-            raise _fail(name, out, f"must be between {lo:g} and {hi:g}")
-        return out
-
-    return check
-
-
-def _bool(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise _fail(name, value, "must be true or false")
-    return value
-
-
-def _text(max_len: int = _TEXT_MAX) -> Check:
-    def check(name: str, value: Any) -> str:
-        if not isinstance(value, str):
-            raise _fail(name, value, "must be a string")
-        if len(value) > max_len:
-            raise _fail(name, value, f"must be at most {max_len} characters")
-        return value
-
-    return check
-
-
-def _ident(name: str, value: Any) -> str:
-    if not isinstance(value, str) or ID_PATTERN.fullmatch(value) is None:
-        raise _fail(name, value, "must be an id of 1-64 letters, digits, '_', '.' or '-'")
-    return value
-
-
-def _enum(enum: type[E]) -> Check:
-    allowed = ", ".join(e.value for e in enum)
-
-    def check(name: str, value: Any) -> E:
-        if isinstance(value, enum):
-            return value
-        try:
-            return enum(value)
-        except ValueError:
-            raise _fail(name, value, f"must be one of {allowed}") from None
-
-    return check
-
-
-def _optional(inner: Check) -> Check:
-    def check(name: str, value: Any) -> Any:
-        return None if value is None else inner(name, value)
-
-    return check
-
-
-def _seq(name: str, value: Any, max_len: int) -> tuple[Any, ...]:
-    if not isinstance(value, list | tuple):
-        raise _fail(name, value, "must be an array")
-    if len(value) > max_len:
-        raise _fail(name, value, f"must have at most {max_len} items")
-    return tuple(value)
-
-
-def _joint_vector(attr: str, *, allow_empty: bool) -> Check:
-    """N_JOINTS numbers, each within its joint's ``attr`` bound (or empty: unavailable)."""
-
-    def bounds(j: JointSpec) -> tuple[float, float]:
-        if attr == "position":
-            return j.position_min, j.position_max
-        limit: float = getattr(j, f"{attr}_max")
-        return -limit, limit
-
-    checks = [_float(*bounds(j)) for j in JOINTS]
-
-    def check(name: str, value: Any) -> tuple[float, ...]:
-        items = _seq(name, value, N_JOINTS)
-        if not items and allow_empty:
-            return ()
-        if len(items) != N_JOINTS:
-            raise _fail(name, value, f"must have {N_JOINTS} items" + (" or none" * allow_empty))
-        return tuple(
-            c(f"{name}[{i}]", x) for i, (c, x) in enumerate(zip(checks, items, strict=True))
-        )
-
-    return check
-
-
-def _idents(max_len: int) -> Check:
-    def check(name: str, value: Any) -> tuple[str, ...]:
-        items = _seq(name, value, max_len)
-        return tuple(_ident(f"{name}[{i}]", x) for i, x in enumerate(items))
-
-    return check
-
-
-def _bool_vector(name: str, value: Any) -> tuple[bool, ...]:
-    items = _seq(name, value, N_JOINTS)
-    if len(items) != N_JOINTS:
-        raise _fail(name, value, f"must have {N_JOINTS} items")
-    return tuple(_bool(f"{name}[{i}]", x) for i, x in enumerate(items))
-
-
-def _joint_names(name: str, value: Any) -> tuple[str, ...]:
-    items = _seq(name, value, N_JOINTS)
-    if items != JOINT_NAMES:
-        raise _fail(name, value, f"must be {list(JOINT_NAMES)}")
-    return JOINT_NAMES
-
-
-def _counters(name: str, value: Any) -> dict[str, int]:
-    if not isinstance(value, Mapping):
-        raise _fail(name, value, "must be a map of counter names to counts")
-    if len(value) > 128:
-        raise _fail(name, value, "must have at most 128 counters")
-    count = _int(0, _UINT64_MAX)
-    key = _text(64)
-    return {key(f"{name} key", k): count(f"{name}[{k!r}]", v) for k, v in value.items()}
-
-
-_TREE_MAX_DEPTH = 8
-_TREE_MAX_NODES = 20_000
-
-
-def _tree(name: str, value: Any) -> dict[str, Any]:
-    """A nested map of plain values (configuration, model parameters, versions)."""
-    budget = [_TREE_MAX_NODES]
-    finite = _float(-math.inf, math.inf)
-    text = _text(4096)
-
-    def walk(path: str, node: Any, depth: int) -> Any:
-        budget[0] -= 1
-        if budget[0] < 0:
-            raise _fail(name, "...", f"must have at most {_TREE_MAX_NODES} values")
-        if depth > _TREE_MAX_DEPTH:
-            raise _fail(path, "...", f"nests deeper than {_TREE_MAX_DEPTH} levels")
-        if node is None or isinstance(node, bool | int):
-            return node
-        if isinstance(node, float):
-            return finite(path, node)
-        if isinstance(node, str):
-            return text(path, node)
-        if isinstance(node, list | tuple):
-            return [walk(f"{path}[{i}]", x, depth + 1) for i, x in enumerate(node)]
-        if isinstance(node, Mapping):
-            out: dict[str, Any] = {}
-            for k, v in node.items():
-                if not isinstance(k, str) or len(k) > 128:
-                    raise _fail(f"{path} key", k, "must be a string of at most 128 characters")
-                out[k] = walk(f"{path}.{k}", v, depth + 1)
-            return out
-        raise _fail(path, node, "must be nil, a boolean, a number, a string, an array or a map")
-
-    if not isinstance(value, Mapping):
-        raise _fail(name, value, "must be a map")
-    result: dict[str, Any] = walk(name, value, 0)
-    return result
-
-
-_stamp = _float(0.0, _STAMP_MAX_S)
-_uint64 = _int(0, _UINT64_MAX)
-
-
-def spec(check: Check, **kwargs: Any) -> Any:
-    """A dataclass field validated by ``check``."""
-    return field(metadata={"check": check}, **kwargs)
 
 
 # --- the messages ---
@@ -425,11 +139,11 @@ class Message:
             raise ProtocolError(f"{cls.KEY}: unusable payload ({type(e).__name__})") from None
 
 
-_CHECKS: dict[type[Message], tuple[tuple[str, Check], ...]] = {}
+_CHECKS: dict[type[Message], tuple[tuple[str, fields.Check], ...]] = {}
 _NAMES: dict[type[Message], frozenset[str]] = {}
 
 
-def _checks(cls: type[Message]) -> tuple[tuple[str, Check], ...]:
+def _checks(cls: type[Message]) -> tuple[tuple[str, fields.Check], ...]:
     """Each field's name and check, in declaration order, worked out once per class."""
     found = _CHECKS.get(cls)
     if found is None:
@@ -470,11 +184,11 @@ class ServoJv(Message):
     """
 
     KEY: ClassVar[str] = "servo_jv"
-    seq: int = spec(_uint64)
-    stamp_mono: float = spec(_stamp)
-    master: str = spec(_ident)
-    velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=False))
-    deadman: bool = spec(_bool)
+    seq: int = spec(fields.uint64)
+    stamp_mono: float = spec(fields.stamp)
+    master: str = spec(fields.ident)
+    velocity: tuple[float, ...] = spec(fields.joint_vector("velocity", allow_empty=False))
+    deadman: bool = spec(fields.boolean)
 
     @property
     def is_neutral(self) -> bool:
@@ -494,9 +208,9 @@ class StateCommand(Message):
     """
 
     KEY: ClassVar[str] = "state_command"
-    command: Command = spec(_enum(Command))
-    sender: str = spec(_ident)
-    stamp_epoch: float = spec(_stamp)
+    command: Command = spec(fields.enum_of(Command))
+    sender: str = spec(fields.ident)
+    stamp_epoch: float = spec(fields.stamp)
 
 
 @dataclass(frozen=True, slots=True)
@@ -512,11 +226,11 @@ class StateCommandReply(Message):
     """
 
     KEY: ClassVar[str] = "state_command"
-    command: Command = spec(_enum(Command))
-    accepted: bool = spec(_bool)
-    state: CrtkState = spec(_enum(CrtkState))
-    fsm_state: FsmState = spec(_enum(FsmState))
-    reason: str = spec(_text())
+    command: Command = spec(fields.enum_of(Command))
+    accepted: bool = spec(fields.boolean)
+    state: CrtkState = spec(fields.enum_of(CrtkState))
+    fsm_state: FsmState = spec(fields.enum_of(FsmState))
+    reason: str = spec(fields.text())
 
     def _check_consistency(self) -> None:
         if not self.accepted and not self.reason:
@@ -546,17 +260,17 @@ class OperatingState(Message):
     """
 
     KEY: ClassVar[str] = "operating_state"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    seq: int = spec(_uint64)
-    state: CrtkState = spec(_enum(CrtkState))
-    is_homed: bool = spec(_bool)
-    is_busy: bool = spec(_bool)
-    fsm_state: FsmState = spec(_enum(FsmState))
-    fault: FaultCause | None = spec(_optional(_enum(FaultCause)))
-    fault_detail: str = spec(_text())
-    owner: str | None = spec(_optional(_ident))
-    masters: tuple[str, ...] = spec(_idents(32))
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    seq: int = spec(fields.uint64)
+    state: CrtkState = spec(fields.enum_of(CrtkState))
+    is_homed: bool = spec(fields.boolean)
+    is_busy: bool = spec(fields.boolean)
+    fsm_state: FsmState = spec(fields.enum_of(FsmState))
+    fault: FaultCause | None = spec(fields.optional(fields.enum_of(FaultCause)))
+    fault_detail: str = spec(fields.text())
+    owner: str | None = spec(fields.optional(fields.ident))
+    masters: tuple[str, ...] = spec(fields.idents(32))
 
     def _check_consistency(self) -> None:
         if self.state not in CRTK_VIEW[self.fsm_state]:
@@ -583,30 +297,26 @@ class MeasuredJs(Message):
     """
 
     KEY: ClassVar[str] = "measured_js"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    name: tuple[str, ...] = spec(_joint_names)
-    position: tuple[float, ...] = spec(_joint_vector("position", allow_empty=True))
-    velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=True))
-    effort: tuple[float, ...] = spec(_joint_vector("effort", allow_empty=True))
-
-
-JAW_NAME = "jaw"
-"""The one joint of ``jaw/measured_js``."""
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    name: tuple[str, ...] = spec(fields.joint_names)
+    position: tuple[float, ...] = spec(fields.joint_vector("position", allow_empty=True))
+    velocity: tuple[float, ...] = spec(fields.joint_vector("velocity", allow_empty=True))
+    effort: tuple[float, ...] = spec(fields.joint_vector("effort", allow_empty=True))
 
 
 def _jaw_name(name: str, value: Any) -> tuple[str, ...]:
-    if tuple(_seq(name, value, 1)) != (JAW_NAME,):
-        raise _fail(name, value, f"must be [{JAW_NAME!r}]")
+    if tuple(fields.sequence(name, value, 1)) != (JAW_NAME,):
+        raise fields.fail(name, value, f"must be [{JAW_NAME!r}]")
     return (JAW_NAME,)
 
 
-def _one(lo: float, hi: float) -> Check:
+def _one(lo: float, hi: float) -> fields.Check:
     """One number within [lo, hi], or empty (unavailable, CRTK's rule)."""
-    inner = _float(lo, hi)
+    inner = fields.real(lo, hi)
 
     def check(name: str, value: Any) -> tuple[float, ...]:
-        items = _seq(name, value, 1)
+        items = fields.sequence(name, value, 1)
         return tuple(inner(f"{name}[0]", x) for x in items)
 
     return check
@@ -627,8 +337,8 @@ class JawMeasuredJs(Message):
     """
 
     KEY: ClassVar[str] = "jaw/measured_js"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
     name: tuple[str, ...] = spec(_jaw_name)
     position: tuple[float, ...] = spec(_one(-math.pi, 2 * math.pi))
     velocity: tuple[float, ...] = spec(_one(-100.0, 100.0))
@@ -650,13 +360,13 @@ class JawScissor(Message):
     """
 
     KEY: ClassVar[str] = "jaw/scissor"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    delta_l: float = spec(_float(-0.05, 0.05))
-    theta_total: float = spec(_float(-math.pi, 2 * math.pi))
-    theta_jaw: float = spec(_float(-math.pi / 2, math.pi))
-    width: float = spec(_float(-0.1, 0.1))
-    grasp_force: float | None = spec(_optional(_float(-1000.0, 1000.0)))
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    delta_l: float = spec(fields.real(-0.05, 0.05))
+    theta_total: float = spec(fields.real(-math.pi, 2 * math.pi))
+    theta_jaw: float = spec(fields.real(-math.pi / 2, math.pi))
+    width: float = spec(fields.real(-0.1, 0.1))
+    grasp_force: float | None = spec(fields.optional(fields.real(-1000.0, 1000.0)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -676,14 +386,14 @@ class SetpointJs(Message):
     """
 
     KEY: ClassVar[str] = "setpoint_js"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    name: tuple[str, ...] = spec(_joint_names)
-    velocity: tuple[float, ...] = spec(_joint_vector("velocity", allow_empty=False))
-    limited: tuple[bool, ...] = spec(_bool_vector)
-    seq: int | None = spec(_optional(_uint64))
-    cmd_stamp_mono: float | None = spec(_optional(_stamp))
-    master: str | None = spec(_optional(_ident))
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    name: tuple[str, ...] = spec(fields.joint_names)
+    velocity: tuple[float, ...] = spec(fields.joint_vector("velocity", allow_empty=False))
+    limited: tuple[bool, ...] = spec(fields.bool_vector)
+    seq: int | None = spec(fields.optional(fields.uint64))
+    cmd_stamp_mono: float | None = spec(fields.optional(fields.stamp))
+    master: str | None = spec(fields.optional(fields.ident))
 
     def _check_consistency(self) -> None:
         echoed = (self.seq is None, self.cmd_stamp_mono is None, self.master is None)
@@ -706,9 +416,9 @@ class LinkPing(Message):
 
     KEY: ClassVar[str] = "link/ping"
     MAX_BYTES: ClassVar[int] = 256
-    stamp_mono: float = spec(_stamp)
-    seq: int = spec(_uint64)
-    nonce: int = spec(_uint64)
+    stamp_mono: float = spec(fields.stamp)
+    seq: int = spec(fields.uint64)
+    nonce: int = spec(fields.uint64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -725,10 +435,10 @@ class LinkPong(Message):
 
     KEY: ClassVar[str] = "link/pong"
     MAX_BYTES: ClassVar[int] = 256
-    master: str = spec(_ident)
-    seq: int = spec(_uint64)
-    nonce: int = spec(_uint64)
-    stamp_mono: float = spec(_stamp)
+    master: str = spec(fields.ident)
+    seq: int = spec(fields.uint64)
+    nonce: int = spec(fields.uint64)
+    stamp_mono: float = spec(fields.stamp)
 
 
 @dataclass(frozen=True, slots=True)
@@ -757,19 +467,19 @@ class LinkQuality(Message):
     """
 
     KEY: ClassVar[str] = "link/quality"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    seq: int = spec(_uint64)
-    observer: str = spec(_ident)
-    peer: str | None = spec(_optional(_ident))
-    window_s: float = spec(_float(0.0, 3600.0))
-    samples: int = spec(_int(0, 1_000_000))
-    rtt_p50_s: float | None = spec(_optional(_float(0.0, 3600.0)))
-    rtt_p90_s: float | None = spec(_optional(_float(0.0, 3600.0)))
-    jitter_s: float | None = spec(_optional(_float(0.0, 3600.0)))
-    loss: float = spec(_float(0.0, 1.0))
-    speed_scale: float | None = spec(_optional(_float(0.0, 1.0)))
-    reason: str = spec(_text())
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    seq: int = spec(fields.uint64)
+    observer: str = spec(fields.ident)
+    peer: str | None = spec(fields.optional(fields.ident))
+    window_s: float = spec(fields.real(0.0, 3600.0))
+    samples: int = spec(fields.integer(0, 1_000_000))
+    rtt_p50_s: float | None = spec(fields.optional(fields.real(0.0, 3600.0)))
+    rtt_p90_s: float | None = spec(fields.optional(fields.real(0.0, 3600.0)))
+    jitter_s: float | None = spec(fields.optional(fields.real(0.0, 3600.0)))
+    loss: float = spec(fields.real(0.0, 1.0))
+    speed_scale: float | None = spec(fields.optional(fields.real(0.0, 1.0)))
+    reason: str = spec(fields.text())
 
     def _check_consistency(self) -> None:
         if (self.rtt_p50_s is None) != (self.samples == 0):
@@ -796,15 +506,15 @@ class AuditEntry(Message):
     """
 
     KEY: ClassVar[str] = "diagnostics/audit"
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    seq: int = spec(_uint64)
-    command: Command = spec(_enum(Command))
-    sender: str = spec(_ident)
-    identity: str | None = spec(_optional(_text(128)))
-    accepted: bool = spec(_bool)
-    fsm_state: FsmState = spec(_enum(FsmState))
-    reason: str = spec(_text())
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    seq: int = spec(fields.uint64)
+    command: Command = spec(fields.enum_of(Command))
+    sender: str = spec(fields.ident)
+    identity: str | None = spec(fields.optional(fields.text(128)))
+    accepted: bool = spec(fields.boolean)
+    fsm_state: FsmState = spec(fields.enum_of(FsmState))
+    reason: str = spec(fields.text())
 
 
 @dataclass(frozen=True, slots=True)
@@ -819,21 +529,21 @@ class BoardStatus(Message):
     """
 
     KEY: ClassVar[str] = "board"
-    address: int = spec(_int(0, 127))
-    status_flags: int = spec(_int(0, 0xFFFF))
-    vin: float | None = spec(_optional(_float(0.0, 100.0)))
-    errors: int = spec(_uint64)
+    address: int = spec(fields.integer(0, 127))
+    status_flags: int = spec(fields.integer(0, 0xFFFF))
+    vin: float | None = spec(fields.optional(fields.real(0.0, 100.0)))
+    errors: int = spec(fields.uint64)
 
 
 def _boards(name: str, value: Any) -> tuple[BoardStatus, ...]:
-    items = _seq(name, value, 16)
+    items = fields.sequence(name, value, 16)
     out = []
     for i, item in enumerate(items):
         if isinstance(item, BoardStatus):
             out.append(item)
             continue
         if not isinstance(item, Mapping):
-            raise _fail(f"{name}[{i}]", item, "must be a map")
+            raise fields.fail(f"{name}[{i}]", item, "must be a map")
         try:
             out.append(BoardStatus.from_wire({"v": SCHEMA_VERSION, **item}))
         except ProtocolError as e:
@@ -892,13 +602,13 @@ class Diagnostics(Message):
 
     KEY: ClassVar[str] = "diagnostics"
     MAX_BYTES: ClassVar[int] = 16384
-    stamp_mono: float = spec(_stamp)
-    stamp_epoch: float = spec(_stamp)
-    loop_rate_hz: float = spec(_float(0.0, 100_000.0))
-    loop_period_mean_ms: float = spec(_float(0.0, 60_000.0))
-    loop_period_max_ms: float = spec(_float(0.0, 60_000.0))
-    loop_overruns: int = spec(_uint64)
-    counters: dict[str, int] = spec(_counters)
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    loop_rate_hz: float = spec(fields.real(0.0, 100_000.0))
+    loop_period_mean_ms: float = spec(fields.real(0.0, 60_000.0))
+    loop_period_max_ms: float = spec(fields.real(0.0, 60_000.0))
+    loop_overruns: int = spec(fields.uint64)
+    counters: dict[str, int] = spec(fields.counters)
     boards: tuple[BoardStatus, ...] = spec(_boards)
 
 
@@ -915,10 +625,10 @@ class Info(Message):
 
     KEY: ClassVar[str] = "info"
     MAX_BYTES: ClassVar[int] = 262_144
-    instrument: str = spec(_ident)
-    software: dict[str, Any] = spec(_tree)
-    config: dict[str, Any] = spec(_tree)
-    model: dict[str, Any] = spec(_tree)
+    instrument: str = spec(fields.ident)
+    software: dict[str, Any] = spec(fields.tree)
+    config: dict[str, Any] = spec(fields.tree)
+    model: dict[str, Any] = spec(fields.tree)
 
 
 PAYLOADS: tuple[type[Message], ...] = (
@@ -938,11 +648,3 @@ PAYLOADS: tuple[type[Message], ...] = (
     LinkQuality,
 )
 """Every message type that travels as a payload of its own."""
-
-
-def crtk_view(state: FsmState, *, paused: bool = False) -> tuple[CrtkState, bool]:
-    """The CRTK state and ``is_busy`` reported for an FSM state (``paused``: by ``pause``)."""
-    if state is FsmState.TELEOP:
-        return (CrtkState.PAUSED if paused else CrtkState.ENABLED), False
-    (only,) = CRTK_VIEW[state]
-    return only, state is FsmState.INIT

@@ -23,7 +23,7 @@ import resource
 from dataclasses import dataclass
 from pathlib import Path
 
-from flexbridge.common.argtypes import whole_number
+from flexbridge.common.args import whole_number
 
 HOW_TO_GRANT = (
     "grant it with an rtprio limit for the user (/etc/security/limits.conf: "

@@ -32,7 +32,7 @@ from typing import Any
 from flexbridge.common.config import id_problem, section, setting
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Command
+from flexbridge.common.states import Command
 
 CERT_ROLES = ("slave", "master", "operator", "monitor", "router")
 """The kinds of certificate ``flexbridge certs`` issues; the common name is ``<role>.<id>``."""

@@ -15,24 +15,22 @@ security profile (mutual TLS, the access rules), which refuse to contradict the 
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
+import contextlib
 import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Protocol, Self, TypeVar
 
 import zenoh
 
-from flexbridge.common.config import ZENOH_MODES, ZenohSettings, endpoint_problem
+from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.messages import SCHEMA_VERSION, Message
 from flexbridge.common.security import (
     Profile,
-    SecuritySettings,
     endpoint_is_secure,
     exposed_plain,
     tls_section,
@@ -40,16 +38,10 @@ from flexbridge.common.security import (
 
 __all__ = [
     "ZenohSettings",
-    "add_security_arguments",
-    "add_zenoh_arguments",
     "build_config",
     "command_qos",
-    "console_profile",
-    "console_settings_from_args",
     "latest_only",
     "open_session",
-    "security_from_args",
-    "settings_from_args",
     "state_qos",
 ]
 
@@ -338,6 +330,48 @@ def state_qos() -> dict[str, Any]:
     return {"priority": zenoh.Priority.DATA, "congestion_control": zenoh.CongestionControl.DROP}
 
 
+class Undeclarable(Protocol):
+    """Anything Zenoh declared: a subscriber, a publisher, a queryable, a token."""
+
+    def undeclare(self) -> None:
+        """Take the declaration back."""
+
+
+D = TypeVar("D", bound=Undeclarable)
+
+
+class Declarations:
+    """Entities declared together and undeclared together, in reverse order.
+
+    Used as a context manager: whatever :meth:`add` was given is undeclared on the way
+    out, the last first, each failure suppressed (a session already closing), so that a
+    declaration that failed halfway leaves nothing behind.
+    """
+
+    def __init__(self) -> None:
+        """An empty set."""
+        self._entities: list[Undeclarable] = []
+
+    def add(self, entity: D) -> D:
+        """Keep ``entity`` for undeclaring; returns it."""
+        self._entities.append(entity)
+        return entity
+
+    def close(self) -> None:
+        """Undeclare everything, in reverse order."""
+        while self._entities:
+            with contextlib.suppress(Exception):
+                self._entities.pop().undeclare()
+
+    def __enter__(self) -> Self:
+        """The set itself."""
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """Undeclare everything."""
+        self.close()
+
+
 def is_put(sample: zenoh.Sample) -> bool:
     """True for a PUT sample (a liveliness token appearing), False for a DELETE."""
     return bool(sample.kind == zenoh.SampleKind.PUT)
@@ -346,147 +380,6 @@ def is_put(sample: zenoh.Sample) -> bool:
 def latest_only() -> zenoh.handlers.RingChannel[zenoh.Sample]:
     """A receive handler that keeps only the newest sample (a ring of one)."""
     return zenoh.handlers.RingChannel(1)
-
-
-# --- the common command-line flags ---
-
-
-CONSOLE_NOTE = (
-    "Without --connect, --listen or a Zenoh file (--zenoh-config, ZENOH_CONFIG) it connects "
-    "to tcp/127.0.0.1:7447, a slave on this machine; told to listen, it listens only."
-)
-"""The console commands' default, said in their help."""
-
-
-def add_zenoh_arguments(
-    parser: argparse.ArgumentParser, listen_flag: str = "--listen", note: str = ""
-) -> None:
-    """Add ``--mode --connect --listen --zenoh-config --multicast-scouting``.
-
-    ``listen_flag``: the name of the listen flag (``--zenoh-listen`` where ``--listen``
-    means something else, as for the Foxglove server's WebSocket).
-    """
-    group = parser.add_argument_group("zenoh", note or None)
-    group.add_argument("--mode", choices=ZENOH_MODES, help="Zenoh mode (default: from config)")
-    group.add_argument(
-        "--connect",
-        "-e",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/192.168.1.20:7447 (repeatable)",
-    )
-    group.add_argument(
-        *((listen_flag, "-l") if listen_flag == "--listen" else (listen_flag,)),
-        dest="listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)",
-    )
-    group.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file")
-    group.add_argument(
-        "--multicast-scouting",
-        action="store_true",
-        default=None,
-        help="discover peers by multicast (off by default)",
-    )
-
-
-def settings_from_args(args: argparse.Namespace, base: ZenohSettings) -> ZenohSettings:
-    """``base`` (from the config file) with the command-line flags applied over it.
-
-    Raises:
-        ConfigError: an endpoint given on the command line is malformed.
-    """
-    changes: dict[str, Any] = {}
-    if args.mode is not None:
-        changes["mode"] = args.mode
-    for name in ("connect", "listen"):
-        endpoints = getattr(args, name)
-        if endpoints:
-            for ep in endpoints:
-                why = endpoint_problem(ep)
-                if why:
-                    raise ConfigError(f"--{name} {ep}: {why}")
-            changes[name] = tuple(endpoints)
-    if args.zenoh_config is not None:
-        changes["config_file"] = args.zenoh_config
-    if args.multicast_scouting:
-        changes["multicast_scouting"] = True
-    return dataclasses.replace(base, **changes)
-
-
-CONSOLE_DEFAULT_CONNECT = f"tcp/{LOCAL_ENDPOINT}"
-"""Where a console command (monitor, ctl, record) connects when told nothing: a local slave."""
-
-
-def console_settings_from_args(args: argparse.Namespace) -> ZenohSettings:
-    """A console command's settings: its flags over nothing.
-
-    The console role's default (connect to a local slave, ``CONSOLE_DEFAULT_CONNECT``)
-    is applied by :func:`build_config` only when none of ``--connect``, ``--listen`` and a
-    Zenoh file says where to go: a monitor told to listen somewhere listens there only,
-    and no slave that happens to run on the default port leaks in.
-
-    Raises:
-        ConfigError: an endpoint given on the command line is malformed.
-    """
-    return settings_from_args(args, ZenohSettings())
-
-
-# --- the security flags ---
-
-
-def add_security_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--certs --identity --insecure``."""
-    group = parser.add_argument_group("security (docs/network.md)")
-    group.add_argument(
-        "--certs",
-        metavar="DIR",
-        help="turn the security profile on: mutual TLS with the certificates in DIR "
-        "(made by 'flexbridge certs'); endpoints must then be tls/...",
-    )
-    group.add_argument(
-        "--identity",
-        metavar="NAME",
-        help="the certificate to present, e.g. master.m1, operator.or1, monitor.nurse",
-    )
-    group.add_argument(
-        "--insecure",
-        action="store_true",
-        default=None,
-        help="allow a listener beyond loopback without TLS (an isolated bench network only)",
-    )
-
-
-S = TypeVar("S", bound=SecuritySettings)
-
-
-def security_from_args(args: argparse.Namespace, base: S) -> S:
-    """``base`` with ``--certs --identity --insecure`` applied over it."""
-    changes: dict[str, Any] = {}
-    if getattr(args, "certs", None):
-        changes.update(enabled=True, certs_dir=args.certs)
-    if getattr(args, "identity", None):
-        changes["identity"] = args.identity
-    if getattr(args, "insecure", None):
-        changes["insecure"] = True
-    return dataclasses.replace(base, **changes)
-
-
-def console_profile(args: argparse.Namespace) -> Profile:
-    """A console command's profile from its flags.
-
-    Raises:
-        ConfigError: ``--certs`` without ``--identity`` (a console has no role of its own
-            to name its certificate after).
-    """
-    settings = security_from_args(args, SecuritySettings())
-    if settings.enabled and not settings.identity:
-        raise ConfigError(
-            "--certs needs --identity NAME: the certificate to present (monitor.<name>, "
-            "operator.<name> or master.<id>)"
-        )
-    return Profile(settings, settings.identity)
 
 
 def identity_id(identity: str) -> str:

@@ -13,19 +13,20 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.argtypes import positive_int, seconds
+from flexbridge.common.args import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    positive_int,
+    seconds,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.security import profile_for
-from flexbridge.common.session import (
-    add_security_arguments,
-    add_zenoh_arguments,
-    open_session,
-    security_from_args,
-    settings_from_args,
-)
+from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.master.config import MasterConfig
 from flexbridge.master.device import (

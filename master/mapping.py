@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from flexbridge.common.messages import JOINT_NAMES
+from flexbridge.common.states import JOINT_NAMES
 
 TIE_ORDER = ("q3_slider", "q1_bend", "q2_head", "q4_rod")
 """Which joint wins a tie in dominant mode, first first."""

@@ -25,67 +25,24 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from typing import Any
 
 from flexbridge.common.client import NoReplyError, PingAnswerer, request_state
 from flexbridge.common.errors import IdentityInUseError, ProtocolError
-from flexbridge.common.link import RoundTrips, SeqLoss, link_words
-from flexbridge.common.messages import (
-    Command,
-    LinkPing,
-    LinkQuality,
-    OperatingState,
-    ServoJv,
-    SetpointJs,
-)
+from flexbridge.common.link import link_words
+from flexbridge.common.messages import LinkQuality, ServoJv
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.session import command_qos, is_put, payload_encoding, state_qos
+from flexbridge.common.session import Declarations, command_qos, payload_encoding, state_qos
+from flexbridge.common.states import ZERO, Command, Vector
 from flexbridge.master.config import MasterConfig, button_bit
-from flexbridge.master.filters import dead_zone, low_pass
 from flexbridge.master.input import SpaceMouseInput
-from flexbridge.master.mapping import JointMap, joint_velocities
-from flexbridge.master.spacemouse import AXES
+from flexbridge.master.shaper import CommandShaper, command_fields
+from flexbridge.master.view import SlaveView
 
 log = logging.getLogger("flexbridge.master")
 
-Vector = tuple[float, float, float, float]
-ZERO: Vector = (0.0, 0.0, 0.0, 0.0)
-LINK_WINDOW_S = 2.0
-"""The window of this master's link figures (round trips, jitter, loss)."""
 LINK_RATE_HZ = 5.0
-"""How often the master publishes them on ``link/quality/<id>``."""
-
-
-@dataclass
-class SlaveView:
-    """What the master knows of the slave (written by Zenoh callbacks)."""
-
-    state: str = "?"
-    """The slave's own state (INIT, IDLE, TELEOP, FAULT)."""
-    crtk: str = "?"
-    """Its CRTK state."""
-    fault: str | None = None
-    fault_detail: str = ""
-    owner: str | None = None
-    masters: tuple[str, ...] | None = None
-    """The master ids the slave sees alive (None until its first operating_state)."""
-    trips: RoundTrips = field(default_factory=lambda: RoundTrips(LINK_WINDOW_S))
-    """The command round trips (now minus the echoed stamp of this master's command)."""
-    pings: SeqLoss = field(default_factory=lambda: SeqLoss(LINK_WINDOW_S))
-    """The slave's link probes heard: their seq gaps are the loss this master sees."""
-    link: LinkQuality | None = None
-    """The slave's own view of the link (its speed scale), from ``link/quality/slave``."""
-    lock: threading.Lock = field(default_factory=threading.Lock)
-    """Guards ``trips`` and ``pings`` (Zenoh's threads write, the loop reads)."""
-    last_reply: str = ""
-    slaves: set[str] = field(default_factory=set)
-    """The slave tokens seen for the instrument: more than one is a twin."""
-
-    @property
-    def twin(self) -> bool:
-        """Two slaves answer for one instrument: never enable, never move."""
-        return len(self.slaves) > 1
+"""How often the master publishes its link figures on ``link/quality/<id>``."""
 
 
 class Master:
@@ -107,28 +64,15 @@ class Master:
         self.clock = clock
         self.id = cfg.master.id
         self.period_s = 1.0 / cfg.master.publish_rate_hz
-        m = cfg.mapping
-        self.maps = [
-            JointMap(name, j.axis, j.sign, j.max_velocity)
-            for name, j in (
-                ("q1_bend", m.q1_bend),
-                ("q2_head", m.q2_head),
-                ("q3_slider", m.q3_slider),
-                ("q4_rod", m.q4_rod),
-            )
-        ]
-        self.filters = {a: getattr(cfg.filter, a) for a in AXES}
-        self.filtered: dict[str, float] = dict.fromkeys(AXES, 0.0)
+        self.shaper = CommandShaper(cfg)
         self.velocity: Vector = ZERO
         self.deadman = False
         self.seq = 0
-        self.slave = SlaveView()
-        self._last_filter_t: float | None = None
+        self.slave = SlaveView(master=self.id, instrument=self.keys.instrument, clock=clock)
         self._buttons = 0
         self._bits = {
             "enable": button_bit(cfg.buttons.enable),
             "disable": button_bit(cfg.buttons.disable),
-            "deadman": button_bit(cfg.buttons.deadman),
         }
         self._session: Any = None
         self._publisher: Any = None
@@ -142,24 +86,15 @@ class Master:
 
     def update(self, now: float) -> Vector:
         """Filter the current axes and map them to joint velocities (also kept in self)."""
-        axes = dict(zip(AXES, self.source.axes(now), strict=True))
-        dt = 0.0 if self._last_filter_t is None else now - self._last_filter_t
-        self._last_filter_t = now
-        for a in AXES:
-            f = self.filters[a]
-            self.filtered[a] = low_pass(
-                self.filtered[a], dead_zone(axes[a], f.dead_zone), dt, f.cutoff_hz
-            )
-        self.velocity = joint_velocities(self.filtered, self.maps, self.cfg.mapping.priority)
+        self.velocity = self.shaper.velocities(self.source.axes(now), now)
         live = self.source.connected and not self.source.problem
-        held = self._bits["deadman"]
-        self.deadman = live and (held is None or bool(self.source.buttons >> held & 1))
+        self.deadman = self.shaper.deadman(self.source.buttons, live=live)
         return self.velocity
 
     @property
     def at_neutral(self) -> bool:
         """Every filtered axis at zero."""
-        return not any(self.filtered.values())
+        return self.shaper.at_neutral
 
     def _buttons_changed(self) -> None:
         state, before = self.source.buttons, self._buttons
@@ -211,62 +146,10 @@ class Master:
         log.info("%s", text)
         return text
 
-    def _on_state(self, sample: Any) -> None:
-        try:
-            s = OperatingState.decode(bytes(sample.payload.to_bytes()))
-        except ProtocolError:
-            return
-        self.slave.state, self.slave.crtk = str(s.fsm_state), str(s.state)
-        self.slave.fault = None if s.fault is None else str(s.fault)
-        self.slave.fault_detail, self.slave.owner = s.fault_detail, s.owner
-        self.slave.masters = s.masters
-
-    def _on_setpoint(self, sample: Any) -> None:
-        try:
-            s = SetpointJs.decode(bytes(sample.payload.to_bytes()))
-        except ProtocolError:
-            return
-        if s.master == self.id and s.cmd_stamp_mono is not None:
-            now = self.clock()
-            with self.slave.lock:
-                self.slave.trips.add(now, now - s.cmd_stamp_mono)
-
-    def _on_ping(self, ping: LinkPing, now: float) -> None:
-        with self.slave.lock:
-            self.slave.pings.add(now, ping.seq)
-
-    def _on_slave_link(self, sample: Any) -> None:
-        try:
-            self.slave.link = LinkQuality.decode(bytes(sample.payload.to_bytes()))
-        except ProtocolError:
-            return
-
     def link_quality(self, now: float) -> LinkQuality:
         """The master's own view of the link over the window (on ``link/quality/<id>``)."""
-        with self.slave.lock:
-            stats = self.slave.trips.stats(now)
-            loss = self.slave.pings.loss(now)
-        if stats.samples:
-            reason = "command echoes timed"
-        elif self.slave.state == "?":
-            reason = "no slave heard"
-        else:
-            reason = "no echo of this master's commands in the window"
-        return LinkQuality(
-            stamp_mono=now,
-            stamp_epoch=self.wall_clock(),
-            seq=self._link_seq + 1,  # the next publication's (the status line shows it too)
-            observer=self.id,
-            peer=self.keys.instrument,
-            window_s=LINK_WINDOW_S,
-            samples=stats.samples,
-            rtt_p50_s=stats.rtt_p50_s,
-            rtt_p90_s=stats.rtt_p90_s,
-            jitter_s=stats.jitter_s,
-            loss=loss,
-            speed_scale=None,
-            reason=reason,
-        )
+        # the next publication's seq (the status line shows it too)
+        return self.slave.link_quality(now, self.wall_clock(), self._link_seq + 1)
 
     def _publish_link(self, now: float) -> None:
         if self._link_pub is None or now - self._last_link < 1.0 / LINK_RATE_HZ:
@@ -279,19 +162,6 @@ class Master:
         except Exception:  # the link figures must never stop the commands
             log.exception("publishing link/quality failed")
 
-    def _on_slave_token(self, sample: Any) -> None:
-        key = str(sample.key_expr)
-        if is_put(sample):
-            self.slave.slaves.add(key)
-            if self.slave.twin:
-                log.error(
-                    "two slaves declare instrument %s: %s; holding still until one is stopped",
-                    self.keys.instrument,
-                    ", ".join(sorted(self.slave.slaves)),
-                )
-        else:
-            self.slave.slaves.discard(key)
-
     @contextlib.contextmanager
     def attached(self, session: Any, identity_check_s: float = 0.5) -> Iterator[None]:
         """Declare the publisher, the liveliness token and the state subscribers.
@@ -300,39 +170,40 @@ class Master:
             IdentityInUseError: a live master already holds this id (its token answers
                 within ``identity_check_s``).
         """
-        k = self.keys
-        declared: list[Any] = []
+        k, view = self.keys, self.slave
         token = k.alive_master(self.id)
         live = session.liveliness()
-        try:
-            declared.append(session.declare_subscriber(k.operating_state, self._on_state))
-            self._refuse_id_in_use(live, token, identity_check_s)
-            self._publisher = session.declare_publisher(
-                k.servo_jv(self.id), encoding=payload_encoding(ServoJv), **command_qos()
-            )
-            declared.append(self._publisher)
-            declared.append(live.declare_token(token))
-            declared.append(
-                live.declare_subscriber(k.alive_slaves, self._on_slave_token, history=True)
-            )
-            declared.append(session.declare_subscriber(k.setpoint_js, self._on_setpoint))
-            declared.append(PingAnswerer(session, k, self.id, self.clock, self._on_ping))
-            declared.append(
-                session.declare_subscriber(k.link_quality("slave"), self._on_slave_link)
-            )
-            self._link_pub = session.declare_publisher(
-                k.link_quality(self.id), encoding=payload_encoding(LinkQuality), **state_qos()
-            )
-            declared.append(self._link_pub)
-            self._session = session
-            yield
-        finally:
-            self._session = None
-            self._publisher = None
-            self._link_pub = None
-            for entity in reversed(declared):
-                with contextlib.suppress(Exception):
-                    entity.undeclare()
+        with Declarations() as declared:
+            try:
+                declared.add(session.declare_subscriber(k.operating_state, view.on_state))
+                self._refuse_id_in_use(live, token, identity_check_s)
+                self._publisher = declared.add(
+                    session.declare_publisher(
+                        k.servo_jv(self.id), encoding=payload_encoding(ServoJv), **command_qos()
+                    )
+                )
+                declared.add(live.declare_token(token))
+                declared.add(
+                    live.declare_subscriber(k.alive_slaves, view.on_slave_token, history=True)
+                )
+                declared.add(session.declare_subscriber(k.setpoint_js, view.on_setpoint))
+                declared.add(PingAnswerer(session, k, self.id, self.clock, view.on_ping))
+                declared.add(
+                    session.declare_subscriber(k.link_quality("slave"), view.on_slave_link)
+                )
+                self._link_pub = declared.add(
+                    session.declare_publisher(
+                        k.link_quality(self.id),
+                        encoding=payload_encoding(LinkQuality),
+                        **state_qos(),
+                    )
+                )
+                self._session = session
+                yield
+            finally:
+                self._session = None
+                self._publisher = None
+                self._link_pub = None
 
     def _refuse_id_in_use(self, live: Any, token: str, wait_s: float) -> None:
         """Refuse an id that a live master holds.
@@ -354,10 +225,9 @@ class Master:
             )
 
     def publish(self, velocity: Vector, deadman: bool) -> None:
-        """Put one servo_jv."""
+        """Put one servo_jv: the hand's velocities only with the deadman held (else zero)."""
         self.seq += 1
-        if self.slave.twin:
-            velocity, deadman = ZERO, False
+        velocity, deadman = command_fields(velocity, deadman, twin=self.slave.twin)
         msg = ServoJv(
             seq=self.seq,
             stamp_mono=self.clock(),
@@ -392,7 +262,7 @@ class Master:
                 if self.source.buttons != self._buttons:
                     self._buttons_changed()
                 if taken or now >= next_publish:
-                    self.publish(velocity if self.deadman else ZERO, self.deadman)
+                    self.publish(velocity, self.deadman)
                     next_publish = now + self.period_s
                 self._publish_link(now)
                 if on_tick is not None:

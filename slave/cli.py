@@ -11,29 +11,25 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.argtypes import whole_number
-from flexbridge.common.config import load
-from flexbridge.common.errors import (
-    ConfigError,
-    FlexbridgeError,
-    MotorBusError,
-    SessionError,
-)
-from flexbridge.common.logs import add_log_argument, setup_logging
-from flexbridge.common.messages import Command
-from flexbridge.common.realtime import add_realtime_argument
-from flexbridge.common.security import key_holders, profile_for
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
-    open_session,
     security_from_args,
     settings_from_args,
+    whole_number,
 )
+from flexbridge.common.config import load
+from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
+from flexbridge.common.logs import add_log_argument, setup_logging
+from flexbridge.common.realtime import add_realtime_argument
+from flexbridge.common.security import key_holders, profile_for
+from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.common.states import Command
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.hardware import BACKENDS, HardwareError, open_hardware
 from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.motoron.errors import MotorBusError
 
 SCAN_RANGE = range(0x08, 0x78)
 """The 7-bit addresses a scan probes (0x00-0x07 and 0x78-0x7F are reserved)."""

@@ -28,7 +28,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from flexbridge.common.messages import Command, FaultCause, FsmState
+from flexbridge.common.states import Command, FaultCause, FsmState
 
 
 @dataclass(frozen=True, slots=True)

@@ -180,7 +180,7 @@ class Prober:
 
 
 @dataclass(frozen=True, slots=True)
-class Verdict:
+class LinkVerdict:
     """One judgment of the followed master's link.
 
     Attributes:
@@ -224,7 +224,7 @@ class LinkGuard:
         self.last_ping = self.prober.ping(now)
         return self.last_ping
 
-    def judge(self, peer: str | None, now: float) -> Verdict:
+    def judge(self, peer: str | None, now: float) -> LinkVerdict:
         """Judge ``peer``'s link (no peer: unmeasured) and step the applied scale."""
         stats, loss = self.prober.view(peer, now) if peer else (LinkStats(), 0.0)
         target, reason = link_scale(self.cfg, stats, loss)
@@ -233,4 +233,4 @@ class LinkGuard:
             reason = f"recovering to {target:.0%}: {reason}"
         changed = reason.split(":")[0] != self.reason.split(":")[0]
         self.reason = reason
-        return Verdict(scale, reason, stats, loss, changed)
+        return LinkVerdict(scale, reason, stats, loss, changed)

@@ -19,12 +19,13 @@ from __future__ import annotations
 import errno
 from dataclasses import dataclass, field
 
-from flexbridge.common.errors import MotorBusError
-from flexbridge.common.messages import BoardStatus, FaultCause
+from flexbridge.common.messages import BoardStatus
+from flexbridge.common.states import FaultCause
 from flexbridge.slave.config import MotorSettings, SlaveConfig
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import BoardSetup, FirmwareVersion, Motoron
+from flexbridge.slave.motoron.errors import MotorBusError
 from flexbridge.slave.watchdog import frame_due
 
 _NACK = (errno.EREMOTEIO, errno.EIO, errno.ENXIO)

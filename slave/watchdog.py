@@ -31,9 +31,9 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from flexbridge.common.cpustat import CpuTimes
-from flexbridge.common.messages import FaultCause, FsmState
+from flexbridge.common.states import FaultCause, FsmState
 from flexbridge.slave.config import MotorSettings
+from flexbridge.slave.cpustat import CpuTimes
 from flexbridge.slave.motoron import protocol as p
 
 

@@ -84,7 +84,7 @@ def master_command(
 
 def flexbridge(*args: str) -> list[str]:
     """The command line of ``flexbridge ARGS`` with this interpreter."""
-    return [sys.executable, "-m", "flexbridge.common", *args]
+    return [sys.executable, "-m", "flexbridge.tools", *args]
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, what: str) -> Any:

@@ -153,7 +153,7 @@ def _cases(f: dict[str, Path]) -> list[tuple[list[str], int]]:
 def _run(argv: list[str]) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", *argv],
+        [sys.executable, "-m", "flexbridge.tools", *argv],
         capture_output=True,
         text=True,
         timeout=90,

@@ -89,7 +89,7 @@ def test_config_examples_in_the_docs_load() -> None:
 
 
 def test_docs_name_every_diagnostics_counter() -> None:
-    from flexbridge.slave.node import COUNTERS
+    from flexbridge.slave.inbox import COUNTERS
 
     protocol = (ROOT / "docs" / "protocol.md").read_text()
     missing = [c for c in COUNTERS if f"`{c}`" not in protocol]
@@ -97,7 +97,8 @@ def test_docs_name_every_diagnostics_counter() -> None:
 
 
 def test_docs_name_every_fault_cause_and_payload() -> None:
-    from flexbridge.common.messages import PAYLOADS, FaultCause
+    from flexbridge.common.messages import PAYLOADS
+    from flexbridge.common.states import FaultCause
 
     protocol = (ROOT / "docs" / "protocol.md").read_text()
     for cause in FaultCause:

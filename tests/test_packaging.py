@@ -45,7 +45,7 @@ def test_every_package_folder_is_listed_and_typed() -> None:
         tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
     )
     found = set()
-    for top in ("common", "master", "slave"):
+    for top in ("common", "master", "slave", "console", "tools"):
         for init in (ROOT / top).rglob("__init__.py"):
             rel = init.parent.relative_to(ROOT).parts
             found.add("flexbridge." + ".".join(rel))
@@ -81,20 +81,20 @@ def test_layering(folder: str, forbidden: tuple[str, ...]) -> None:
 def test_only_the_session_module_imports_zenoh() -> None:
     importers = sorted(
         str(p.relative_to(ROOT))
-        for top in ("common", "master", "slave")
+        for top in ("common", "master", "slave", "console", "tools")
         for p in (ROOT / top).rglob("*.py")
         if any(n == "zenoh" or n.startswith("zenoh.") for n in _imports(p))
     )
     assert importers == ["common/session.py"]
 
 
-def test_common_cli_loads_no_master_or_slave_code() -> None:
+def test_the_dispatcher_needs_no_slave_extra() -> None:
+    # a monitor's or a master's install has no smbus2: every other command must still run
     code = (
         "import sys\n"
-        "from flexbridge.common.cli import main\n"
+        "from flexbridge.tools.cli import main\n"
         "main(['kinematics', 'at', '1'])\n"
-        "roles = ('flexbridge.master', 'flexbridge.slave')\n"
-        "bad = [m for m in sys.modules if m.startswith(roles)]\n"
+        "bad = [m for m in sys.modules if m.startswith(('smbus2', 'flexbridge.slave.cli'))]\n"
         "assert not bad, bad\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -104,7 +104,7 @@ def test_common_cli_loads_no_master_or_slave_code() -> None:
 @pytest.mark.parametrize("command", ["kinematics", "config", "router"])
 def test_every_subcommand_has_help(command: str) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", command, "--help"],
+        [sys.executable, "-m", "flexbridge.tools", command, "--help"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -116,7 +116,7 @@ def test_every_subcommand_has_help(command: str) -> None:
 @pytest.mark.parametrize("sub", ["at", "inverse", "table", "plot", "validate", "synthesize"])
 def test_every_kinematics_subcommand_has_help(sub: str) -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "kinematics", sub, "--help"],
+        [sys.executable, "-m", "flexbridge.tools", "kinematics", sub, "--help"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -125,11 +125,10 @@ def test_every_kinematics_subcommand_has_help(sub: str) -> None:
 
 
 def test_top_level_help_and_unknown_command() -> None:
-    from flexbridge.common.cli import SUBCOMMANDS, main
+    from flexbridge.tools.cli import SUBCOMMANDS, main
 
     assert main(["--help"]) == 0
     assert main(["frobnicate"]) == 2
     assert main([]) == 2
-    for target, _ in SUBCOMMANDS.values():
-        module, _, function = target.partition(":")
-        assert callable(getattr(importlib.import_module(module), function))
+    for function, _ in SUBCOMMANDS.values():
+        assert callable(function)

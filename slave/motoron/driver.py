@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 from smbus2 import i2c_msg
 
-from flexbridge.common.errors import BoardCheckError, MotorBusError
-from flexbridge.common.messages import FaultCause
+from flexbridge.common.states import FaultCause
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.motoron.errors import BoardCheckError, MotorBusError
 from flexbridge.slave.motoron.protocol import Cmd, MotorVar, Var
 
 _NACK_ERRNOS = (errno.EIO, errno.EREMOTEIO)

@@ -21,8 +21,8 @@ from websockets.typing import Subprotocol
 
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
-from flexbridge.common.ros2 import typestore
 from flexbridge.common.session import open_session
+from flexbridge.console.ros2types import typestore
 from tests.conftest import connector, free_port
 from tests.processes import Proc, flexbridge, wait_for
 
@@ -194,8 +194,8 @@ def test_foxglove_keeps_its_websocket_on_loopback_unless_told() -> None:
 def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_makes() -> None:
     from pathlib import Path
 
-    from flexbridge.common.console.foxglove import layout
-    from flexbridge.common.console.topics import TOPICS
+    from flexbridge.console.foxglove import layout
+    from flexbridge.console.topics import TOPICS
 
     root = Path(__file__).resolve().parents[2]
     shipped = (root / "docs" / "foxglove" / "flexbridge-lap1.layout.json").read_text()

@@ -10,9 +10,10 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from flexbridge.common.console.record import ALIVE_SCHEMA, CLOCKS, Recorder
-from flexbridge.common.console.topics import STATE_TOPICS, TOPICS, as_json, from_json, json_schema
-from flexbridge.common.messages import JOINT_NAMES, Message, SetpointJs
+from flexbridge.common.messages import Message, SetpointJs
+from flexbridge.common.states import JOINT_NAMES
+from flexbridge.console.record import ALIVE_SCHEMA, CLOCKS, Recorder
+from flexbridge.console.topics import STATE_TOPICS, TOPICS, as_json, from_json, json_schema
 from tests.bridges.foxglove_schema import problems
 from tests.common.test_messages import EXAMPLES
 

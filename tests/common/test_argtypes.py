@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from flexbridge.common.argtypes import host_port, number, split_host_port, whole_number
+from flexbridge.common.args import host_port, number, split_host_port, whole_number
 
 
 def test_number_takes_its_range_and_refuses_the_rest() -> None:

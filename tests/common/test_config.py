@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 
 from flexbridge.common.config import load, load_section, loads, to_dict, to_toml
-from flexbridge.common.configcli import main as config_main
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.kinematics import GripperGeometry
 from flexbridge.master.config import MasterConfig
 from flexbridge.slave.config import SlaveConfig
+from flexbridge.tools.config import main as config_main
 
 
 def write(tmp_path: Path, text: str, name: str = "slave.toml") -> Path:

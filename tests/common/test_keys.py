@@ -3,7 +3,8 @@ from __future__ import annotations
 import pytest
 
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import PAYLOADS, Command
+from flexbridge.common.messages import PAYLOADS
+from flexbridge.common.states import Command
 
 
 def test_default_layout() -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from flexbridge.common.kinematics import forward
-from flexbridge.common.kinematics.cli import main
+from flexbridge.tools.kinematics import main
 
 JSON_KEYS = [
     "delta_l_mm",
@@ -125,7 +125,7 @@ def test_plot_writes_a_png(capsys: pytest.CaptureFixture[str], tmp_path: Path) -
 def test_plot_without_matplotlib_names_the_extra(tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['matplotlib'] = None\n"
-        "from flexbridge.common.kinematics.cli import main\n"
+        "from flexbridge.tools.kinematics import main\n"
         f"sys.exit(main(['plot', '-o', {str(tmp_path / 'x.png')!r}]))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -12,16 +12,11 @@ from hypothesis import strategies as st
 
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import (
-    JOINT_NAMES,
     PAYLOADS,
     SCHEMA_VERSION,
     AuditEntry,
     BoardStatus,
-    Command,
-    CrtkState,
     Diagnostics,
-    FaultCause,
-    FsmState,
     Info,
     JawMeasuredJs,
     JawScissor,
@@ -35,6 +30,13 @@ from flexbridge.common.messages import (
     SetpointJs,
     StateCommand,
     StateCommandReply,
+)
+from flexbridge.common.states import (
+    JOINT_NAMES,
+    Command,
+    CrtkState,
+    FaultCause,
+    FsmState,
     crtk_view,
 )
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from flexbridge.common.netem import Impairment, delivery_time
+from flexbridge.tools.netem import Impairment, delivery_time
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge
 

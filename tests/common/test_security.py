@@ -13,11 +13,9 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import NameOID
 
-from flexbridge.common import certs
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Command
 from flexbridge.common.security import (
     Profile,
     RosterSettings,
@@ -31,6 +29,8 @@ from flexbridge.common.security import (
     tls_section,
 )
 from flexbridge.common.session import build_config
+from flexbridge.common.states import Command
+from flexbridge.tools import certs
 
 ROSTER = RosterSettings(masters=("m1", "m2"), operators=("or1",), monitors=("nurse",))
 

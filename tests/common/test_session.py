@@ -15,20 +15,20 @@ from pathlib import Path
 
 import pytest
 
+from flexbridge.common.args import add_zenoh_arguments, settings_from_args
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import ConfigError, SessionError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import JOINT_NAMES, MeasuredJs, ServoJv
+from flexbridge.common.messages import MeasuredJs, ServoJv
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import (
-    add_zenoh_arguments,
     build_config,
     command_qos,
     latest_only,
     open_session,
-    settings_from_args,
     state_qos,
 )
+from flexbridge.common.states import JOINT_NAMES
 from tests.conftest import connector, free_port, has_subscribers, listener
 
 KEYS = Keys("test")
@@ -225,7 +225,7 @@ def test_session_is_closed_after_the_block(loopback_endpoint: str) -> None:
 
 def _start_router(endpoint: str) -> subprocess.Popen[str]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "flexbridge.common", "router", "--listen", endpoint],
+        [sys.executable, "-m", "flexbridge.tools", "router", "--listen", endpoint],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -267,7 +267,7 @@ def test_router_process_forwards_between_clients_and_stops_cleanly(sig: signal.S
 
 def test_router_rejects_a_bad_endpoint() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "router", "--listen", "nonsense"],
+        [sys.executable, "-m", "flexbridge.tools", "router", "--listen", "nonsense"],
         capture_output=True,
         text=True,
         timeout=30,
@@ -285,7 +285,7 @@ def test_router_reports_a_listen_endpoint_in_use() -> None:
             [
                 sys.executable,
                 "-m",
-                "flexbridge.common",
+                "flexbridge.tools",
                 "router",
                 "--listen",
                 f"tcp/127.0.0.1:{port}",
@@ -308,7 +308,7 @@ def test_open_session_failure_is_a_session_error() -> None:
 
 
 def test_console_defaults_apply_only_when_no_endpoint_is_given() -> None:
-    from flexbridge.common.session import (
+    from flexbridge.common.args import (
         CONSOLE_DEFAULT_CONNECT,
         add_zenoh_arguments,
         console_settings_from_args,

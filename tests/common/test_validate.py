@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from flexbridge.common.kinematics import forward
-from flexbridge.common.kinematics import validate as v
-from flexbridge.common.kinematics.cli import main
+from flexbridge.tools import validate as v
+from flexbridge.tools.kinematics import main
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "docs" / "examples"
 PAIRS = EXAMPLES / "validation_pairs_synthetic.csv"

@@ -9,13 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from flexbridge.common.console.bimanual import _check_hand
-from flexbridge.common.console.demo import DemoError, Observed
+from flexbridge.console.bimanual import _check_hand
+from flexbridge.console.demo import DemoError, Observed
 
 
 def test_the_bimanual_demo_passes_end_to_end(tmp_path: Path) -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "demo", "--bimanual", "--out", str(tmp_path)],
+        [sys.executable, "-m", "flexbridge.tools", "demo", "--bimanual", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         timeout=180,

@@ -15,9 +15,10 @@ from typing import Any
 import pytest
 from mcap.reader import make_reader
 
-from flexbridge.common.console.record import Recorder, read_messages
-from flexbridge.common.console.topics import TOPICS, from_json, parse_channel
-from flexbridge.common.messages import CrtkState, FsmState, OperatingState
+from flexbridge.common.messages import OperatingState
+from flexbridge.common.states import CrtkState, FsmState
+from flexbridge.console.record import Recorder, read_messages
+from flexbridge.console.topics import TOPICS, from_json, parse_channel
 from tests.bridges.foxglove_schema import problems
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, master_command

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from flexbridge.common.console.monitor import render
-from flexbridge.common.console.watch import InstrumentView
-from flexbridge.common.messages import CrtkState, FsmState, JawScissor, LinkQuality, OperatingState
+from flexbridge.common.messages import JawScissor, LinkQuality, OperatingState
+from flexbridge.common.states import CrtkState, FsmState
+from flexbridge.console.monitor import render
+from flexbridge.console.watch import InstrumentView
 
 
 def _link(observer: str, scale: float | None, reason: str) -> LinkQuality:

@@ -20,10 +20,10 @@ from typing import Any
 
 import pytest
 
-from flexbridge.common.errors import MotorBusError
 from flexbridge.master.spacemouse import Buttons, Motion, decode
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import BoardSetup, Motoron
+from flexbridge.slave.motoron.errors import MotorBusError
 
 BUS = os.environ.get("FLEXBRIDGE_TEST_I2C_BUS")
 BOARD = int(os.environ.get("FLEXBRIDGE_TEST_BOARD", "0x10"), 0)

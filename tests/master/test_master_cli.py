@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from flexbridge.common.cli import main as flexbridge
 from flexbridge.common.messages import ServoJv
 from flexbridge.common.session import open_session
 from flexbridge.master.cli import spacemouse_main
@@ -18,6 +17,7 @@ from flexbridge.master.config import ButtonSettings, MasterConfig
 from flexbridge.master.input import SpaceMouseInput
 from flexbridge.master.node import Master
 from flexbridge.master.sim import ScriptedSpaceMouse, parse_script
+from flexbridge.tools.cli import main as flexbridge
 from tests.conftest import connector, listener
 from tests.slave.rig import FakeClock
 

@@ -17,10 +17,11 @@ from collections.abc import Callable
 from flexbridge.common.client import NoReplyError, PingAnswerer, request_state
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Command, ServoJv
+from flexbridge.common.messages import ServoJv
 from flexbridge.common.realtime import make_realtime
 from flexbridge.common.security import SecuritySettings, profile_for
 from flexbridge.common.session import command_qos, open_session
+from flexbridge.common.states import Command
 
 
 def stream_forever(

@@ -12,14 +12,8 @@ import dataclasses
 import time
 from typing import Any
 
-from flexbridge.common.messages import (
-    Command,
-    LinkPing,
-    LinkPong,
-    ServoJv,
-    StateCommand,
-    StateCommandReply,
-)
+from flexbridge.common.messages import LinkPing, LinkPong, ServoJv, StateCommand, StateCommandReply
+from flexbridge.common.states import Command
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.node import Slave
 from flexbridge.slave.sim.bench import SimBench

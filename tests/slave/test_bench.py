@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 from smbus2 import i2c_msg
 
-from flexbridge.common.errors import MotorBusError
-from flexbridge.common.messages import FaultCause
+from flexbridge.common.states import FaultCause
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.i2c import LoggingBus
 from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.motoron.errors import MotorBusError
 from flexbridge.slave.motors import MotorBank, fault_from_status, is_nack
 from flexbridge.slave.sim.bench import InjectError, SimBench
 from flexbridge.slave.sim.remote import BenchLinkError, BenchServer, RemoteBench

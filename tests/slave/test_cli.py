@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from flexbridge.common.cli import main as flexbridge
 from flexbridge.slave.cli import motoron_main, scan, sim_main, slave_main
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.sim.bench import SimBench
+from flexbridge.tools.cli import main as flexbridge
 from tests.slave.rig import FakeClock
 
 
@@ -87,7 +87,7 @@ def test_sim_client_without_a_bench(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 def test_sim_inject_rejects_an_unknown_fault() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "sim", "inject", "--socket", "x", "meteor"],
+        [sys.executable, "-m", "flexbridge.tools", "sim", "inject", "--socket", "x", "meteor"],
         capture_output=True,
         text=True,
     )

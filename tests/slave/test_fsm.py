@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from flexbridge.common.messages import Command, FaultCause, FsmState
+from flexbridge.common.states import Command, FaultCause, FsmState
 from flexbridge.slave.fsm import CommandEvent, FaultEvent, InitDone, Machine, step
 
 INIT = Machine(FsmState.INIT)

@@ -6,8 +6,9 @@ arrive through the slave's own Zenoh callback entry point, as encoded bytes.
 
 from __future__ import annotations
 
-from flexbridge.common.messages import Command, ServoJv
-from flexbridge.slave.node import MAX_MASTERS
+from flexbridge.common.messages import ServoJv
+from flexbridge.common.states import Command
+from flexbridge.slave.inbox import MAX_MASTERS
 from tests.slave.rig import Rig
 
 OPEN = (0.0, 0.0, 0.001, 0.0)

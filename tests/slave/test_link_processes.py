@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from flexbridge.common.console.record import read_messages
+from flexbridge.console.record import read_messages
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, master_command
 

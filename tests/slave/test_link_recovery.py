@@ -17,8 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from flexbridge.common.client import request_state
-from flexbridge.common.messages import Command
 from flexbridge.common.session import open_session
+from flexbridge.common.states import Command
 from tests.conftest import connector
 from tests.processes import Proc, flexbridge, master_command, wait_for
 from tests.slave.test_processes import KEYS, PERIOD, TIMEOUT, StateWatch

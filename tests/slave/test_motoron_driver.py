@@ -7,10 +7,10 @@ import errno
 import pytest
 from smbus2 import i2c_msg
 
-from flexbridge.common.errors import BoardCheckError, MotorBusError
-from flexbridge.common.messages import FaultCause
+from flexbridge.common.states import FaultCause
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import BoardSetup, Motoron
+from flexbridge.slave.motoron.errors import BoardCheckError, MotorBusError
 from flexbridge.slave.motoron.protocol import Status
 from flexbridge.slave.sim.bus import SimI2CBus
 from flexbridge.slave.sim.motoron import FIRMWARE, PRODUCT_ID, MotoronEmulator

@@ -301,8 +301,9 @@ def test_one_router_two_instruments_each_masters_certificate_bound_to_its_own(
 ) -> None:
     """Two hands: the router carries lap1 and lap2, each with its own roster's rules."""
     from flexbridge.common.client import NoReplyError, request_state
-    from flexbridge.common.messages import Command, ServoJv
+    from flexbridge.common.messages import ServoJv
     from flexbridge.common.session import command_qos
+    from flexbridge.common.states import Command
 
     certs = tmp_path / "certs"
     _certs(

@@ -18,9 +18,6 @@ import pytest
 from flexbridge.common.config import loads
 from flexbridge.common.kinematics.bending import extension_displacement_mm
 from flexbridge.common.messages import (
-    Command,
-    FaultCause,
-    FsmState,
     JawMeasuredJs,
     JawScissor,
     MeasuredJs,
@@ -28,6 +25,7 @@ from flexbridge.common.messages import (
     SetpointJs,
     StateCommand,
 )
+from flexbridge.common.states import Command, FaultCause, FsmState
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.node import Slave
 from flexbridge.slave.sim.bench import SimBench

@@ -31,7 +31,6 @@ import zenoh
 from flexbridge.common.client import request_info, request_state
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import (
-    Command,
     Diagnostics,
     JawMeasuredJs,
     MeasuredJs,
@@ -40,6 +39,7 @@ from flexbridge.common.messages import (
     SetpointJs,
 )
 from flexbridge.common.session import command_qos, open_session
+from flexbridge.common.states import Command
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, Status
 from flexbridge.slave.sim.remote import RemoteBench

@@ -12,13 +12,8 @@ import math
 
 import pytest
 
-from flexbridge.common.messages import (
-    Command,
-    ServoJv,
-    SetpointJs,
-    StateCommand,
-    StateCommandReply,
-)
+from flexbridge.common.messages import ServoJv, SetpointJs, StateCommand, StateCommandReply
+from flexbridge.common.states import Command
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.control import tendon_slopes
 from flexbridge.slave.motoron import protocol as p

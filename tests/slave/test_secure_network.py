@@ -23,9 +23,10 @@ from flexbridge.common.client import NoReplyError, request_info, request_state
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import SessionError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import AuditEntry, Command, Diagnostics, OperatingState, ServoJv
+from flexbridge.common.messages import AuditEntry, Diagnostics, OperatingState, ServoJv
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import command_qos, open_session
+from flexbridge.common.states import Command
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, master_command, wait_for
@@ -36,7 +37,7 @@ KEYS = Keys()
 def _certs(folder: Path, *identities: tuple[str, str]) -> None:
     def run(*args: str) -> None:
         done = subprocess.run(
-            [sys.executable, "-m", "flexbridge.common", "certs", *args],
+            [sys.executable, "-m", "flexbridge.tools", "certs", *args],
             capture_output=True,
             text=True,
             timeout=60,
@@ -312,7 +313,7 @@ def test_the_ctl_command_carries_the_identity_and_the_audit_names_its_certificat
 
 def test_console_commands_need_an_identity_with_certificates(pki: Path) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "ctl", "status", "--certs", str(pki / "good")],
+        [sys.executable, "-m", "flexbridge.tools", "ctl", "status", "--certs", str(pki / "good")],
         capture_output=True,
         text=True,
         timeout=60,
@@ -323,7 +324,7 @@ def test_console_commands_need_an_identity_with_certificates(pki: Path) -> None:
 
 def test_a_slave_beyond_loopback_without_tls_refuses_to_start(tmp_path: Path) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "slave", "--listen", "tcp/0.0.0.0:7447"],
+        [sys.executable, "-m", "flexbridge.tools", "slave", "--listen", "tcp/0.0.0.0:7447"],
         capture_output=True,
         text=True,
         timeout=60,

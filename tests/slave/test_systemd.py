@@ -20,9 +20,9 @@ from flexbridge.common.config import loads
 from flexbridge.common.logs import JournalFormatter
 from flexbridge.common.systemd import Notifier, journal_prefix, under_journald
 from flexbridge.slave.config import SlaveConfig
-from flexbridge.slave.deploy import ip_allow, slave_unit
 from flexbridge.slave.node import Slave
 from flexbridge.slave.sim.bench import SimBench
+from flexbridge.tools.deploy import ip_allow, slave_unit
 from tests.slave.rig import TroubledEncoders
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -199,7 +199,7 @@ def test_systemd_accepts_the_unit_and_rates_it_well(tmp_path: Path) -> None:
 )
 def test_the_shipped_deploy_files_are_what_deploy_prints(name: str, argv: list[str]) -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "deploy", *argv],
+        [sys.executable, "-m", "flexbridge.tools", "deploy", *argv],
         capture_output=True,
         text=True,
         timeout=60,

@@ -8,10 +8,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flexbridge.common.cpustat import CpuClock, CpuTimes
-from flexbridge.common.messages import FaultCause, FsmState
+from flexbridge.common.states import FaultCause, FsmState
 from flexbridge.slave import control, watchdog
 from flexbridge.slave.config import MotorSettings, SlaveConfig
+from flexbridge.slave.cpustat import CpuClock, CpuTimes
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.schedule import FixedRate
 from flexbridge.slave.watchdog import MotionCheck, MotionWatch

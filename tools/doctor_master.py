@@ -6,7 +6,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.doctor import (
+from flexbridge.common.security import Profile
+from flexbridge.master.config import MasterConfig
+from flexbridge.master.device import DeviceError, can_open, list_devices
+from flexbridge.tools.doctor import (
     FAIL,
     PASS,
     WARN,
@@ -14,9 +17,6 @@ from flexbridge.common.doctor import (
     check_realtime,
     check_round_trip,
 )
-from flexbridge.common.security import Profile
-from flexbridge.master.config import MasterConfig
-from flexbridge.master.device import DeviceError, can_open, list_devices
 
 UDEV_RULE = Path("/etc/udev/rules.d/70-spacemouse.rules")
 

@@ -25,10 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from flexbridge.common.argtypes import image_path
+from flexbridge.common.args import image_path
 from flexbridge.common.config import load_section
 from flexbridge.common.errors import ConfigError, ModelRangeError
-from flexbridge.common.kinematics import validate
 from flexbridge.common.kinematics.gripper import (
     TABLE_I,
     GripperGeometry,
@@ -37,7 +36,8 @@ from flexbridge.common.kinematics.gripper import (
     forward,
     forward_array,
 )
-from flexbridge.common.kinematics.plot import PlotUnavailableError, plot_model, plot_validation
+from flexbridge.tools import validate
+from flexbridge.tools.kinematics_plot import PlotUnavailableError, plot_model, plot_validation
 
 MAX_TABLE_ROWS = 100_000
 

@@ -27,7 +27,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from flexbridge.common.console.topics import (
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import LinkQuality, Message, ServoJv, SetpointJs
+from flexbridge.common.session import is_put
+from flexbridge.console.topics import (
     ALIVE,
     TOPICS,
     selector,
@@ -35,10 +39,6 @@ from flexbridge.common.console.topics import (
     topic_of,
     topic_selector,
 )
-from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import Keys
-from flexbridge.common.messages import LinkQuality, Message, ServoJv, SetpointJs
-from flexbridge.common.session import is_put
 
 OnMessage = Callable[[str, str, float, Any], None]
 """(instrument, topic, receive time (monotonic), message or alive dict)."""

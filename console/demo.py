@@ -30,12 +30,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.argtypes import number, whole_number
-from flexbridge.common.console.plot import PlotError, load_series, plot
-from flexbridge.common.console.record import read_messages
-from flexbridge.common.console.topics import TOPICS, parse_channel
-from flexbridge.common.console.watch import percentile
+from flexbridge.common.args import number, whole_number
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
+from flexbridge.console.plot import PlotError, load_series, plot
+from flexbridge.console.record import read_messages
+from flexbridge.console.topics import TOPICS, parse_channel
+from flexbridge.console.watch import percentile
 
 DEMO_PRIORITY = 20
 """SCHED_FIFO priority of the demo's slave and master, where the machine allows it."""
@@ -95,7 +95,7 @@ class Child:
         self.lines: queue.Queue[str] = queue.Queue()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.p = subprocess.Popen(
-            [sys.executable, "-m", "flexbridge.common", *args],
+            [sys.executable, "-m", "flexbridge.tools", *args],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -288,7 +288,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         if any(speeds):
             raise DemoError(f"motors still turning in FAULT: {speeds}")
         ctl = subprocess.run(
-            [sys.executable, "-m", "flexbridge.common", "ctl", "reset", *connect],
+            [sys.executable, "-m", "flexbridge.tools", "ctl", "reset", *connect],
             capture_output=True,
             text=True,
             timeout=20,
@@ -333,7 +333,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
 def bench_speeds(sock: Path) -> list[int]:
     """Every board's two speeds on a simulated bench, as ``flexbridge sim status`` reads them."""
     status = subprocess.run(
-        [sys.executable, "-m", "flexbridge.common", "sim", "status", "--socket", str(sock)],
+        [sys.executable, "-m", "flexbridge.tools", "sim", "status", "--socket", str(sock)],
         capture_output=True,
         text=True,
         timeout=20,
@@ -442,7 +442,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
         signal.signal(sig, _interrupted)
     try:
         if args.bimanual:
-            from flexbridge.common.console.bimanual import run_bimanual  # noqa: PLC0415
+            from flexbridge.console.bimanual import run_bimanual  # noqa: PLC0415
 
             run_bimanual(out, report, args.realtime_priority)
         else:

@@ -17,6 +17,12 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from flexbridge.common.args import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.config import InstrumentSettings, ZenohSettings, load_section
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.realtime import add_realtime_argument, make_realtime
@@ -27,14 +33,7 @@ from flexbridge.common.security import (
     merge_acl,
     profile_for,
 )
-from flexbridge.common.session import (
-    LOCAL_ENDPOINT,
-    add_security_arguments,
-    add_zenoh_arguments,
-    open_session,
-    security_from_args,
-    settings_from_args,
-)
+from flexbridge.common.session import LOCAL_ENDPOINT, open_session
 from flexbridge.common.signals import stop_on_signals
 
 DEFAULT_LISTEN = f"tcp/{LOCAL_ENDPOINT}"

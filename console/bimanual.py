@@ -25,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from flexbridge.common.console.demo import (
+from flexbridge.console.demo import (
     Child,
     DemoError,
     Observed,
@@ -33,8 +33,8 @@ from flexbridge.common.console.demo import (
     free_port,
     wait_until,
 )
-from flexbridge.common.console.record import read_messages
-from flexbridge.common.console.topics import parse_channel
+from flexbridge.console.record import read_messages
+from flexbridge.console.topics import parse_channel
 
 HANDS = {"lap1": "left", "lap2": "right"}
 """Each instrument and the master bound to it."""

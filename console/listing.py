@@ -18,18 +18,18 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from flexbridge.common.argtypes import positive_float
-from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import DEFAULT_PREFIX, ROLES
-from flexbridge.common.messages import OperatingState
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
     console_settings_from_args,
-    open_session,
+    positive_float,
 )
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.keys import DEFAULT_PREFIX, ROLES
+from flexbridge.common.messages import OperatingState
+from flexbridge.common.session import open_session
 
 
 @dataclass

@@ -18,7 +18,6 @@ from typing import Any, TypeVar
 
 from flexbridge.common.messages import (
     DIAGNOSTICS_COUNTERS,
-    ID_PATTERN,
     SCHEMA_VERSION,
     AuditEntry,
     BoardStatus,
@@ -32,6 +31,7 @@ from flexbridge.common.messages import (
     ServoJv,
     SetpointJs,
 )
+from flexbridge.common.states import ID_PATTERN
 
 STATE_TOPICS: dict[str, type[Message]] = {
     "operating_state": OperatingState,

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from flexbridge.common.kinematics.gripper import TABLE_I, GripperGeometry, forward_array
-from flexbridge.common.kinematics.validate import Report
+from flexbridge.tools.validate import Report
 
 INSTALL_HINT = "install the plot extra: pip install 'flexbridge[plot]'"
 

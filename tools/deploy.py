@@ -27,6 +27,7 @@ from flexbridge.common.config import load, to_toml
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.security import endpoint_is_loopback
 from flexbridge.slave.config import SlaveConfig
+from flexbridge.tools.config import schema_of
 
 WATCHDOG_S = 2
 """systemd's watchdog: the loop pings at a quarter of it, every 0.5 s."""
@@ -248,8 +249,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge deploy") -> 
         elif args.what == "zenohd":
             sys.stdout.write(zenohd_routed(args.listen))
         elif args.what == "config":
-            from flexbridge.common.configcli import schema_of  # noqa: PLC0415 - the role's
-
             cfg = load(schema_of(args.role), args.config)
             sys.stdout.write(to_toml(cfg, f"flexbridge {args.role} configuration"))
         elif args.role == "slave":

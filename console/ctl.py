@@ -21,22 +21,22 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from flexbridge.common.argtypes import seconds
-from flexbridge.common.client import NoReplyError, request_state
-from flexbridge.common.config import id_problem
-from flexbridge.common.console.topics import as_json
-from flexbridge.common.errors import ConfigError, ProtocolError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
-from flexbridge.common.messages import Command, OperatingState
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
     console_settings_from_args,
-    identity_id,
-    open_session,
+    seconds,
 )
+from flexbridge.common.client import NoReplyError, request_state
+from flexbridge.common.config import id_problem
+from flexbridge.common.errors import ConfigError, ProtocolError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import OperatingState
+from flexbridge.common.session import identity_id, open_session
+from flexbridge.common.states import Command
+from flexbridge.console.topics import as_json
 
 EXIT_REFUSED = 1
 EXIT_NO_ANSWER = 3

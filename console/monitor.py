@@ -16,15 +16,21 @@ import time
 from collections.abc import Sequence
 from typing import Any, TextIO
 
-from flexbridge.common.argtypes import positive_float, positive_int, seconds
+from flexbridge.common.args import (
+    CONSOLE_NOTE,
+    add_security_arguments,
+    add_zenoh_arguments,
+    console_profile,
+    console_settings_from_args,
+    positive_float,
+    positive_int,
+    seconds,
+)
 from flexbridge.common.client import NoReplyError, request_info
-from flexbridge.common.console.topics import STATE_TOPICS, as_json
-from flexbridge.common.console.watch import InstrumentView, Watch, presence_name
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
 from flexbridge.common.link import link_words
 from flexbridge.common.messages import (
-    JOINT_NAMES,
     Diagnostics,
     Info,
     JawScissor,
@@ -32,15 +38,11 @@ from flexbridge.common.messages import (
     OperatingState,
     SetpointJs,
 )
-from flexbridge.common.session import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
-    open_session,
-)
+from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.common.states import JOINT_NAMES
+from flexbridge.console.topics import STATE_TOPICS, as_json
+from flexbridge.console.watch import InstrumentView, Watch, presence_name
 
 LOST_AFTER_S = 2.0
 """No operating_state for this long (it comes at 10 Hz) and the slave counts as lost."""

@@ -2,7 +2,7 @@
 
 It subscribes to one instrument's ``measured_js``, ``setpoint_js``, ``jaw/measured_js``
 and ``operating_state`` and republishes each as CDR (``sensor_msgs/msg/JointState``,
-``crtk_msgs/msg/OperatingState``; :mod:`flexbridge.common.ros2`) on
+``crtk_msgs/msg/OperatingState``; :mod:`flexbridge.console.ros2types`) on
 ``<namespace>/<prefix>/<id>/<topic>``, encoding ``application/cdr``. zenoh-bridge-ros2dds
 run with ``namespace: "/<namespace>"`` shows them to ROS 2 as ``/<prefix>/<id>/<topic>``
 (docs/ros2.md). It never publishes on the instrument's own keys and never sends a
@@ -17,25 +17,23 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-from flexbridge.common.argtypes import seconds
-from flexbridge.common.console.topics import STATE_TOPICS
-from flexbridge.common.console.watch import Watch, presence_name
-from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
-from flexbridge.common.messages import Message
-from flexbridge.common.ros2 import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
-from flexbridge.common.ros2 import typestore as ros_typestore
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
-    cdr_encoding,
     console_profile,
     console_settings_from_args,
-    open_session,
-    state_qos,
+    seconds,
 )
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import Message
+from flexbridge.common.session import cdr_encoding, open_session, state_qos
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.console.ros2types import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
+from flexbridge.console.ros2types import typestore as ros_typestore
+from flexbridge.console.topics import STATE_TOPICS
+from flexbridge.console.watch import Watch, presence_name
 
 
 class Republisher:

@@ -40,7 +40,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from flexbridge.common.argtypes import host_port, number
+from flexbridge.common.args import host_port, number
 from flexbridge.common.security import endpoint_is_loopback
 
 CHUNK = 65536

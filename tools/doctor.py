@@ -5,11 +5,11 @@ Each check ends in pass, warn or fail. Every failure names the command that fixe
 * all roles: the configuration loads; under the security profile the TLS files exist and
   the keys are readable by their owner only; SCHED_FIFO is permitted at the priority asked
   for;
-* the slave (checks in ``flexbridge.slave.doctor``): the I2C bus exists and can be
+* the slave (checks in ``flexbridge.tools.doctor_slave``): the I2C bus exists and can be
   opened; every configured board answers with VIN in range; the GPIO chip and the encoder
   lines exist; the listen endpoint is free or held by the running service; the systemd
   service's state;
-* the master (``flexbridge.master.doctor``): hidapi, a SpaceMouse, hidraw access and the
+* the master (``flexbridge.tools.doctor_master``): hidapi, a SpaceMouse, hidraw access and the
   udev rule; the slave reached with a command round trip;
 * a monitor: the slave reached with a command round trip.
 
@@ -35,19 +35,20 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.cli import resolve_object
+from flexbridge.common.args import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import ConfigError, FlexbridgeError, ProtocolError
 from flexbridge.common.keys import Keys
 from flexbridge.common.security import CA_FILE, Profile, SecuritySettings
-from flexbridge.common.session import (
-    add_security_arguments,
-    add_zenoh_arguments,
-    open_session,
-    security_from_args,
-    settings_from_args,
-)
+from flexbridge.common.session import open_session
+from flexbridge.master.config import MasterConfig
+from flexbridge.slave.config import SlaveConfig
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 
@@ -63,14 +64,21 @@ class Check:
     """The command (or step) that fixes a failure or a warning."""
 
 
-ROLE_CHECKS = {
-    "slave": "flexbridge.slave.doctor:checks",
-    "master": "flexbridge.master.doctor:checks",
-}
-SCHEMAS = {
-    "slave": "flexbridge.slave.config:SlaveConfig",
-    "master": "flexbridge.master.config:MasterConfig",
-}
+SCHEMAS: dict[str, type[Any]] = {"slave": SlaveConfig, "master": MasterConfig}
+"""The roles with a configuration file of their own."""
+
+
+def role_checks(role: str) -> Callable[..., list[Check]] | None:
+    """The checks of the role's own machine (imported here: each needs its role's extra)."""
+    if role == "slave":
+        from flexbridge.tools.doctor_slave import checks as slave_checks  # noqa: PLC0415 - smbus2
+
+        return slave_checks
+    if role == "master":
+        from flexbridge.tools.doctor_master import checks as master_checks  # noqa: PLC0415
+
+        return master_checks
+    return None
 
 
 # --- checks every role shares ---
@@ -207,7 +215,7 @@ def run_checks(args: argparse.Namespace) -> list[Check]:
     role = args.role
     cfg: Any = None
     if role in SCHEMAS:
-        schema = resolve_object(SCHEMAS[role])
+        schema = SCHEMAS[role]
         try:
             from flexbridge.common.config import load  # noqa: PLC0415 - beside its use
 
@@ -230,9 +238,9 @@ def run_checks(args: argparse.Namespace) -> list[Check]:
         identity = security.identity or "monitor.monitor"
         keys = Keys(args.instrument)
     checks += check_tls(security, identity)
-    if role in ROLE_CHECKS:
-        role_checks: Callable[..., list[Check]] = resolve_object(ROLE_CHECKS[role])
-        checks += role_checks(cfg, args, settings, Profile(security, identity))
+    own_checks = role_checks(role)
+    if own_checks is not None:
+        checks += own_checks(cfg, args, settings, Profile(security, identity))
     else:
         checks.append(check_round_trip(settings, "console", Profile(security, identity), keys))
     return checks

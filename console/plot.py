@@ -17,10 +17,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from flexbridge.common.argtypes import image_path
-from flexbridge.common.console.record import RecordError, check_recording, read_messages
-from flexbridge.common.console.topics import parse_channel
-from flexbridge.common.messages import JOINT_NAMES
+from flexbridge.common.args import image_path
+from flexbridge.common.states import JOINT_NAMES
+from flexbridge.console.record import RecordError, check_recording, read_messages
+from flexbridge.console.topics import parse_channel
 
 STATE_COLOURS = {"INIT": "#dddddd", "IDLE": "#e8f0fe", "TELEOP": "#e6f4ea", "FAULT": "#fce8e6"}
 DEG = 180 / math.pi

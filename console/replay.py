@@ -15,22 +15,20 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from flexbridge.common.argtypes import positive_float
-from flexbridge.common.config import ZenohSettings
-from flexbridge.common.console.record import RecordError, check_recording, read_messages
-from flexbridge.common.console.topics import STATE_TOPICS, from_json, parse_channel
-from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import DEFAULT_PREFIX, Keys
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
-    open_session,
-    payload_encoding,
+    positive_float,
     settings_from_args,
-    state_qos,
 )
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.keys import DEFAULT_PREFIX, Keys
+from flexbridge.common.session import open_session, payload_encoding, state_qos
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.console.record import RecordError, check_recording, read_messages
+from flexbridge.console.topics import STATE_TOPICS, from_json, parse_channel
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:

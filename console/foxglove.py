@@ -2,7 +2,7 @@
 
 A Foxglove WebSocket server (``foxglove-sdk``) with one channel per topic the console
 watches, named ``/<prefix>/<instrument>/<topic>`` like the recordings' (leading slash
-added), with the same JSON schemas (:func:`~flexbridge.common.console.topics.json_schema`),
+added), with the same JSON schemas (:func:`~flexbridge.console.topics.json_schema`),
 and two channels of its own per instrument:
 
 * ``.../state``: the slave's state on every ``operating_state`` (``fsm_state``, CRTK
@@ -29,22 +29,23 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from flexbridge.common.argtypes import seconds, split_host_port
-from flexbridge.common.console.topics import TOPICS, as_json, json_schema
-from flexbridge.common.console.watch import Watch, presence_name
-from flexbridge.common.errors import ConfigError, MissingExtraError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
-from flexbridge.common.messages import LinkQuality, Message, OperatingState, ServoJv, SetpointJs
-from flexbridge.common.security import endpoint_is_loopback
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
     console_settings_from_args,
-    open_session,
+    seconds,
+    split_host_port,
 )
+from flexbridge.common.errors import ConfigError, MissingExtraError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
+from flexbridge.common.messages import LinkQuality, Message, OperatingState, ServoJv, SetpointJs
+from flexbridge.common.security import endpoint_is_loopback
+from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.console.topics import TOPICS, as_json, json_schema
+from flexbridge.console.watch import Watch, presence_name
 
 DEFAULT_LISTEN = "127.0.0.1:8765"
 

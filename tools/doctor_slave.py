@@ -12,13 +12,13 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.doctor import FAIL, PASS, WARN, Check, check_realtime, check_service
-from flexbridge.common.errors import MotorBusError
 from flexbridge.common.security import Profile
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.hardware import HardwareError, open_hardware
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import Motoron
+from flexbridge.slave.motoron.errors import MotorBusError
+from flexbridge.tools.doctor import FAIL, PASS, WARN, Check, check_realtime, check_service
 
 SERVICE = "flexbridge-slave"
 

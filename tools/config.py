@@ -17,7 +17,12 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from flexbridge.common.cli import resolve_object
+from flexbridge.common.args import (
+    add_security_arguments,
+    add_zenoh_arguments,
+    security_from_args,
+    settings_from_args,
+)
 from flexbridge.common.config import (
     InstrumentSettings,
     ZenohSettings,
@@ -33,27 +38,18 @@ from flexbridge.common.security import (
     SlaveSecuritySettings,
     profile_for,
 )
-from flexbridge.common.session import (
-    add_security_arguments,
-    add_zenoh_arguments,
-    build_config,
-    config_overlay,
-    security_from_args,
-    settings_from_args,
-)
+from flexbridge.common.session import build_config, config_overlay
+from flexbridge.master.config import MasterConfig
+from flexbridge.slave.config import SlaveConfig
 
 ZENOH_ROLES = ("slave", "master", "monitor", "router")
 
-ROLES: dict[str, str] = {
-    "master": "flexbridge.master.config:MasterConfig",
-    "slave": "flexbridge.slave.config:SlaveConfig",
-}
+ROLES: dict[str, type[Any]] = {"master": MasterConfig, "slave": SlaveConfig}
 
 
 def schema_of(role: str) -> type[Any]:
     """The configuration schema class of ``role``."""
-    schema: type[Any] = resolve_object(ROLES[role])
-    return schema
+    return ROLES[role]
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:

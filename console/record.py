@@ -36,22 +36,22 @@ from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from flexbridge.common.argtypes import seconds
-from flexbridge.common.console.topics import ALIVE, TOPICS, as_json, json_schema
-from flexbridge.common.console.watch import Watch, presence_name
-from flexbridge.common.errors import ConfigError, FlexbridgeError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
-from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
-from flexbridge.common.ros2 import RosTopic, msgdef, ros_topics, to_cdr, typestore
-from flexbridge.common.session import (
+from flexbridge.common.args import (
     CONSOLE_NOTE,
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
     console_settings_from_args,
-    open_session,
+    seconds,
 )
+from flexbridge.common.errors import ConfigError, FlexbridgeError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
+from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.console.ros2types import RosTopic, msgdef, ros_topics, to_cdr, typestore
+from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema
+from flexbridge.console.watch import Watch, presence_name
 
 FLUSH_S = 1.0
 PROGRESS_S = 10.0

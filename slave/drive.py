@@ -1,0 +1,97 @@
+"""Driving: the owner's command through the control law to the motors' speeds.
+
+Only TELEOP moves, and only with the deadman held and no pause; every other case sends
+zero. The control law (:class:`.control.Controller`) applies the joint limits, the
+antagonistic coupling, the optional velocity loop and the link's speed scale; the bank
+writes the speeds that changed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
+from flexbridge.common.states import ZERO, FsmState, Vector
+from flexbridge.slave import control, fsm
+from flexbridge.slave.config import SlaveConfig
+from flexbridge.slave.estimate import Estimate
+from flexbridge.slave.inbox import Arrival
+from flexbridge.slave.motors import MotorBank
+
+
+class Drive:
+    """The command applied now, the control law and what it last sent."""
+
+    def __init__(self, cfg: SlaveConfig, bank: MotorBank, count: Callable[[str], None]) -> None:
+        """A drive of ``bank``'s motors; ``count`` raises a diagnostics counter."""
+        self.bank = bank
+        self._count = count
+        g = cfg.gripper.geometry
+        closed_mm, usable_mm = g.usable_mm
+        opening_mm = delta_l_for_theta_total(math.radians(cfg.limits.gripper_max_opening_deg), g)
+        self.limits = control.JointLimits.from_settings(
+            cfg.limits, (closed_mm / 1000.0, min(usable_mm, opening_mm) / 1000.0)
+        )
+        self.controller = control.Controller(
+            bank.motors,
+            self.limits,
+            cfg.bending.geometry,
+            cfg.antagonistic,
+            cfg.velocity_loop,
+            1.0 / cfg.loop.rate_hz,
+        )
+        self.output = self.controller.reset()
+        self.last_cmd: Arrival | None = None
+        """The owner's command applied now (None: nothing since the last change of state)."""
+        self.last_cmd_t = 0.0
+        """When the owner was last heard (loop clock), for the silence watchdog."""
+
+    def reset(self) -> None:
+        """Forget the control law's state: the motors are being stopped."""
+        self.output = self.controller.reset()
+
+    def new_state(self, machine: fsm.Machine, latest: Arrival | None, now: float) -> None:
+        """A new state (or a pause, a resume) applies nothing from before."""
+        self.last_cmd = None
+        if machine.state is FsmState.TELEOP:
+            self.last_cmd_t = latest.t if latest else now
+
+    def command(self, machine: fsm.Machine, arrival: Arrival | None) -> Vector:
+        """The joint velocities asked for now; ``arrival`` is a newly arrived owner command."""
+        teleop = machine.state is FsmState.TELEOP
+        if arrival is not None and teleop:
+            self.last_cmd = arrival
+            self.last_cmd_t = arrival.t
+            self._count("commands_applied")
+            if not arrival.command.deadman:
+                self._count("deadman_released")
+        last = self.last_cmd
+        held = machine.paused or (last is not None and not last.command.deadman)
+        if not teleop or last is None or held:
+            return ZERO
+        v = last.command.velocity
+        return (v[0], v[1], v[2], v[3])
+
+    def step(
+        self,
+        now: float,
+        velocity: Vector,
+        est: Estimate | None,
+        rps: dict[str, float],
+        speed_scale: float,
+    ) -> int:
+        """Compute the speeds for ``velocity`` and send them; returns the frames sent."""
+        vin = {role: self.bank.boards[m.board].vin for role, m in self.bank.motors.items()}
+        before = self.output
+        self.output = self.controller.step(
+            est.position if est else None,
+            est.travel.get("extension", 0.0) if est else 0.0,
+            velocity,
+            vin,
+            rps,
+            speed_scale=speed_scale,
+        )
+        if any(self.output.limited) and not any(before.limited):
+            self._count("limit_hits")
+        return self.bank.command(self.output.speeds, now)

@@ -1,0 +1,194 @@
+"""Sensing: the encoders read and timed, the motors' rates, the estimate, and plausibility.
+
+Each read is stamped with the loop clock before and after it (:class:`ReadTime`): the
+counts were taken somewhere in between, and a thread can wait for the GIL or a CPU on
+either side of the read, for milliseconds on a busy machine. From two reads come each
+motor's rate, the joints' estimate (:mod:`.estimate`), and the plausibility checks of
+:mod:`.watchdog` (a jump over the longest the interval can have been, motion that the
+speeds sent should have made over its best estimate). A check that fails is returned as
+what it found, never acted on here: the supervisor decides what it means.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from flexbridge.common.states import FaultCause
+from flexbridge.slave import watchdog
+from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
+from flexbridge.slave.encoders import EncoderError, EncoderSource
+from flexbridge.slave.estimate import Estimate, estimate
+from flexbridge.slave.motors import MotorBank
+
+GRASP_DIRECTION = {"gripper": -1}
+"""Motors that close on what they hold, and which way: the gripper closes as dL shrinks."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReadTime:
+    """When an encoder read began and ended: the counts were taken in between."""
+
+    before: float
+    after: float
+
+    def since(self, previous: ReadTime) -> float:
+        """The best estimate of the time between two reads (their midpoints).
+
+        The error of one interval is at most half of both reads' durations, and it does not
+        add up: the midpoints' differences telescope over consecutive reads.
+        """
+        return 0.5 * (self.before + self.after - previous.before - previous.after)
+
+    def longest_since(self, previous: ReadTime) -> float:
+        """The longest the time between two reads can have been."""
+        return self.after - previous.before
+
+
+@dataclass(frozen=True, slots=True)
+class Implausible:
+    """A motor that moved less than its speeds say: its encoder, unless its board explains.
+
+    Attributes:
+        role: the motor.
+        board: the address of its board, whose status may explain it (stopped, failed).
+        verdict: the encoder fault it is when the board does not.
+    """
+
+    role: str
+    board: int
+    verdict: watchdog.Verdict
+
+
+Finding = watchdog.Verdict | Implausible
+"""What a read can find: an encoder jump (a fault), or motion that went unseen."""
+
+
+class Sensing:
+    """The encoders' counts and the state derived from them, one read per cycle."""
+
+    def __init__(
+        self,
+        cfg: SlaveConfig,
+        bank: MotorBank,
+        encoders: EncoderSource,
+        clock: Callable[[], float],
+    ) -> None:
+        """Sensing for the motors of ``bank`` through ``encoders``; nothing read yet."""
+        self.cfg = cfg
+        self.bank = bank
+        self.encoders = encoders
+        self.clock = clock
+        e, b = cfg.encoders, cfg.boards
+        self.limits = {
+            role: watchdog.MotionCheck(
+                bound=e.unseen_travel_deg if role in ROTATION_ROLES else e.unseen_travel_mm,
+                credit=e.speed_credit,
+                accel=b.accel,
+                decel=b.decel,
+                jump_counts_per_s=m.free_speed_rps
+                * m.transmission.counts_per_motor_rev
+                * e.jump_margin,
+                grasp_direction=GRASP_DIRECTION.get(role, 0),
+            )
+            for role, m in bank.motors.items()
+        }
+        self.est: Estimate | None = None
+        self.counts: dict[str, int] = {}
+        self.read_t = ReadTime(0.0, 0.0)
+        """When the encoders were last read (loop clock)."""
+        self.motion = {role: watchdog.MotionWatch() for role in bank.motors}
+        self.rps: dict[str, float] = dict.fromkeys(bank.motors, 0.0)
+
+    def _read(self) -> tuple[dict[str, int], ReadTime]:
+        before = self.clock()
+        try:
+            counts = self.encoders.read()
+        except Exception as e:
+            raise EncoderError(f"encoders cannot be read: {type(e).__name__}: {e}") from e
+        return counts, ReadTime(before, self.clock())
+
+    def prime(self) -> None:
+        """INIT's read: every motor has a count, and the predictions start from rest.
+
+        Raises:
+            LookupError: a motor without an encoder reading.
+            EncoderError: the encoders cannot be read.
+        """
+        self.counts, self.read_t = self._read()
+        missing = set(self.bank.motors) - set(self.counts)
+        if missing:
+            raise LookupError(f"no encoder reading for {', '.join(sorted(missing))}")
+        self.est = self._estimate(self.counts)
+        self.at_rest()
+
+    def at_rest(self, board: int | None = None) -> None:
+        """The motors (of ``board``, or all) stopped: their predictions start again from rest."""
+        for role, m in self.bank.motors.items():
+            if board is None or m.board == board:
+                self.motion[role] = watchdog.MotionWatch()
+
+    def sense(self, *, check: bool) -> Finding | None:
+        """Read the encoders, update the rates and the estimate; ``check``: judge them too.
+
+        Raises:
+            EncoderError: the encoders cannot be read.
+        """
+        counts, read = self._read()
+        previous = self.read_t
+        dt = read.since(previous)
+        found = None
+        if self.counts and check:
+            found = self._check(counts, dt, read.longest_since(previous))
+        if self.counts and dt > 0:
+            for role, m in self.bank.motors.items():
+                delta = counts[role] - self.counts[role]
+                t = m.transmission
+                self.rps[role] = t.direction * delta / t.counts_per_motor_rev / dt
+        self.counts, self.read_t = counts, read
+        self.est = self._estimate(counts)
+        return found
+
+    def _estimate(self, counts: dict[str, int]) -> Estimate:
+        c = self.cfg
+        return estimate(counts, c.motors, c.bending.geometry, c.gripper.geometry)
+
+    def _check(self, counts: dict[str, int], dt: float, longest_dt: float) -> Finding | None:
+        """Jumps over the longest the interval can have been; motion over its best estimate."""
+        for role, m in self.bank.motors.items():
+            delta = counts[role] - self.counts[role]
+            limits = self.limits[role]
+            jump = watchdog.jump_verdict(role, delta, longest_dt, limits.jump_counts_per_s)
+            if jump is not None:
+                return jump
+            board = self.bank.boards[m.board]
+            self.motion[role], unseen = watchdog.check_motion(
+                self.motion[role],
+                target_speed=self.bank.sent_speed(role),
+                dt=dt,
+                measured=m.transmission.rate(delta),  # the travel of delta counts
+                vin_v=board.vin,
+                motor=m,
+                limits=limits,
+                held=watchdog.is_held(
+                    self.bank.current_a.get(role, 0.0),
+                    self.motion[role].speed,
+                    board.vin,
+                    m,
+                    fraction=self.cfg.encoders.held_fraction,
+                ),
+            )
+            if unseen is not None:
+                return Implausible(role, m.board, self._stuck(role, unseen))
+        return None
+
+    def _stuck(self, role: str, unseen: float) -> watchdog.Verdict:
+        unit = "deg" if role in ROTATION_ROLES else "mm"
+        return watchdog.Verdict(
+            FaultCause.ENCODER_STUCK,
+            f"{role} encoder stuck or slipping: the speeds sent should have moved it "
+            f"{unseen:.2f} {unit} more than its encoder reports (bound "
+            f"{self.limits[role].bound:g} {unit}; sent speed "
+            f"{self.bank.sent_speed(role):+d} of 800)",
+            "encoder_faults",
+        )

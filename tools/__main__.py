@@ -1,0 +1,7 @@
+"""``python -m flexbridge.tools``: the same as the ``flexbridge`` command."""
+
+import sys
+
+from flexbridge.tools.cli import main
+
+sys.exit(main())
