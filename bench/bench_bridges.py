@@ -36,7 +36,7 @@ MIX_PER_S = 4 * 100 + 10
 
 def _mix() -> list[tuple[str, Message]]:
     from flexbridge.console.topics import STATE_TOPICS
-    from tests.common.test_messages import EXAMPLES
+    from tests.messages import EXAMPLES
 
     picks = ["setpoint_js", "measured_js", "jaw/measured_js", "jaw/scissor"] * 10
     picks.append("operating_state")

@@ -13,13 +13,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 from flexbridge.common.config import ZENOH_MODES, ZenohSettings, endpoint_problem
 from flexbridge.common.errors import ConfigError
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import LOCAL_ENDPOINT
+
+
+def error(prog: str, message: object, status: int) -> int:
+    """Say ``<prog>: error: <message>`` on stderr, as argparse does; returns ``status``."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return status
 
 
 def positive_float(limit: float = math.inf) -> Callable[[str], float]:
@@ -257,3 +265,39 @@ def console_profile(args: argparse.Namespace) -> Profile:
             "operator.<name> or master.<id>)"
         )
     return Profile(settings, settings.identity)
+
+
+# --- the instrument ---
+
+
+def add_instrument_arguments(parser: argparse.ArgumentParser, *, every: bool = False) -> None:
+    """Add ``--instrument`` and ``--prefix``; ``every``: ``--all`` too, instead of one."""
+    which: Any = parser.add_mutually_exclusive_group() if every else parser
+    which.add_argument(
+        "--instrument",
+        default=DEFAULT_INSTRUMENT,
+        help=f"instrument id (default {DEFAULT_INSTRUMENT})",
+    )
+    if every:
+        which.add_argument("--all", action="store_true", help="every instrument under the prefix")
+    parser.add_argument(
+        "--prefix", default=DEFAULT_PREFIX, help=f"key prefix (default {DEFAULT_PREFIX})"
+    )
+
+
+# --- a console command's network ---
+
+
+def add_console_arguments(parser: argparse.ArgumentParser, listen_flag: str = "--listen") -> None:
+    """A console command's network flags: Zenoh's (its default said in the help) and security's."""
+    add_zenoh_arguments(parser, listen_flag=listen_flag, note=CONSOLE_NOTE)
+    add_security_arguments(parser)
+
+
+def console_network(args: argparse.Namespace) -> tuple[ZenohSettings, Profile]:
+    """A console command's Zenoh settings and security profile, from its flags.
+
+    Raises:
+        ConfigError: a malformed endpoint, or ``--certs`` without ``--identity``.
+    """
+    return console_settings_from_args(args), console_profile(args)

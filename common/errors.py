@@ -1,6 +1,8 @@
-"""The one error hierarchy of flexbridge.
+"""The root of flexbridge's errors, and the errors every layer shares.
 
-Every class also subclasses the builtin it refines, so callers may catch either.
+Every class also subclasses the builtin it refines, so callers may catch either. A side's
+own errors live with it and subclass :class:`FlexbridgeError` (the Motoron boards':
+``flexbridge.slave.motoron.errors``).
 """
 
 from __future__ import annotations

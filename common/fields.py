@@ -33,26 +33,33 @@ def fail(name: str, value: Any, why: str) -> ProtocolError:
     return ProtocolError(f"{name} = {shown}: {why}")
 
 
+def _within(name: str, value: float, lo: float, hi: float, between: str) -> None:
+    if not lo <= value <= hi:
+        raise fail(name, value, f"must be between {between}")
+
+
 def integer(lo: int, hi: int) -> Check:
+    between = f"{lo} and {hi}"
+
     def check(name: str, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise fail(name, value, "must be an integer")
-        if not lo <= value <= hi:
-            raise fail(name, value, f"must be between {lo} and {hi}")
+        _within(name, value, lo, hi, between)
         return value
 
     return check
 
 
 def real(lo: float, hi: float) -> Check:
+    between = f"{lo:g} and {hi:g}"
+
     def check(name: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise fail(name, value, "must be a number")
         out = float(value)
         if not math.isfinite(out):
             raise fail(name, out, "must be finite")
-        if not lo <= out <= hi:
-            raise fail(name, out, f"must be between {lo:g} and {hi:g}")
+        _within(name, out, lo, hi, between)
         return out
 
     return check

@@ -31,6 +31,19 @@ def _check_chunk(what: str, value: str) -> None:
         )
 
 
+class _Fixed:
+    """A key of the instrument that takes no argument: ``<prefix>/<instrument>/<name>``."""
+
+    def __init__(self, name: str, doc: str) -> None:
+        self.name = name
+        self.__doc__ = doc
+
+    def __get__(self, keys: Keys | None, owner: type | None = None) -> str:
+        if keys is None:
+            raise AttributeError(f"{self.name} is a key of an instrument: ask a Keys object")
+        return f"{keys.base}/{self.name}"
+
+
 @dataclass(frozen=True, slots=True)
 class Keys:
     """The key expressions of one instrument."""
@@ -60,10 +73,9 @@ class Keys:
         _check_chunk("master id", master)
         return self._key(f"servo_jv/{master}")
 
-    @property
-    def servo_jv_all(self) -> str:
-        """Selector matching every master's command key (the slave's subscription)."""
-        return self._key("servo_jv/*")
+    servo_jv_all = _Fixed(
+        "servo_jv/*", "Selector matching every master's command key (the slave's subscription)."
+    )
 
     def command_key(self, command: Command, sender: str) -> str:
         """Where ``sender`` sends ``command``.
@@ -76,15 +88,12 @@ class Keys:
             return self._key(f"state_command/{sender}")
         return self._key(f"safety/{command.value}/{sender}")
 
-    @property
-    def state_commands(self) -> str:
-        """Selector of every CRTK state-command key (the slave's queryable)."""
-        return self._key("state_command/*")
-
-    @property
-    def safety_commands(self) -> str:
-        """Selector of every safety-command key (the slave's queryable)."""
-        return self._key("safety/*/*")
+    state_commands = _Fixed(
+        "state_command/*", "Selector of every CRTK state-command key (the slave's queryable)."
+    )
+    safety_commands = _Fixed(
+        "safety/*/*", "Selector of every safety-command key (the slave's queryable)."
+    )
 
     def commands_allowed_on(self, key: str) -> tuple[frozenset[Command], str] | None:
         """The commands a command key may carry and the sender it names, or None."""
@@ -100,70 +109,33 @@ class Keys:
             return frozenset({Command(parts[1])}), parts[2]
         return None
 
-    @property
-    def operating_state(self) -> str:
-        """The slave's operating state."""
-        return self._key("operating_state")
-
-    @property
-    def measured_js(self) -> str:
-        """Joint state from the encoders."""
-        return self._key("measured_js")
-
-    @property
-    def jaw_measured_js(self) -> str:
-        """The jaw estimate."""
-        return self._key("jaw/measured_js")
-
-    @property
-    def jaw_scissor(self) -> str:
-        """The scissor linkage's details behind the jaw estimate."""
-        return self._key("jaw/scissor")
-
-    @property
-    def setpoint_js(self) -> str:
-        """The velocities applied after limits."""
-        return self._key("setpoint_js")
-
-    @property
-    def diagnostics(self) -> str:
-        """The slave's health report."""
-        return self._key("diagnostics")
-
-    @property
-    def audit(self) -> str:
-        """One message per state command accepted or refused."""
-        return self._key("diagnostics/audit")
-
-    @property
-    def info(self) -> str:
-        """The slave's info queryable."""
-        return self._key("info")
-
-    @property
-    def link_ping(self) -> str:
-        """The slave's probes of the link, slave -> every master."""
-        return self._key("link/ping")
+    operating_state = _Fixed("operating_state", "The slave's operating state.")
+    measured_js = _Fixed("measured_js", "Joint state from the encoders.")
+    jaw_measured_js = _Fixed("jaw/measured_js", "The jaw estimate.")
+    jaw_scissor = _Fixed("jaw/scissor", "The scissor linkage's details behind the jaw estimate.")
+    setpoint_js = _Fixed("setpoint_js", "The velocities applied after limits.")
+    diagnostics = _Fixed("diagnostics", "The slave's health report.")
+    audit = _Fixed("diagnostics/audit", "One message per state command accepted or refused.")
+    info = _Fixed("info", "The slave's info queryable.")
+    link_ping = _Fixed("link/ping", "The slave's probes of the link, slave -> every master.")
 
     def link_pong(self, master: str) -> str:
         """One master's answers to the probes, master -> slave."""
         _check_chunk("master id", master)
         return self._key(f"link/pong/{master}")
 
-    @property
-    def link_pong_all(self) -> str:
-        """Selector of every master's answers (the slave's subscription)."""
-        return self._key("link/pong/*")
+    link_pong_all = _Fixed(
+        "link/pong/*", "Selector of every master's answers (the slave's subscription)."
+    )
 
     def link_quality(self, observer: str) -> str:
         """One end's view of the link: ``slave`` or a master's id."""
         _check_chunk("observer id", observer)
         return self._key(f"link/quality/{observer}")
 
-    @property
-    def link_quality_all(self) -> str:
-        """Selector of every view of the link (monitors, the live view)."""
-        return self._key("link/quality/*")
+    link_quality_all = _Fixed(
+        "link/quality/*", "Selector of every view of the link (monitors, the live view)."
+    )
 
     def alive(self, role: str, ident: str) -> str:
         """The liveliness token of one process: ``alive/<role>/<id>``."""
@@ -184,15 +156,11 @@ class Keys:
         """Selector matching every token of ``role``."""
         return self._key(f"alive/{role}/*")
 
-    @property
-    def alive_masters(self) -> str:
-        """Selector matching every master's liveliness token."""
-        return self.alive_all("master")
-
-    @property
-    def alive_slaves(self) -> str:
-        """Selector matching every slave token of this instrument (one, unless a twin)."""
-        return self.alive_all("slave")
+    alive_masters = _Fixed("alive/master/*", "Selector matching every master's liveliness token.")
+    alive_slaves = _Fixed(
+        "alive/slave/*",
+        "Selector matching every slave token of this instrument (one, unless a twin).",
+    )
 
     def last_chunk(self, key: str, head: str) -> str | None:
         """The id after ``<base>/<head>/`` in ``key`` (exactly one chunk), or None."""
@@ -202,10 +170,9 @@ class Keys:
         rest = key[len(start) :]
         return rest if ID_PATTERN.fullmatch(rest) else None
 
-    @property
-    def everything(self) -> str:
-        """Selector matching every key of this instrument (for monitors and recorders)."""
-        return self._key("**")
+    everything = _Fixed(
+        "**", "Selector matching every key of this instrument (for monitors and recorders)."
+    )
 
     def name_of(self, key: str) -> str | None:
         """The name after ``<prefix>/<instrument>/`` of a key, or None if not ours."""

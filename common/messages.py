@@ -631,10 +631,7 @@ class Info(Message):
     model: dict[str, Any] = spec(fields.tree)
 
 
-PAYLOADS: tuple[type[Message], ...] = (
-    ServoJv,
-    StateCommand,
-    StateCommandReply,
+STATE_PAYLOADS: tuple[type[Message], ...] = (
     OperatingState,
     MeasuredJs,
     JawMeasuredJs,
@@ -642,6 +639,15 @@ PAYLOADS: tuple[type[Message], ...] = (
     SetpointJs,
     Diagnostics,
     AuditEntry,
+)
+"""What the slave publishes about the instrument, each on ``<prefix>/<instrument>/<KEY>``
+(its view of the link, on ``link/quality/slave``, apart)."""
+
+PAYLOADS: tuple[type[Message], ...] = (
+    ServoJv,
+    StateCommand,
+    StateCommandReply,
+    *STATE_PAYLOADS,
     Info,
     LinkPing,
     LinkPong,

@@ -25,14 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from flexbridge.console.demo import (
-    Child,
-    DemoError,
-    Observed,
-    bench_speeds,
-    free_port,
-    wait_until,
-)
+from flexbridge.console.procs import Child, DemoError, Observed, bench_speeds, free_port, wait_until
 from flexbridge.console.record import read_messages
 from flexbridge.console.topics import parse_channel
 

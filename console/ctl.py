@@ -22,17 +22,16 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.args import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
+    add_console_arguments,
+    add_instrument_arguments,
+    console_network,
+    error,
     seconds,
 )
 from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.config import id_problem
 from flexbridge.common.errors import ConfigError, ProtocolError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.keys import Keys
 from flexbridge.common.messages import OperatingState
 from flexbridge.common.session import identity_id, open_session
 from flexbridge.common.states import Command
@@ -55,10 +54,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         choices=("enable", "disable", "pause", "resume", "reset", "estop", "status"),
         help="what to do",
     )
-    parser.add_argument(
-        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
-    )
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    add_instrument_arguments(parser)
     parser.add_argument(
         "--as",
         dest="sender",
@@ -68,8 +64,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     parser.add_argument("--timeout", type=seconds, default=3.0, help="seconds to wait (default 3)")
     parser.add_argument("--json", action="store_true", help="print the reply as JSON")
-    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
-    add_security_arguments(parser)
+    add_console_arguments(parser)
     return parser
 
 
@@ -79,15 +74,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ctl") -> int
     sender = args.sender or (identity_id(args.identity) if args.identity else _default_sender())
     why = id_problem(sender)
     if why:
-        print(f"{prog}: error: --as {sender}: {why}", file=sys.stderr)
-        return 2
+        return error(prog, f"--as {sender}: {why}", 2)
     try:
         keys = Keys(instrument=args.instrument, prefix=args.prefix)
-        settings = console_settings_from_args(args)
-        profile = console_profile(args)
+        settings, profile = console_network(args)
     except (ValueError, ConfigError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     with open_session(settings, "console", profile) as session:
         if args.action == "status":
             return _status(session, keys, args.timeout, args.json, prog)

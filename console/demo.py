@@ -17,22 +17,21 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flexbridge.common.args import number, whole_number
+from flexbridge.common.args import error, number, whole_number
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
+from flexbridge.console.bimanual import run_bimanual
 from flexbridge.console.plot import PlotError, load_series, plot
+from flexbridge.console.procs import Child, DemoError, Observed, bench_speeds, free_port, wait_until
 from flexbridge.console.record import read_messages
 from flexbridge.console.topics import TOPICS, parse_channel
 from flexbridge.console.watch import percentile
@@ -77,109 +76,6 @@ def session_script() -> str:
             lines.append(f"{key} = {json.dumps(value)}")
         lines.append("")
     return "\n".join(lines)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-class Child:
-    """One ``flexbridge`` process, its output lines in a queue."""
-
-    def __init__(self, name: str, args: list[str], log: Path) -> None:
-        self.name = name
-        self.log = log.open("w", encoding="utf-8")
-        self.lines: queue.Queue[str] = queue.Queue()
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "flexbridge.tools", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=env,
-        )
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.log.write(line)
-            self.log.flush()
-            self.lines.put(line.rstrip("\n"))
-
-    def wait_line(self, fragment: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                if fragment in self.lines.get(timeout=0.05):
-                    return True
-            except queue.Empty:
-                if self.p.poll() is not None:
-                    return False
-        return False
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int | None:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            return self.p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            return self.p.wait()
-
-
-@dataclass
-class Observed:
-    """What the demo saw through the monitor's JSON stream."""
-
-    states: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
-    measured: list[tuple[float, list[float]]] = field(default_factory=list)
-    jaw: list[tuple[float, float]] = field(default_factory=list)
-
-    def take(self, line: str) -> None:
-        try:
-            item = json.loads(line)
-        except ValueError:
-            return
-        topic, msg, t = item.get("topic"), item.get("msg", {}), item.get("t", 0.0)
-        if topic == "operating_state":
-            self.states.append((t, msg))
-        elif topic == "measured_js" and msg.get("position"):
-            self.measured.append((t, msg["position"]))
-        elif topic == "jaw/scissor":
-            self.jaw.append((t, msg["theta_total"]))
-
-    def state(self) -> str:
-        return self.states[-1][1]["fsm_state"] if self.states else "?"
-
-    def path(self) -> list[str]:
-        out: list[str] = []
-        for _, s in self.states:
-            if not out or out[-1] != s["fsm_state"]:
-                out.append(s["fsm_state"])
-        return out
-
-
-class DemoError(Exception):
-    """A step did not behave."""
-
-
-def wait_until(pred: Any, timeout: float, what: str, observed: Observed | None = None) -> None:
-    """Poll ``pred``; with ``observed``, a FAULT while waiting is a failure of its own."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return
-        if observed is not None and observed.state() == "FAULT":
-            s = observed.states[-1][1]
-            raise DemoError(
-                f"unexpected FAULT {s['fault']} ({s['fault_detail']}) waiting for {what}"
-            )
-        time.sleep(0.01)
-    raise DemoError(f"timed out after {timeout:g} s waiting for {what}")
 
 
 def run(  # noqa: PLR0915 - the demo's steps, in order
@@ -330,18 +226,6 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
     _summarize_recording(recording, image, report)
 
 
-def bench_speeds(sock: Path) -> list[int]:
-    """Every board's two speeds on a simulated bench, as ``flexbridge sim status`` reads them."""
-    status = subprocess.run(
-        [sys.executable, "-m", "flexbridge.tools", "sim", "status", "--socket", str(sock)],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        check=False,
-    )
-    return [v for b in json.loads(status.stdout)["boards"].values() for v in b["speed"]]
-
-
 def _interrupted(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
 
@@ -431,8 +315,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     )
     args = parser.parse_args(argv)
     if Path(args.out).exists() and not Path(args.out).is_dir():
-        print(f"{prog}: error: --out {args.out}: exists and is not a directory", file=sys.stderr)
-        return 2
+        return error(prog, f"--out {args.out}: exists and is not a directory", 2)
     out = Path(args.out)
     report: list[str] = []
     started = time.monotonic()
@@ -442,8 +325,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
         signal.signal(sig, _interrupted)
     try:
         if args.bimanual:
-            from flexbridge.console.bimanual import run_bimanual  # noqa: PLC0415
-
             run_bimanual(out, report, args.realtime_priority)
         else:
             run(out, report, args.duration, args.realtime_priority)

@@ -30,11 +30,10 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.args import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
+    add_console_arguments,
+    add_instrument_arguments,
+    console_network,
+    error,
     seconds,
     split_host_port,
 )
@@ -49,30 +48,34 @@ from flexbridge.console.watch import Watch, presence_name
 
 DEFAULT_LISTEN = "127.0.0.1:8765"
 
-STATE_SCHEMA: dict[str, Any] = {
-    "title": "FlexbridgeState",
-    "description": "The slave's state at each operating_state, for a state-transitions panel.",
-    "type": "object",
-    "properties": {
-        "stamp_epoch": {"type": "number", "description": "slave's wall clock (s since epoch)"},
-        "fsm_state": {"type": "string", "description": "INIT, IDLE, TELEOP or FAULT"},
-        "state": {"type": "string", "description": "CRTK: DISABLED, ENABLED, PAUSED, FAULT"},
-        "fault": {"type": "string", "description": "the fault cause, empty outside FAULT"},
-        "owner": {"type": "string", "description": "the owning master, empty when none"},
-    },
-    "required": ["stamp_epoch", "fsm_state", "state", "fault", "owner"],
-}
-RTT_SCHEMA: dict[str, Any] = {
-    "title": "FlexbridgeRoundTrip",
-    "description": "servo_jv seen -> its setpoint_js echo seen, on the Foxglove server's clock.",
-    "type": "object",
-    "properties": {
-        "rtt_ms": {"type": "number", "description": "round trip (ms)"},
-        "master": {"type": "string", "description": "the command's master"},
-        "seq": {"type": "integer", "description": "the command's seq"},
-    },
-    "required": ["rtt_ms", "master", "seq"],
-}
+
+def object_schema(title: str, description: str, **fields: tuple[str, str]) -> dict[str, Any]:
+    """A JSON schema of one flat object: each field (JSON type, description), all required."""
+    return {
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": {n: {"type": kind, "description": d} for n, (kind, d) in fields.items()},
+        "required": list(fields),
+    }
+
+
+STATE_SCHEMA = object_schema(
+    "FlexbridgeState",
+    "The slave's state at each operating_state, for a state-transitions panel.",
+    stamp_epoch=("number", "slave's wall clock (s since epoch)"),
+    fsm_state=("string", "INIT, IDLE, TELEOP or FAULT"),
+    state=("string", "CRTK: DISABLED, ENABLED, PAUSED, FAULT"),
+    fault=("string", "the fault cause, empty outside FAULT"),
+    owner=("string", "the owning master, empty when none"),
+)
+RTT_SCHEMA = object_schema(
+    "FlexbridgeRoundTrip",
+    "servo_jv seen -> its setpoint_js echo seen, on the Foxglove server's clock.",
+    rtt_ms=("number", "round trip (ms)"),
+    master=("string", "the command's master"),
+    seq=("integer", "the command's seq"),
+)
 
 
 def _foxglove() -> Any:
@@ -245,12 +248,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         description="Serve the instrument live to Foxglove (Foxglove WebSocket protocol); "
         "never publishes to the instrument.",
     )
-    which = parser.add_mutually_exclusive_group()
-    which.add_argument(
-        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
-    )
-    which.add_argument("--all", action="store_true", help="every instrument under the prefix")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    add_instrument_arguments(parser, every=True)
     parser.add_argument(
         "--listen",
         dest="ws_listen",
@@ -265,8 +263,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="print the Foxglove layout for --instrument (and --master) and exit",
     )
     parser.add_argument("--master", default="m1", help="the master the layout plots (default m1)")
-    add_zenoh_arguments(parser, listen_flag="--zenoh-listen", note=CONSOLE_NOTE)
-    add_security_arguments(parser)
+    add_console_arguments(parser, listen_flag="--zenoh-listen")
     return parser
 
 
@@ -285,14 +282,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
             "on a network you trust, or keep it on 127.0.0.1 and tunnel (ssh -L)"
         )
     fox = _foxglove()
-    settings = console_settings_from_args(args)
-    profile = console_profile(args)
+    settings, profile = console_network(args)
     instrument = None if args.all else args.instrument
     try:
         server = fox.start_server(name="flexbridge", host=host, port=port, capabilities=[])
     except Exception as e:  # the SDK reports a port in use as a RuntimeError of its own
-        print(f"{prog}: error: cannot listen on {host}:{port}: {e}", file=sys.stderr)
-        return 1
+        return error(prog, f"cannot listen on {host}:{port}: {e}", 1)
     try:
         with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
             view = LiveView(args.prefix)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -19,11 +18,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from flexbridge.common.args import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
+    add_console_arguments,
+    console_network,
+    error,
     positive_float,
 )
 from flexbridge.common.errors import ProtocolError
@@ -91,8 +88,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="seconds to listen for answers (default 1.5)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
-    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
-    add_security_arguments(parser)
+    add_console_arguments(parser)
     return parser
 
 
@@ -100,10 +96,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge list") -> in
     """Entry point of ``flexbridge list``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.1 <= args.timeout <= 60:
-        print(f"{prog}: error: --timeout {args.timeout}: must be 0.1 to 60 s", file=sys.stderr)
-        return 2
-    settings = console_settings_from_args(args)  # errors: one line from the dispatcher
-    profile = console_profile(args)
+        return error(prog, f"--timeout {args.timeout}: must be 0.1 to 60 s", 2)
+    settings, profile = console_network(args)  # errors: one line from the dispatcher
     with open_session(settings, "console", profile) as session:
         found, routers = _ask(session, args.prefix, args.timeout, args.instrument or "*")
     if args.json:

@@ -17,18 +17,17 @@ from collections.abc import Sequence
 from typing import Any, TextIO
 
 from flexbridge.common.args import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
+    add_console_arguments,
+    add_instrument_arguments,
+    console_network,
+    error,
     positive_float,
     positive_int,
     seconds,
 )
 from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.keys import Keys
 from flexbridge.common.link import link_words
 from flexbridge.common.messages import (
     Diagnostics,
@@ -148,12 +147,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog, description="Watch one instrument, or every one, live. Never publishes."
     )
-    which = parser.add_mutually_exclusive_group()
-    which.add_argument(
-        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
-    )
-    which.add_argument("--all", action="store_true", help="every instrument under the prefix")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    add_instrument_arguments(parser, every=True)
     parser.add_argument("--json", action="store_true", help="one JSON object per state message")
     parser.add_argument(
         "--rate",
@@ -165,8 +159,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--count", type=positive_int(), help="--json: stop after this many messages"
     )
-    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
-    add_security_arguments(parser)
+    add_console_arguments(parser)
     return parser
 
 
@@ -174,10 +167,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
     """Entry point of ``flexbridge monitor``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.2 <= args.rate <= 30:
-        print(f"{prog}: error: --rate {args.rate}: must be between 0.2 and 30", file=sys.stderr)
-        return 2
-    settings = console_settings_from_args(args)
-    profile = console_profile(args)
+        return error(prog, f"--rate {args.rate}: must be between 0.2 and 30", 2)
+    settings, profile = console_network(args)
     instrument = None if args.all else args.instrument
     out: TextIO = sys.stdout
     printed = [0]

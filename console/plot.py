@@ -12,12 +12,11 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from flexbridge.common.args import image_path
+from flexbridge.common.args import error, image_path
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.record import RecordError, check_recording, read_messages
 from flexbridge.console.topics import parse_channel
@@ -176,10 +175,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge plot") -> in
         series = load_series(args.recording, args.instrument)
         plot(series, args.out, title=Path(args.recording).name)
     except (PlotError, RecordError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     except OSError as e:
-        print(f"{prog}: error: {args.out}: {e.strerror}", file=sys.stderr)
-        return 1
+        return error(prog, f"{args.out}: {e.strerror}", 1)
     print(f"wrote {args.out}")
     return 0

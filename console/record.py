@@ -37,15 +37,14 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from flexbridge.common.args import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
+    add_console_arguments,
+    add_instrument_arguments,
+    console_network,
+    error,
     seconds,
 )
 from flexbridge.common.errors import ConfigError, FlexbridgeError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.keys import Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
 from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
@@ -354,12 +353,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument(
         "--duration", type=seconds, help="seconds to record (default: until SIGINT)"
     )
-    which = parser.add_mutually_exclusive_group()
-    which.add_argument(
-        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
-    )
-    which.add_argument("--all", action="store_true", help="every instrument under the prefix")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    add_instrument_arguments(parser, every=True)
     parser.add_argument(
         "--profile",
         choices=PROFILES,
@@ -367,8 +361,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="json (default): every topic, for Foxglove; ros2: the state as ROS 2 messages "
         "(JointState, CRTK OperatingState) for ros2 bag and rosbags",
     )
-    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
-    add_security_arguments(parser)
+    add_console_arguments(parser)
     return parser
 
 
@@ -401,17 +394,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
     """Entry point of ``flexbridge record``."""
     args = build_parser(prog).parse_args(argv)
     if args.duration is not None and args.duration <= 0:
-        print(f"{prog}: error: --duration {args.duration}: must be > 0", file=sys.stderr)
-        return 2
+        return error(prog, f"--duration {args.duration}: must be > 0", 2)
     try:
-        settings = console_settings_from_args(args)
-        profile = console_profile(args)
+        settings, profile = console_network(args)
         if args.profile == "ros2":
             typestore()  # before the file exists: the extra it needs is there
         rec = Recorder(args.out, profile=args.profile)
     except (ConfigError, RecordError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     instrument = None if args.all else args.instrument
     try:
         with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
@@ -451,6 +441,5 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         )
         return 1
     if rec.error:
-        print(f"{prog}: error: {rec.error}", file=sys.stderr)
-        return 1
+        return error(prog, f"{rec.error}", 1)
     return 0

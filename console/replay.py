@@ -19,6 +19,7 @@ from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
     console_profile,
+    error,
     positive_float,
     settings_from_args,
 )
@@ -66,19 +67,16 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge replay") -> 
     """Entry point of ``flexbridge replay``."""
     args = build_parser(prog).parse_args(argv)
     if not 0.01 <= args.speed <= 100:
-        print(f"{prog}: error: --speed {args.speed}: must be between 0.01 and 100", file=sys.stderr)
-        return 2
+        return error(prog, f"--speed {args.speed}: must be between 0.01 and 100", 2)
     try:
         check_recording(args.recording)
     except RecordError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     if args.instrument is not None:
         try:
             Keys(instrument=args.instrument)
         except ValueError as e:
-            print(f"{prog}: error: --instrument: {e}", file=sys.stderr)
-            return 2
+            return error(prog, f"--instrument: {e}", 2)
     settings = settings_from_args(args, ZenohSettings())
     profile = console_profile(args)
     sent = skipped = 0

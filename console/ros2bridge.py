@@ -18,15 +18,14 @@ from collections.abc import Sequence
 from typing import Any
 
 from flexbridge.common.args import (
-    CONSOLE_NOTE,
-    add_security_arguments,
-    add_zenoh_arguments,
-    console_profile,
-    console_settings_from_args,
+    add_console_arguments,
+    add_instrument_arguments,
+    console_network,
+    error,
     seconds,
 )
 from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX, Keys
+from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Message
 from flexbridge.common.session import cdr_encoding, open_session, state_qos
 from flexbridge.common.signals import stop_on_signals
@@ -90,10 +89,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         description="Republish an instrument's state as ROS 2 messages (CDR) for "
         "zenoh-bridge-ros2dds; never publishes to the instrument.",
     )
-    parser.add_argument(
-        "--instrument", default=DEFAULT_INSTRUMENT, help="instrument id (default lap1)"
-    )
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default flexbridge)")
+    add_instrument_arguments(parser)
     parser.add_argument(
         "--namespace",
         default=DEFAULT_NAMESPACE,
@@ -101,8 +97,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         f"/<this> (default {DEFAULT_NAMESPACE})",
     )
     parser.add_argument("--seconds", type=seconds, help="stop after this long (default: SIGINT)")
-    add_zenoh_arguments(parser, note=CONSOLE_NOTE)
-    add_security_arguments(parser)
+    add_console_arguments(parser)
     return parser
 
 
@@ -113,12 +108,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
         keys = Keys(instrument=args.instrument, prefix=args.prefix)
         ros_topics(keys, args.namespace)  # a bad namespace is refused before anything opens
     except ValueError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     # a ConfigError (a missing extra, a bad flag) or a SessionError ends in the dispatcher
     ros_typestore()
-    settings = console_settings_from_args(args)
-    profile = console_profile(args)
+    settings, profile = console_network(args)
     with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
         rep = Republisher(session, keys, args.namespace)
         topics = {t: STATE_TOPICS[t] for t in ROS_TOPICS}

@@ -19,29 +19,16 @@ from typing import Any, TypeVar
 from flexbridge.common.messages import (
     DIAGNOSTICS_COUNTERS,
     SCHEMA_VERSION,
-    AuditEntry,
+    STATE_PAYLOADS,
     BoardStatus,
     Diagnostics,
-    JawMeasuredJs,
-    JawScissor,
     LinkQuality,
-    MeasuredJs,
     Message,
-    OperatingState,
     ServoJv,
-    SetpointJs,
 )
 from flexbridge.common.states import ID_PATTERN
 
-STATE_TOPICS: dict[str, type[Message]] = {
-    "operating_state": OperatingState,
-    "measured_js": MeasuredJs,
-    "jaw/measured_js": JawMeasuredJs,
-    "jaw/scissor": JawScissor,
-    "setpoint_js": SetpointJs,
-    "diagnostics": Diagnostics,
-    "diagnostics/audit": AuditEntry,
-}
+STATE_TOPICS: dict[str, type[Message]] = {cls.KEY: cls for cls in STATE_PAYLOADS}
 """What the slave publishes; a replay republishes these and nothing else."""
 
 TOPICS: dict[str, type[Message]] = {

@@ -16,6 +16,7 @@ from typing import Any
 from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
+    error,
     positive_int,
     seconds,
     security_from_args,
@@ -266,8 +267,7 @@ def spacemouse_main(argv: Sequence[str] | None = None, prog: str = "flexbridge s
         try:
             decoded = [decode_one(r, args.logical_max) for r in args.reports]
         except ValueError as e:
-            print(f"{prog}: error: {e}", file=sys.stderr)
-            return 2
+            return error(prog, e, 2)
         for d in decoded:
             print(json.dumps(d) if args.json else _describe(d))
         return 0
@@ -275,8 +275,7 @@ def spacemouse_main(argv: Sequence[str] | None = None, prog: str = "flexbridge s
         try:
             devices = list_devices(args.backend)
         except DeviceError as e:
-            print(f"{prog}: error: {e}", file=sys.stderr)
-            return 1
+            return error(prog, e, 1)
         if not devices:
             print("no SpaceMouse found")
             return 1
@@ -313,18 +312,15 @@ def _record(
     try:
         out = open(path, "x", encoding="utf-8")  # noqa: SIM115 - closed below
     except FileExistsError:
-        print(f"{prog}: error: {path}: exists already (never overwritten)", file=sys.stderr)
-        return 2
+        return error(prog, f"{path}: exists already (never overwritten)", 2)
     except OSError as e:
-        print(f"{prog}: error: {path}: {e.strerror}", file=sys.stderr)
-        return 2
+        return error(prog, f"{path}: {e.strerror}", 2)
     try:
         dev = device_open()
     except (DeviceError, OSError) as e:
         out.close()
         Path(path).unlink(missing_ok=True)
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+        return error(prog, e, 1)
     n = 0
     t0 = time.monotonic()
     with out:

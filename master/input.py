@@ -21,6 +21,7 @@ from flexbridge.master.device import HidDevice, report_descriptor
 from flexbridge.master.spacemouse import (
     DEFAULT_LOGICAL_MAX,
     READ_SIZE,
+    Axes,
     Buttons,
     Motion,
     decode,
@@ -32,9 +33,6 @@ log = logging.getLogger("flexbridge.master")
 
 MAX_DRAIN = 256
 """Reports read per call at most (the ring holds 64; this bounds a misbehaving device)."""
-
-Axes = tuple[float, float, float, float, float, float]
-ZERO: Axes = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass

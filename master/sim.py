@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from flexbridge.common.errors import ConfigError
-from flexbridge.master.spacemouse import AXES, Format, encode_buttons, encode_motion
+from flexbridge.master.spacemouse import AT_REST, AXES, Axes, Format, encode_buttons, encode_motion
 
 RING = 64
 SPLIT_PERIOD_S = 0.008
@@ -52,8 +52,6 @@ SIX_PERIOD_S = 0.016
 FINAL_ZEROS = 3
 
 Clock = Callable[[], float]
-Axes = tuple[float, float, float, float, float, float]
-ZERO: Axes = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +59,7 @@ class Segment:
     """A stretch of the script."""
 
     seconds: float
-    axes: Axes = ZERO
+    axes: Axes = AT_REST
     buttons: int = 0
     unplugged: bool = False
 
@@ -215,7 +213,7 @@ class _Emitter:
     """Turns the script's state at each report slot into report bytes."""
 
     script: Script
-    last_axes: Axes = ZERO
+    last_axes: Axes = AT_REST
     zeros_left: int = 0
     buttons: int = 0
     split_phase: int = 0
@@ -233,7 +231,7 @@ class _Emitter:
         elif self.zeros_left == 0:
             return out
         reports = encode_motion(
-            seg.axes if moving else ZERO, self.script.format, self.script.logical_max
+            seg.axes if moving else AT_REST, self.script.format, self.script.logical_max
         )
         if self.script.format is Format.SPLIT:
             out.append(reports[self.split_phase])

@@ -31,6 +31,10 @@ from enum import StrEnum
 
 AXES = ("tx", "ty", "tz", "rx", "ry", "rz")
 """The six axes, in report order."""
+Axes = tuple[float, float, float, float, float, float]
+"""One value per axis, in :data:`AXES` order (normalized: [-1, 1])."""
+AT_REST: Axes = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+"""Every axis at rest."""
 
 READ_SIZE = 64
 """Always read with a 64-byte buffer: hidraw truncates a report that does not fit."""

@@ -14,6 +14,7 @@ from typing import Any
 from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
+    error,
     security_from_args,
     settings_from_args,
     whole_number,
@@ -154,8 +155,7 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                     doc = slave.trace.document(slave.stats)
                     Path(args.trace).write_text(json.dumps(doc), encoding="utf-8")
     except (SessionError, HardwareError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+        return error(prog, e, 1)
     return 0
 
 
@@ -237,8 +237,7 @@ def motoron_main(argv: Sequence[str] | None = None, prog: str = "flexbridge moto
             with SMBus(cfg.boards.bus) as bus:
                 boards = scan(bus)
         except OSError as e:
-            print(f"{prog}: error: /dev/i2c-{cfg.boards.bus}: {e.strerror or e}", file=sys.stderr)
-            return 1
+            return error(prog, f"/dev/i2c-{cfg.boards.bus}: {e.strerror or e}", 1)
     if args.json:
         for b in boards:
             print(json.dumps(b))
@@ -310,8 +309,7 @@ def sim_main(argv: Sequence[str] | None = None, prog: str = "flexbridge sim") ->
         try:
             server = BenchServer(bench, args.socket)
         except OSError as e:
-            print(f"{prog}: error: {args.socket}: {e.strerror or e}", file=sys.stderr)
-            return 1
+            return error(prog, f"{args.socket}: {e.strerror or e}", 1)
         bench.start()
         boards = ", ".join(f"0x{a:02X}" for a in bench.boards)
         print(f"sim bench serving on {args.socket}: boards {boards}", flush=True)
@@ -326,8 +324,7 @@ def sim_main(argv: Sequence[str] | None = None, prog: str = "flexbridge sim") ->
     try:
         remote = RemoteBench(args.socket)
     except BenchLinkError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+        return error(prog, e, 1)
     try:
         if args.action == "status":
             print(json.dumps(remote.snapshot(), indent=2))
@@ -335,10 +332,8 @@ def sim_main(argv: Sequence[str] | None = None, prog: str = "flexbridge sim") ->
         print(remote.inject(args.fault, *(_arg(a) for a in args.args)))
         return 0
     except InjectError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     except FlexbridgeError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+        return error(prog, e, 1)
     finally:
         remote.close()

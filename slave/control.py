@@ -31,14 +31,13 @@ import math
 from dataclasses import dataclass
 
 from flexbridge.common.kinematics.bending import BendingGeometry, extension_displacement_mm
+from flexbridge.common.states import Vector
 from flexbridge.slave.config import (
     AntagonisticSettings,
     LimitSettings,
     MotorSettings,
     VelocityLoopSettings,
 )
-
-Vector = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True, slots=True)

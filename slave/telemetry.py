@@ -22,7 +22,7 @@ from flexbridge.common import __version__
 from flexbridge.common.config import to_dict
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import (
-    AuditEntry,
+    STATE_PAYLOADS,
     Diagnostics,
     Info,
     JawMeasuredJs,
@@ -173,16 +173,8 @@ class Telemetry:
     def published_keys(self) -> dict[str, type[Message]]:
         """Every key the slave publishes on, and its message type."""
         k = self.keys
-        return {
-            k.operating_state: OperatingState,
-            k.measured_js: MeasuredJs,
-            k.jaw_measured_js: JawMeasuredJs,
-            k.jaw_scissor: JawScissor,
-            k.setpoint_js: SetpointJs,
-            k.diagnostics: Diagnostics,
-            k.audit: AuditEntry,
-            k.link_quality("slave"): LinkQuality,
-        }
+        state = {f"{k.base}/{cls.KEY}": cls for cls in STATE_PAYLOADS}
+        return {**state, k.link_quality("slave"): LinkQuality}
 
     def operating_state(self, now: float) -> OperatingState:
         """The operating_state message for now."""

@@ -173,3 +173,21 @@ def test_every_link_in_the_docs_stays_in_the_repository_and_resolves() -> None:
             if anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
                 broken.append(f"{page.name}: {target} (no such heading)")
     assert not broken, broken
+
+
+PACKAGE_FOLDERS = ("common", "master", "slave", "console", "tools")
+
+
+def test_the_architectures_module_map_matches_the_tree() -> None:
+    page = (ROOT / "docs" / "architecture.md").read_text()
+    section = page.split("## Modules", 1)[1].split("\n## ", 1)[0]
+    mapped = set(re.findall(r"^\| `([a-z0-9_/]+\.py)` \|", section, re.M))
+    mentioned = set(re.findall(r"`([a-z0-9_/]+\.py)`", section))
+    tree = {
+        str(p.relative_to(ROOT))
+        for top in PACKAGE_FOLDERS
+        for p in (ROOT / top).rglob("*.py")
+        if p.name != "__init__.py"
+    }
+    assert sorted(tree - mentioned) == [], "modules the map does not name"
+    assert sorted(mapped - tree) == [], "modules the map names that do not exist"

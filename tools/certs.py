@@ -18,7 +18,6 @@ import argparse
 import datetime
 import ipaddress
 import os
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from flexbridge.common.args import error
 from flexbridge.common.security import CA_FILE, CERT_ROLES, cert_name
 
 CA_KEY_FILE = "ca.key"
@@ -249,6 +249,5 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge certs") -> i
             for line in describe(folder):
                 print(line)
     except (CertError, ValueError, OSError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     return 0

@@ -20,6 +20,7 @@ from typing import Any
 from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
+    error,
     security_from_args,
     settings_from_args,
 )
@@ -120,15 +121,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge config") -> 
             settings, role, profile = zenoh_profile(args)
             overlay = config_overlay(build_config(settings, role, profile))
         except (ConfigError, ValueError) as e:
-            print(f"{prog}: error: {e}", file=sys.stderr)
-            return 2
+            return error(prog, e, 2)
         print(json.dumps(overlay, indent=2))
         return 0
     try:
         config = load(schema_of(args.role), args.config)
     except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     if args.format == "json":
         print(json.dumps(to_dict(config), indent=2))
     else:

@@ -23,6 +23,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from flexbridge.common.args import error
 from flexbridge.common.config import load, to_toml
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.security import endpoint_is_loopback
@@ -261,9 +262,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge deploy") -> 
             path = args.config_path or "%h/.config/flexbridge/master.toml"
             sys.stdout.write(master_unit(Path(args.venv), path))
     except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     except ValueError as e:
-        print(f"{prog}: error: --allow: {e}", file=sys.stderr)
-        return 2
+        return error(prog, f"--allow: {e}", 2)
     return 0

@@ -27,7 +27,6 @@ import pwd
 import shutil
 import stat
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -38,6 +37,7 @@ from typing import Any
 from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
+    error,
     security_from_args,
     settings_from_args,
 )
@@ -274,8 +274,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge doctor") -> 
     try:
         checks = run_checks(args)
     except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     if args.json:
         print(json.dumps({"role": args.role, "checks": [asdict(c) for c in checks]}, indent=2))
     else:

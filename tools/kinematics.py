@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from flexbridge.common.args import image_path
+from flexbridge.common.args import error, image_path
 from flexbridge.common.config import load_section
 from flexbridge.common.errors import ConfigError, ModelRangeError
 from flexbridge.common.kinematics.gripper import (
@@ -307,9 +307,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge kinematics")
     try:
         status: int = args.run(args)
     except (ModelRangeError, ConfigError, validate.ValidationInputError, PlotUnavailableError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     except OSError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 1
+        return error(prog, e, 1)
     return status

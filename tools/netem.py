@@ -40,7 +40,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from flexbridge.common.args import host_port, number
+from flexbridge.common.args import error, host_port, number
 from flexbridge.common.security import endpoint_is_loopback
 
 CHUNK = 65536
@@ -246,44 +246,28 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
+_IMPAIRMENTS = (
+    # flag, most, default, metavar, help
+    ("--delay", 600_000, 0.0, "MS", "added delay each way (ms)"),
+    ("--jitter", 600_000, 0.0, "MS", "uniform +-jitter on each chunk's delay (ms)"),
+    ("--loss", 1, 0.0, "P", "probability that a chunk is lost (and retransmitted late)"),
+    (
+        "--loss-ms",
+        600_000,
+        200.0,
+        "MS",
+        "how late a lost chunk arrives (default 200: Linux's minimum RTO)",
+    ),
+    ("--rate", 10_000_000, 0.0, "KBPS", "bandwidth each way in kbit/s (0: unlimited)"),
+)
+"""The impairments a run starts with (each changeable while it runs: ``netem set``)."""
+
+
 def _run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", type=host_port, required=True, metavar="HOST:PORT")
     p.add_argument("--upstream", type=host_port, required=True, metavar="HOST:PORT")
-    p.add_argument(
-        "--delay",
-        type=number(0, 600_000),
-        default=0.0,
-        metavar="MS",
-        help="added delay each way (ms)",
-    )
-    p.add_argument(
-        "--jitter",
-        type=number(0, 600_000),
-        default=0.0,
-        metavar="MS",
-        help="uniform +-jitter on each chunk's delay (ms)",
-    )
-    p.add_argument(
-        "--loss",
-        type=number(0, 1),
-        default=0.0,
-        metavar="P",
-        help="probability that a chunk is lost (and retransmitted late)",
-    )
-    p.add_argument(
-        "--loss-ms",
-        type=number(0, 600_000),
-        default=200.0,
-        metavar="MS",
-        help="how late a lost chunk arrives (default 200: Linux's minimum RTO)",
-    )
-    p.add_argument(
-        "--rate",
-        type=number(0, 10_000_000),
-        default=0.0,
-        metavar="KBPS",
-        help="bandwidth each way in kbit/s (0: unlimited)",
-    )
+    for flag, most, default, metavar, help_ in _IMPAIRMENTS:
+        p.add_argument(flag, type=number(0, most), default=default, metavar=metavar, help=help_)
     p.add_argument("--blackhole", action="store_true", help="start with the link cut")
     p.add_argument("--control", metavar="PATH", help="serve the control socket here")
     p.add_argument("--seed", type=int, help="seed of the jitter and loss draws")
@@ -402,14 +386,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge netem") -> i
     try:
         answer = ask(args.control, _changes(args.changes) if args.action == "set" else {})
     except ValueError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     except OSError as e:
-        print(f"{prog}: error: --control {args.control}: {e.strerror or e}", file=sys.stderr)
-        return 1
+        return error(prog, f"--control {args.control}: {e.strerror or e}", 1)
     if not answer.get("ok"):
-        print(f"{prog}: error: {answer.get('error')}", file=sys.stderr)
-        return 2
+        return error(prog, f"{answer.get('error')}", 2)
     print(json.dumps(answer, indent=2))
     return 0
 

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import threading
 from collections.abc import Sequence
 
 from flexbridge.common.args import (
     add_security_arguments,
     add_zenoh_arguments,
+    error,
     security_from_args,
     settings_from_args,
 )
@@ -82,8 +82,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
     """Entry point of ``flexbridge router``."""
     args = build_parser(prog).parse_args(argv)
     if args.mode not in (None, "router"):
-        print(f"{prog}: error: --mode must be router here, not {args.mode}", file=sys.stderr)
-        return 2
+        return error(prog, f"--mode must be router here, not {args.mode}", 2)
     try:
         tables = [
             (
@@ -102,8 +101,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge router") -> 
             acls = [acl_section(i.keys, s.roster, slave_behind=True) for i, s in tables]
             profile = dataclasses.replace(profile, acl=merge_acl(acls))
     except (ConfigError, ValueError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
+        return error(prog, e, 2)
     if not settings.listen:
         listen = "tls/" + LOCAL_ENDPOINT if sec.enabled else DEFAULT_LISTEN
         settings = dataclasses.replace(settings, listen=(listen,))

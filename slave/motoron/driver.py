@@ -284,11 +284,6 @@ class Motoron:
         self.clear_motor_fault()
         self.clear_latched_status_flags(p.LATCHED_MASK & ~int(p.Status.RESET))
 
-    def reset_command_timeout(self) -> None:
-        """A keep-alive that does nothing else."""
-        frame = p.simple(Cmd.RESET_COMMAND_TIMEOUT, crc=self._crc_commands)
-        self._write("reset command timeout", frame)
-
 
 def _describe(e: OSError) -> str:
     if e.errno in _NACK_ERRNOS:

@@ -9,6 +9,10 @@ Framing: a command byte (MSB set), data bytes (MSB clear, values packed 7 bits a
 time, low part first), then, while command CRC is on, one CRC-7 byte over all of them.
 A response is its data bytes followed, while response CRC is on, by a CRC-7 byte over
 the data bytes only.
+
+Every command of the board's set has its builder here, also those the slave never sends
+(buffered speeds, setting latched flags): the emulator must answer each as a board does,
+and the reference's test vectors pin each builder byte for byte.
 """
 
 from __future__ import annotations
@@ -199,12 +203,6 @@ SAFE_ERROR_MASK = int(
 )
 """0x061F: Pololu's careful mask. The latched timeout bit keeps a timed-out board stopped
 until the host deliberately clears it, instead of resuming on the next valid command."""
-
-
-def status_names(flags: int) -> list[str]:
-    """The names of the set status bits, lowest first (unknown bits as ``bit<n>``)."""
-    known = {int(s): str(s.name).lower() for s in Status}
-    return [known.get(1 << bit, f"bit{bit}") for bit in range(16) if flags & (1 << bit)]
 
 
 # --- packing ---

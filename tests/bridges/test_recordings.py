@@ -15,7 +15,7 @@ from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.record import ALIVE_SCHEMA, CLOCKS, Recorder
 from flexbridge.console.topics import STATE_TOPICS, TOPICS, as_json, from_json, json_schema
 from tests.bridges.foxglove_schema import problems
-from tests.common.test_messages import EXAMPLES
+from tests.messages import EXAMPLES
 
 
 def test_the_checker_refuses_what_foxglove_refuses() -> None:

@@ -14,15 +14,9 @@ from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import (
     PAYLOADS,
     SCHEMA_VERSION,
-    AuditEntry,
-    BoardStatus,
     Diagnostics,
     Info,
     JawMeasuredJs,
-    JawScissor,
-    LinkPing,
-    LinkPong,
-    LinkQuality,
     MeasuredJs,
     Message,
     OperatingState,
@@ -32,122 +26,12 @@ from flexbridge.common.messages import (
     StateCommandReply,
 )
 from flexbridge.common.states import (
-    JOINT_NAMES,
-    Command,
     CrtkState,
     FaultCause,
     FsmState,
     crtk_view,
 )
-
-EXAMPLES: dict[type[Message], Message] = {
-    ServoJv: ServoJv(
-        seq=7, stamp_mono=12.5, master="master1", velocity=(0.1, -0.2, 0.002, 0.0), deadman=True
-    ),
-    StateCommand: StateCommand(command=Command.ENABLE, sender="master1", stamp_epoch=1.0),
-    StateCommandReply: StateCommandReply(
-        command=Command.ENABLE,
-        accepted=False,
-        state=CrtkState.DISABLED,
-        fsm_state=FsmState.IDLE,
-        reason="input not at neutral",
-    ),
-    OperatingState: OperatingState(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        seq=4,
-        state=CrtkState.ENABLED,
-        is_homed=True,
-        is_busy=False,
-        fsm_state=FsmState.TELEOP,
-        fault=None,
-        fault_detail="",
-        owner="master1",
-        masters=("master1", "master2"),
-    ),
-    MeasuredJs: MeasuredJs(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        name=JOINT_NAMES,
-        position=(0.5, 1.0, 0.002, -0.3),
-        velocity=(0.0,) * 4,
-        effort=(),
-    ),
-    JawMeasuredJs: JawMeasuredJs(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        name=("jaw",),
-        position=(0.66,),
-        velocity=(0.1,),
-        effort=(),
-    ),
-    JawScissor: JawScissor(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        delta_l=0.002,
-        theta_total=0.66,
-        theta_jaw=0.33,
-        width=0.0145,
-        grasp_force=None,
-    ),
-    SetpointJs: SetpointJs(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        name=JOINT_NAMES,
-        velocity=(0.1, 0.0, 0.0, 0.0),
-        limited=(False, True, False, False),
-        seq=7,
-        cmd_stamp_mono=12.5,
-        master="master1",
-    ),
-    Diagnostics: Diagnostics(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        loop_rate_hz=200.0,
-        loop_period_mean_ms=5.0,
-        loop_period_max_ms=5.9,
-        loop_overruns=0,
-        counters={"rejected_malformed": 2, "watchdog_timeouts": 0},
-        boards=(BoardStatus(address=0x10, status_flags=0, vin=12.1, errors=0),),
-    ),
-    AuditEntry: AuditEntry(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        seq=1,
-        command=Command.RESET,
-        sender="or1",
-        identity="operator.or1",
-        accepted=False,
-        fsm_state=FsmState.IDLE,
-        reason="nothing to reset: the slave is in IDLE",
-    ),
-    Info: Info(
-        instrument="lap1",
-        software={"flexbridge": "0.1.0"},
-        config={
-            "watchdog": {"command_timeout_ms": 100},
-            "zenoh": {"listen": ["tcp/127.0.0.1:7447"]},
-        },
-        model={"gripper": {"a_mm": 6.5}},
-    ),
-    LinkPing: LinkPing(stamp_mono=3.0, seq=12, nonce=2**63 + 5),
-    LinkPong: LinkPong(master="master1", seq=12, nonce=2**63 + 5, stamp_mono=12.5),
-    LinkQuality: LinkQuality(
-        stamp_mono=3.0,
-        stamp_epoch=1765650000.25,
-        seq=9,
-        observer="slave",
-        peer="master1",
-        window_s=2.0,
-        samples=40,
-        rtt_p50_s=0.0012,
-        rtt_p90_s=0.0018,
-        jitter_s=0.0002,
-        loss=0.0,
-        speed_scale=1.0,
-        reason="good",
-    ),
-}
+from tests.messages import EXAMPLES, operating_state
 
 
 def test_every_payload_has_an_example() -> None:
@@ -317,18 +201,12 @@ def test_crtk_view() -> None:
 
 
 def test_fault_state_carries_its_cause() -> None:
-    msg = OperatingState(
-        stamp_mono=1.0,
-        stamp_epoch=1.0,
-        seq=1,
+    msg = operating_state(
         state=CrtkState.FAULT,
         is_homed=False,
-        is_busy=False,
         fsm_state=FsmState.FAULT,
         fault=FaultCause.COMMAND_TIMEOUT,
         fault_detail="no servo_jv for 100 ms",
-        owner=None,
-        masters=(),
     )
     decoded = OperatingState.decode(msg.encode())
     assert decoded.fault is FaultCause.COMMAND_TIMEOUT

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from flexbridge.console.bimanual import _check_hand
-from flexbridge.console.demo import DemoError, Observed
+from flexbridge.console.procs import DemoError, Observed
 
 
 def test_the_bimanual_demo_passes_end_to_end(tmp_path: Path) -> None:

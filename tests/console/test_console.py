@@ -16,11 +16,11 @@ import pytest
 from mcap.reader import make_reader
 
 from flexbridge.common.messages import OperatingState
-from flexbridge.common.states import CrtkState, FsmState
 from flexbridge.console.record import Recorder, read_messages
 from flexbridge.console.topics import TOPICS, from_json, parse_channel
 from tests.bridges.foxglove_schema import problems
 from tests.conftest import free_port
+from tests.messages import operating_state
 from tests.processes import Proc, flexbridge, master_command
 
 
@@ -198,19 +198,7 @@ class FullDisk:
 def test_a_full_disk_stops_the_recording_clearly_and_keeps_what_was_flushed(tmp_path: Path) -> None:
     path = tmp_path / "full.mcap"
     rec = Recorder(path, stream=FullDisk(path, 6000))  # type: ignore[arg-type]
-    state = OperatingState(
-        stamp_mono=1.0,
-        stamp_epoch=1.0,
-        seq=1,
-        state=CrtkState.DISABLED,
-        is_homed=True,
-        is_busy=False,
-        fsm_state=FsmState.IDLE,
-        fault=None,
-        fault_detail="",
-        owner=None,
-        masters=(),
-    )
+    state = operating_state()
     for i in range(400):
         rec.message("flexbridge", "lap1", "operating_state", dataclasses.replace(state, seq=i + 1))
         if i % 20 == 19:

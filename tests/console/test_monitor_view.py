@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from flexbridge.common.messages import JawScissor, LinkQuality, OperatingState
+from flexbridge.common.messages import JawScissor, LinkQuality
 from flexbridge.common.states import CrtkState, FsmState
 from flexbridge.console.monitor import render
 from flexbridge.console.watch import InstrumentView
+from tests.messages import operating_state
 
 
 def _link(observer: str, scale: float | None, reason: str) -> LinkQuality:
@@ -28,18 +29,8 @@ def _link(observer: str, scale: float | None, reason: str) -> LinkQuality:
 
 def test_the_view_shows_the_grasp_force_and_the_link_with_its_speed_scale() -> None:
     v = InstrumentView()
-    v.latest["operating_state"] = OperatingState(
-        stamp_mono=1.0,
-        stamp_epoch=1.0,
-        seq=1,
-        state=CrtkState.ENABLED,
-        is_homed=True,
-        is_busy=False,
-        fsm_state=FsmState.TELEOP,
-        fault=None,
-        fault_detail="",
-        owner="m1",
-        masters=("m1",),
+    v.latest["operating_state"] = operating_state(
+        state=CrtkState.ENABLED, fsm_state=FsmState.TELEOP, owner="m1", masters=("m1",)
     )
     v.received_at["operating_state"] = 10.0
     v.latest["jaw/scissor"] = JawScissor(

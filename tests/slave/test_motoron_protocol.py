@@ -136,8 +136,3 @@ def test_vin_conversion() -> None:
 def test_out_of_range_arguments_are_refused(build: object) -> None:
     with pytest.raises(ValueError):
         build()  # type: ignore[operator]
-
-
-def test_status_names() -> None:
-    assert p.status_names(0x0200 | 0x4000) == ["reset", "motor_output_enabled"]
-    assert p.status_names(1 << 7) == ["bit7"]

@@ -25,8 +25,10 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Diagnostics, OperatingState
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import open_session
+from flexbridge.common.states import CrtkState, FsmState
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import connector, free_port
+from tests.messages import operating_state
 from tests.processes import Proc, flexbridge, master_command, wait_for
 from tests.slave.test_secure_network import _certs
 
@@ -255,18 +257,8 @@ def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
     with session("monitor.other") as watcher, session("monitor.nurse") as forger:
         heard = Heard(watcher)
         wait_for(lambda: heard.states, 10, "the slave's state through the router")
-        forged = OperatingState(
-            stamp_mono=1.0,
-            stamp_epoch=1.0,
-            seq=10**9,
-            state="ENABLED",  # type: ignore[arg-type]
-            is_homed=True,
-            is_busy=False,
-            fsm_state="TELEOP",  # type: ignore[arg-type]
-            fault=None,
-            fault_detail="",
-            owner="m1",
-            masters=(),
+        forged = operating_state(
+            seq=10**9, state=CrtkState.ENABLED, fsm_state=FsmState.TELEOP, owner="m1"
         )
         for _ in range(20):
             forger.put(KEYS.operating_state, forged.encode())
