@@ -85,18 +85,33 @@ class Supervisor:
 
     @contextlib.contextmanager
     def faults_named(self, where: str) -> Iterator[None]:
-        """The one place an exception becomes a named FAULT: I2C, encoders, anything else."""
+        """Any exception inside becomes a FAULT with its named cause (:meth:`named`)."""
         try:
             yield
-        except MotorBusError as e:
-            self.slave.inbox.count("i2c_errors")
-            self.fault(FaultCause.I2C_ERROR, str(e))
-        except EncoderError as e:
-            log.error("%s", e)
-            self.fault(FaultCause.INTERNAL_ERROR, str(e))
         except Exception as e:
-            log.error("internal error in %s:\n%s", where, traceback.format_exc())
-            self.fault(FaultCause.INTERNAL_ERROR, f"{where}: {type(e).__name__}: {e}")
+            self.fault(*self.named(e, where))
+
+    def named(self, e: Exception, where: str, *, init: bool = False) -> tuple[FaultCause, str]:
+        """The one place an exception becomes a fault cause: I2C, a board, encoders, the rest.
+
+        ``init``: raised by INIT's checks, where a board that does not acknowledge is
+        missing and anything else fails INIT. Counts ``i2c_errors`` for a failed transfer
+        and logs what a FAULT line alone would not tell (the traceback of an internal error).
+        """
+        if isinstance(e, MotorBusError):
+            self.slave.inbox.count("i2c_errors")
+            return (FaultCause.BOARD_MISSING if init and is_nack(e) else FaultCause.I2C_ERROR), str(
+                e
+            )
+        if init:
+            if isinstance(e, BoardCheckError):
+                return e.cause, str(e)
+            return FaultCause.INIT_FAILED, f"{type(e).__name__}: {e}"  # an encoder, a bench link
+        if isinstance(e, EncoderError):
+            log.error("%s", e)
+            return FaultCause.INTERNAL_ERROR, str(e)
+        log.error("internal error in %s:\n%s", where, traceback.format_exc())
+        return FaultCause.INTERNAL_ERROR, f"{where}: {type(e).__name__}: {e}"
 
     def _stop_motors(self) -> None:
         s = self.slave
@@ -109,9 +124,8 @@ class Supervisor:
         try:
             s.bank.command({}, s.clock(), force=True)
         except MotorBusError as e:
-            s.inbox.count("i2c_errors")
             s.bank.stop()
-            self.fault(FaultCause.I2C_ERROR, str(e))
+            self.fault(*self.named(e, "stopping the motors"))
 
     def initialize(self) -> None:
         """INIT's checks; ends in IDLE or FAULT."""
@@ -121,14 +135,8 @@ class Supervisor:
         try:
             s.bank.configure()
             s.sensing.prime()
-        except MotorBusError as e:
-            s.inbox.count("i2c_errors")
-            cause = FaultCause.BOARD_MISSING if is_nack(e) else FaultCause.I2C_ERROR
-            detail = str(e)
-        except BoardCheckError as e:
-            cause, detail = e.cause, str(e)
-        except Exception as e:  # an encoder source or bench link that cannot be read
-            cause, detail = FaultCause.INIT_FAILED, f"{type(e).__name__}: {e}"
+        except Exception as e:
+            cause, detail = self.named(e, "INIT", init=True)
         s.sensing.at_rest()
         if cause is None:
             self.homed = True

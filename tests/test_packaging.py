@@ -67,9 +67,13 @@ def _imports(path: Path) -> set[str]:
 @pytest.mark.parametrize(
     ("folder", "forbidden"),
     [
-        ("common", ("flexbridge.master", "flexbridge.slave")),
-        ("master", ("flexbridge.slave",)),
-        ("slave", ("flexbridge.master",)),
+        (
+            "common",
+            ("flexbridge.master", "flexbridge.slave", "flexbridge.console", "flexbridge.tools"),
+        ),
+        ("master", ("flexbridge.slave", "flexbridge.console", "flexbridge.tools")),
+        ("slave", ("flexbridge.master", "flexbridge.console", "flexbridge.tools")),
+        ("console", ("flexbridge.tools",)),
     ],
 )
 def test_layering(folder: str, forbidden: tuple[str, ...]) -> None:
@@ -88,13 +92,13 @@ def test_only_the_session_module_imports_zenoh() -> None:
     assert importers == ["common/session.py"]
 
 
-def test_the_dispatcher_needs_no_slave_extra() -> None:
-    # a monitor's or a master's install has no smbus2: every other command must still run
+def test_common_cli_loads_no_master_or_slave_code() -> None:
     code = (
         "import sys\n"
         "from flexbridge.tools.cli import main\n"
         "main(['kinematics', 'at', '1'])\n"
-        "bad = [m for m in sys.modules if m.startswith(('smbus2', 'flexbridge.slave.cli'))]\n"
+        "roles = ('flexbridge.master', 'flexbridge.slave')\n"
+        "bad = [m for m in sys.modules if m.startswith(roles)]\n"
         "assert not bad, bad\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -124,11 +128,14 @@ def test_every_kinematics_subcommand_has_help(sub: str) -> None:
     assert proc.returncode == 0 and "usage: flexbridge kinematics " + sub in proc.stdout
 
 
-def test_top_level_help_and_unknown_command() -> None:
+def test_top_level_help_and_unknown_command(capsys: pytest.CaptureFixture[str]) -> None:
     from flexbridge.tools.cli import SUBCOMMANDS, main
 
     assert main(["--help"]) == 0
     assert main(["frobnicate"]) == 2
     assert main([]) == 2
-    for function, _ in SUBCOMMANDS.values():
-        assert callable(function)
+    for name, (function, _) in SUBCOMMANDS.items():  # each entry reaches its command's parser
+        with pytest.raises(SystemExit) as done:
+            function(["--help"], f"flexbridge {name}")
+        assert done.value.code == 0, name
+        assert f"usage: flexbridge {name}" in capsys.readouterr().out

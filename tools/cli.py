@@ -1,12 +1,14 @@
 """The ``flexbridge`` command: one console script, one subcommand per job.
 
-Each subcommand is its module's entry point, imported by name: the dispatcher is the top
-layer and may import every other. The slave's commands are imported when they are called,
-because they need the ``slave`` extra (smbus2) that a monitor's or a master's install
-lacks. Every function takes the remaining arguments and its program name and returns the
-exit status. A ``ConfigError`` or an ``IdentityInUseError`` that reaches the dispatcher
-ends in one line and exit 2, a ``SessionError`` in one line and exit 1, a missing
-optional dependency in the extra to install: a command need not repeat those handlers.
+Each subcommand is its module's entry point, imported by name when the command is called:
+the dispatcher is the top layer and may import every other, but a command loads only its
+own code. Importing them all at start-up took ``flexbridge master`` from 0.17 to 0.46 s
+and ``flexbridge slave`` from 0.34 to 0.52 s here (numpy, cryptography, mcap for commands
+that need none of them), and a monitor's install has no smbus2 for the slave's commands.
+Every function takes the remaining arguments and its program name and returns the exit
+status. A ``ConfigError`` or an ``IdentityInUseError`` that reaches the dispatcher ends in
+one line and exit 2, a ``SessionError`` in one line and exit 1, a missing optional
+dependency in the extra to install: a command need not repeat those handlers.
 """
 
 from __future__ import annotations
@@ -18,76 +20,165 @@ from collections.abc import Callable, Sequence
 
 from flexbridge.common import __version__
 from flexbridge.common.errors import ConfigError, IdentityInUseError, SessionError
-from flexbridge.console import (
-    ctl,
-    demo,
-    foxglove,
-    listing,
-    monitor,
-    plot,
-    record,
-    replay,
-    ros2bridge,
-)
-from flexbridge.master.cli import master_main, spacemouse_main
-from flexbridge.tools import certs, config, deploy, doctor, kinematics, netem, router
 
 Command = Callable[[Sequence[str], str], int]
 """A subcommand: (its arguments, its program name) -> exit status."""
 
 
-def slave_main(argv: Sequence[str], prog: str) -> int:
-    """``flexbridge slave`` (needs the slave extra: imported when called)."""
-    from flexbridge.slave import cli  # noqa: PLC0415 - smbus2 is the slave extra's
-
-    return cli.slave_main(argv, prog)
+# --- each command, imported when it is called ---
 
 
-def motoron_main(argv: Sequence[str], prog: str) -> int:
-    """``flexbridge motoron`` (needs the slave extra: imported when called)."""
-    from flexbridge.slave import cli  # noqa: PLC0415 - smbus2 is the slave extra's
+def _kinematics(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import kinematics
 
-    return cli.motoron_main(argv, prog)
+    return kinematics.main(argv, prog)
 
 
-def sim_main(argv: Sequence[str], prog: str) -> int:
-    """``flexbridge sim`` (needs the slave extra: imported when called)."""
-    from flexbridge.slave import cli  # noqa: PLC0415 - smbus2 is the slave extra's
+def _config(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import config
 
-    return cli.sim_main(argv, prog)
+    return config.main(argv, prog)
+
+
+def _router(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import router
+
+    return router.main(argv, prog)
+
+
+def _netem(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import netem
+
+    return netem.main(argv, prog)
+
+
+def _certs(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import certs
+
+    return certs.main(argv, prog)
+
+
+def _doctor(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import doctor
+
+    return doctor.main(argv, prog)
+
+
+def _deploy(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.tools import deploy
+
+    return deploy.main(argv, prog)
+
+
+def _list(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import listing
+
+    return listing.main(argv, prog)
+
+
+def _slave(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.slave import cli as slave_cli
+
+    return slave_cli.slave_main(argv, prog)
+
+
+def _motoron(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.slave import cli as slave_cli
+
+    return slave_cli.motoron_main(argv, prog)
+
+
+def _sim(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.slave import cli as slave_cli
+
+    return slave_cli.sim_main(argv, prog)
+
+
+def _master(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.master import cli as master_cli
+
+    return master_cli.master_main(argv, prog)
+
+
+def _monitor(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import monitor
+
+    return monitor.main(argv, prog)
+
+
+def _ctl(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import ctl
+
+    return ctl.main(argv, prog)
+
+
+def _record(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import record
+
+    return record.main(argv, prog)
+
+
+def _foxglove(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import foxglove
+
+    return foxglove.main(argv, prog)
+
+
+def _ros2(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import ros2bridge
+
+    return ros2bridge.main(argv, prog)
+
+
+def _plot(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import plot
+
+    return plot.main(argv, prog)
+
+
+def _replay(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import replay
+
+    return replay.main(argv, prog)
+
+
+def _demo(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import demo
+
+    return demo.main(argv, prog)
+
+
+def _spacemouse(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.master import cli as master_cli
+
+    return master_cli.spacemouse_main(argv, prog)
 
 
 SUBCOMMANDS: dict[str, tuple[Command, str]] = {
-    "kinematics": (
-        kinematics.main,
-        "the gripper model: evaluate, invert, tabulate, plot, validate",
-    ),
-    "config": (config.main, "show the effective master or slave config"),
-    "router": (router.main, "run an embedded Zenoh router"),
-    "netem": (
-        netem.main,
-        "a TCP proxy that adds delay, jitter, loss, a rate limit or a blackhole",
-    ),
-    "certs": (certs.main, "make the CA and certificates for mutual TLS"),
-    "doctor": (doctor.main, "check this machine for a role, with the fixes"),
+    "kinematics": (_kinematics, "the gripper model: evaluate, invert, tabulate, plot, validate"),
+    "config": (_config, "show the effective master or slave config"),
+    "router": (_router, "run an embedded Zenoh router"),
+    "netem": (_netem, "a TCP proxy that adds delay, jitter, loss, a rate limit or a blackhole"),
+    "certs": (_certs, "make the CA and certificates for mutual TLS"),
+    "doctor": (_doctor, "check this machine for a role, with the fixes"),
     "deploy": (
-        deploy.main,
+        _deploy,
         "print the systemd units, the udev rule, a config or a zenohd file for this install",
     ),
-    "list": (listing.main, "instruments, masters, monitors seen"),
-    "slave": (slave_main, "run the instrument (Motoron boards or the sim bench)"),
-    "motoron": (motoron_main, "scan the I2C bus for Motoron boards"),
-    "sim": (sim_main, "serve, inspect or inject faults into the sim bench"),
-    "master": (master_main, "read the SpaceMouse, command the slave"),
-    "monitor": (monitor.main, "watch instruments live (never publishes)"),
-    "ctl": (ctl.main, "enable, disable, reset, estop, status"),
-    "record": (record.main, "record every topic as MCAP"),
-    "foxglove": (foxglove.main, "serve the instrument live to Foxglove (WebSocket)"),
-    "ros2": (ros2bridge.main, "republish the state as ROS 2 messages for zenoh-bridge-ros2dds"),
-    "plot": (plot.main, "plot a recording"),
-    "replay": (replay.main, "republish a recording's state topics"),
-    "demo": (demo.main, "the whole system on this machine, end to end"),
-    "spacemouse": (spacemouse_main, "list, decode, watch or record SpaceMouse reports"),
+    "list": (_list, "instruments, masters, monitors seen"),
+    "slave": (_slave, "run the instrument (Motoron boards or the sim bench)"),
+    "motoron": (_motoron, "scan the I2C bus for Motoron boards"),
+    "sim": (_sim, "serve, inspect or inject faults into the sim bench"),
+    "master": (_master, "read the SpaceMouse, command the slave"),
+    "monitor": (_monitor, "watch instruments live (never publishes)"),
+    "ctl": (_ctl, "enable, disable, reset, estop, status"),
+    "record": (_record, "record every topic as MCAP"),
+    "foxglove": (_foxglove, "serve the instrument live to Foxglove (WebSocket)"),
+    "ros2": (_ros2, "republish the state as ROS 2 messages for zenoh-bridge-ros2dds"),
+    "plot": (_plot, "plot a recording"),
+    "replay": (_replay, "republish a recording's state topics"),
+    "demo": (_demo, "the whole system on this machine, end to end"),
+    "spacemouse": (_spacemouse, "list, decode, watch or record SpaceMouse reports"),
 }
 """name -> (entry point, one-line help)."""
 
