@@ -30,6 +30,26 @@ def error(prog: str, message: object, status: int) -> int:
     return status
 
 
+N = TypeVar("N", int, float)
+
+
+def _within(
+    convert: Callable[[str], N], kind: str, lo: N, hi: N, between: str
+) -> Callable[[str], N]:
+    """A parser of ``convert(text)`` within [lo, hi], said as ``must be <between>``."""
+
+    def parse(text: str) -> N:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text}: must be {between}")
+        return value
+
+    return parse
+
+
 def positive_float(limit: float = math.inf) -> Callable[[str], float]:
     """A finite number above 0 and at most ``limit`` (seconds, a rate, a speed)."""
 
@@ -49,17 +69,7 @@ def positive_float(limit: float = math.inf) -> Callable[[str], float]:
 
 def number(lo: float, hi: float) -> Callable[[str], float]:
     """A number within [lo, hi] (a delay, a probability, a duration with a floor)."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not lo <= value <= hi:  # NaN fails this too
-            raise argparse.ArgumentTypeError(f"{text}: must be between {lo:g} and {hi:g}")
-        return value
-
-    return parse
+    return _within(float, "a number", lo, hi, f"between {lo:g} and {hi:g}")  # NaN fails too
 
 
 def split_host_port(text: str) -> tuple[str, int] | None:
@@ -80,17 +90,7 @@ def host_port(text: str) -> tuple[str, int]:
 
 def positive_int(limit: int = 2**31) -> Callable[[str], int]:
     """A whole number of at least 1 and at most ``limit`` (a count)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-        if not 1 <= value <= limit:
-            raise argparse.ArgumentTypeError(f"{text}: must be between 1 and {limit}")
-        return value
-
-    return parse
+    return _within(int, "a whole number", 1, limit, f"between 1 and {limit}")
 
 
 IMAGE_TYPES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
@@ -109,17 +109,7 @@ def image_path(text: str) -> str:
 
 def whole_number(lo: int, hi: int) -> Callable[[str], int]:
     """A whole number within [lo, hi] (a bus number, a priority)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{text}: must be between {lo} and {hi}")
-        return value
-
-    return parse
+    return _within(int, "a whole number", lo, hi, f"between {lo} and {hi}")
 
 
 seconds = positive_float(7 * 24 * 3600.0)

@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import json
 import math
-import queue
 import signal
 import threading
 import time
 from pathlib import Path
 
-from flexbridge.console.procs import Child, DemoError, Observed, bench_speeds, free_port, wait_until
+from flexbridge.console import procs
 from flexbridge.console.record import read_messages
 from flexbridge.console.topics import parse_channel
 
@@ -67,7 +66,7 @@ class Views:
     """The monitor's JSON stream, split by instrument."""
 
     def __init__(self) -> None:
-        self.by: dict[str, Observed] = {i: Observed() for i in HANDS}
+        self.by: dict[str, procs.Observed] = {i: procs.Observed() for i in HANDS}
 
     def take(self, line: str) -> None:
         try:
@@ -83,16 +82,16 @@ class _Run:
 
     def __init__(self, out: Path, realtime_priority: int) -> None:
         self.out = out
-        self.router_ep = f"tcp/127.0.0.1:{free_port()}"
+        self.router_ep = f"tcp/127.0.0.1:{procs.free_port()}"
         self.client = ["--mode", "client", "--connect", self.router_ep]
         self.rt = ["--realtime-priority", str(realtime_priority)]
-        self.children: list[Child] = []
+        self.children: list[procs.Child] = []
         self.views = Views()
         self.socks: dict[str, Path] = {}
-        self.masters: dict[str, Child] = {}
+        self.masters: dict[str, procs.Child] = {}
 
-    def start(self, name: str, args: list[str]) -> Child:
-        child = Child(name, args, self.out / f"{name}.log")
+    def start(self, name: str, args: list[str]) -> procs.Child:
+        child = procs.Child(name, args, self.out / f"{name}.log")
         self.children.append(child)
         return child
 
@@ -104,7 +103,7 @@ class _Run:
     def router(self) -> None:
         router = self.start("router", ["router", "--listen", self.router_ep, *self.rt])
         if not router.wait_line("listening on", 20):
-            raise DemoError("the router did not start (see router.log)")
+            raise procs.DemoError("the router did not start (see router.log)")
 
     def slaves(self) -> None:
         for inst in HANDS:
@@ -114,16 +113,18 @@ class _Run:
             args = ["slave", "--config", str(cfg), "--sim-socket", str(self.socks[inst])]
             slave = self.start(f"slave-{inst}", [*args, *self.rt, *self.client])
             if not slave.wait_line("INIT -> IDLE", 20):
-                raise DemoError(f"slave {inst} did not reach IDLE (see slave-{inst}.log)")
+                raise procs.DemoError(f"slave {inst} did not reach IDLE (see slave-{inst}.log)")
 
     def watchers(self, recording: Path) -> None:
         recorder = self.start("record", ["record", str(recording), "--all", *self.client])
         monitor = self.start("monitor", ["monitor", "--all", "--json", *self.client])
-        threading.Thread(target=lambda: _follow(monitor, self.views), daemon=True).start()
+        threading.Thread(target=procs.follow, args=(monitor, self.views.take), daemon=True).start()
         if not recorder.wait_line("recording", 20):
-            raise DemoError("the recorder did not start (see record.log)")
+            raise procs.DemoError("the recorder did not start (see record.log)")
         for inst in HANDS:
-            wait_until(lambda i=inst: self.views.by[i].states, 20, f"the first state of {inst}")
+            procs.wait_until(
+                lambda i=inst: self.views.by[i].states, 20, f"the first state of {inst}"
+            )
 
     def hands(self) -> None:
         for inst, hand in HANDS.items():
@@ -136,7 +137,7 @@ class _Run:
             args = ["master", "--config", str(cfg), "--input", f"sim:{script}", "--quiet"]
             self.masters[inst] = self.start(f"master-{hand}", [*args, *self.rt, *self.client])
         for inst, hand in HANDS.items():
-            wait_until(
+            procs.wait_until(
                 lambda i=inst: self.views.by[i].state() == "TELEOP",
                 20,
                 f"{inst} in TELEOP ({hand} hand's enable)",
@@ -149,7 +150,9 @@ class _Run:
         killed = time.monotonic()
         self.masters[inst].stop(signal.SIGKILL)
         view = self.views.by[inst]
-        wait_until(lambda: view.state() == "FAULT", 5, f"{inst}'s FAULT after its master died")
+        procs.wait_until(
+            lambda: view.state() == "FAULT", 5, f"{inst}'s FAULT after its master died"
+        )
         fault = next(s for _, s in view.states if s["fsm_state"] == "FAULT")
         after = fault["stamp_mono"] - killed
         report.append(
@@ -157,22 +160,24 @@ class _Run:
             f"{after * 1000:.0f} ms later (watchdog 100 ms)"
         )
         if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 0.020:
-            raise DemoError(f"{inst}: FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
-        speeds = bench_speeds(self.socks[inst])
+            raise procs.DemoError(
+                f"{inst}: FAULT {fault['fault']} {after * 1000:.0f} ms after the kill"
+            )
+        speeds = procs.bench_speeds(self.socks[inst])
         report.append(f"{inst}'s motors stopped: board speeds {speeds}")
         if any(speeds):
-            raise DemoError(f"{inst}'s motors still turning in FAULT: {speeds}")
+            raise procs.DemoError(f"{inst}'s motors still turning in FAULT: {speeds}")
         time.sleep(1.0)
         for other in HANDS:
             v = self.views.by[other]
             if other != inst and (v.state() != "TELEOP" or "FAULT" in v.path()):
-                raise DemoError(f"{other} left TELEOP when {inst}'s master died: {v.path()}")
+                raise procs.DemoError(f"{other} left TELEOP when {inst}'s master died: {v.path()}")
             if other != inst:
                 report.append(f"{other} stayed in TELEOP: " + " -> ".join(v.path()))
 
 
 def run_bimanual(out: Path, report: list[str], realtime_priority: int = 0) -> None:
-    """The bimanual steps; raises DemoError at the first that misbehaves."""
+    """The bimanual steps; raises procs.DemoError at the first that misbehaves."""
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "bimanual.mcap"
     recording.unlink(missing_ok=True)
@@ -194,10 +199,10 @@ def run_bimanual(out: Path, report: list[str], realtime_priority: int = 0) -> No
     _check_recording(recording, report)
 
 
-def _check_hand(inst: str, hand: str, view: Observed, report: list[str]) -> None:
+def _check_hand(inst: str, hand: str, view: procs.Observed, report: list[str]) -> None:
     """The joint this hand drove moved; every other joint of its instrument stayed still."""
     if not view.measured:
-        raise DemoError(f"{inst}: no measured_js")
+        raise procs.DemoError(f"{inst}: no measured_js")
     first, last = view.measured[0][1], view.measured[-1][1]
     moved = {j: math.degrees(last[j] - first[j]) for j in (0, 1, 3)}
     _, _, driven = MOVES[inst]
@@ -206,10 +211,12 @@ def _check_hand(inst: str, hand: str, view: Observed, report: list[str]) -> None
         f"{hand} hand -> {inst}: " + ", ".join(f"{names[j]} {moved[j]:+.1f} deg" for j in (0, 1, 3))
     )
     if abs(moved[driven]) < MOVED_DEG:
-        raise DemoError(f"{inst}: {names[driven]} moved {moved[driven]:+.1f} deg, not the hand's")
+        raise procs.DemoError(
+            f"{inst}: {names[driven]} moved {moved[driven]:+.1f} deg, not the hand's"
+        )
     others = [j for j in (0, 1, 3) if j != driven and abs(moved[j]) > STILL_DEG]
     if others:
-        raise DemoError(
+        raise procs.DemoError(
             f"{inst}: {', '.join(names[j] for j in others)} moved though no hand asked it to"
         )
 
@@ -233,14 +240,8 @@ def _check_recording(recording: Path, report: list[str]) -> None:
     )
     for inst, hand in HANDS.items():
         if not counts[inst]:
-            raise DemoError(f"the recording has nothing of {inst}")
+            raise procs.DemoError(f"the recording has nothing of {inst}")
         if senders[inst] != {hand}:
-            raise DemoError(f"{inst} was commanded by {sorted(senders[inst])}, not only {hand}")
-
-
-def _follow(monitor: Child, views: Views) -> None:
-    while monitor.p.poll() is None or not monitor.lines.empty():
-        try:
-            views.take(monitor.lines.get(timeout=0.1))
-        except queue.Empty:
-            continue
+            raise procs.DemoError(
+                f"{inst} was commanded by {sorted(senders[inst])}, not only {hand}"
+            )

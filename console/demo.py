@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import queue
 import signal
 import subprocess
 import sys
@@ -31,7 +30,15 @@ from flexbridge.common.args import error, number, whole_number
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
 from flexbridge.console.bimanual import run_bimanual
 from flexbridge.console.plot import PlotError, load_series, plot
-from flexbridge.console.procs import Child, DemoError, Observed, bench_speeds, free_port, wait_until
+from flexbridge.console.procs import (
+    Child,
+    DemoError,
+    Observed,
+    bench_speeds,
+    follow,
+    free_port,
+    wait_until,
+)
 from flexbridge.console.record import read_messages
 from flexbridge.console.topics import TOPICS, parse_channel
 from flexbridge.console.watch import percentile
@@ -114,7 +121,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             "record", ["record", str(recording), *connect, "--listen", record_endpoint]
         )
         monitor = start("monitor", ["monitor", "--json", *connect])
-        threading.Thread(target=lambda: _follow(monitor, observed), daemon=True).start()
+        threading.Thread(target=follow, args=(monitor, observed.take), daemon=True).start()
         if not recorder.wait_line("recording", 20):
             raise DemoError("the recorder did not start (see record.log)")
         wait_until(lambda: observed.states, 20, "the monitor's first state")
@@ -236,14 +243,6 @@ def _realtime_line(log: Path) -> str:
         if "realtime scheduling:" in line:
             return line.split("realtime scheduling:", 1)[1].strip().split(";")[0]
     return "scheduling: not reported"
-
-
-def _follow(monitor: Child, observed: Observed) -> None:
-    while monitor.p.poll() is None or not monitor.lines.empty():
-        try:
-            observed.take(monitor.lines.get(timeout=0.1))
-        except queue.Empty:
-            continue
 
 
 def _summarize_recording(recording: Path, image: Path, report: list[str]) -> None:

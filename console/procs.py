@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -135,3 +136,12 @@ def bench_speeds(sock: Path) -> list[int]:
         check=False,
     )
     return [v for b in json.loads(status.stdout)["boards"].values() for v in b["speed"]]
+
+
+def follow(child: Child, take: Callable[[str], None]) -> None:
+    """Hand each of ``child``'s output lines to ``take`` until it exits (a thread's target)."""
+    while child.p.poll() is None or not child.lines.empty():
+        try:
+            take(child.lines.get(timeout=0.1))
+        except queue.Empty:
+            continue

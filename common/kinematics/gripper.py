@@ -207,15 +207,9 @@ def forward(delta_l_mm: float, geometry: GripperGeometry = TABLE_I) -> GripperPo
     alpha_a = alpha + alpha_b - math.pi / 2.0  # eq. 15
     width = 2.0 * g.jaw_length_mm * math.sin(theta_total / 2.0)  # eq. 17
     ratio = g.a_mm / g.jaw_length_mm * math.cos(alpha_a) * math.cos(alpha_b)  # eq. 7
+    # the fields in their order: dL, alpha, theta_jaw, theta_total, W, alpha_A, alpha_B, ratio
     return GripperPose(
-        delta_l_mm=float(delta_l_mm),
-        alpha_rad=alpha,
-        theta_jaw_rad=theta_jaw,
-        theta_total_rad=theta_total,
-        width_mm=width,
-        alpha_a_rad=alpha_a,
-        alpha_b_rad=alpha_b,
-        force_ratio=ratio,
+        float(delta_l_mm), alpha, theta_jaw, theta_total, width, alpha_a, alpha_b, ratio
     )
 
 
@@ -246,16 +240,7 @@ def forward_array(
     alpha_a = alpha + alpha_b - np.pi / 2.0
     width = 2.0 * g.jaw_length_mm * np.sin(theta_total / 2.0)
     ratio = g.a_mm / g.jaw_length_mm * np.cos(alpha_a) * np.cos(alpha_b)
-    return GripperPoseArray(
-        delta_l_mm=dl,
-        alpha_rad=alpha,
-        theta_jaw_rad=theta_jaw,
-        theta_total_rad=theta_total,
-        width_mm=width,
-        alpha_a_rad=alpha_a,
-        alpha_b_rad=alpha_b,
-        force_ratio=ratio,
-    )
+    return GripperPoseArray(dl, alpha, theta_jaw, theta_total, width, alpha_a, alpha_b, ratio)
 
 
 def delta_l_for_theta_total(theta_total_rad: float, geometry: GripperGeometry = TABLE_I) -> float:
