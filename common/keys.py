@@ -68,10 +68,14 @@ class Keys:
     def _key(self, name: str) -> str:
         return f"{self.base}/{name}"
 
+    def _of(self, head: str, what: str, ident: str) -> str:
+        """``<base>/<head>/<ident>``, the id checked as a key chunk."""
+        _check_chunk(what, ident)
+        return self._key(f"{head}/{ident}")
+
     def servo_jv(self, master: str) -> str:
         """Joint-velocity commands of one master, master -> slave."""
-        _check_chunk("master id", master)
-        return self._key(f"servo_jv/{master}")
+        return self._of("servo_jv", "master id", master)
 
     servo_jv_all = _Fixed(
         "servo_jv/*", "Selector matching every master's command key (the slave's subscription)."
@@ -121,8 +125,7 @@ class Keys:
 
     def link_pong(self, master: str) -> str:
         """One master's answers to the probes, master -> slave."""
-        _check_chunk("master id", master)
-        return self._key(f"link/pong/{master}")
+        return self._of("link/pong", "master id", master)
 
     link_pong_all = _Fixed(
         "link/pong/*", "Selector of every master's answers (the slave's subscription)."
@@ -130,8 +133,7 @@ class Keys:
 
     def link_quality(self, observer: str) -> str:
         """One end's view of the link: ``slave`` or a master's id."""
-        _check_chunk("observer id", observer)
-        return self._key(f"link/quality/{observer}")
+        return self._of("link/quality", "observer id", observer)
 
     link_quality_all = _Fixed(
         "link/quality/*", "Selector of every view of the link (monitors, the live view)."

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from itertools import pairwise
+from typing import Generic, TypeVar
 
 from flexbridge.common.messages import LinkQuality
 
@@ -37,30 +38,38 @@ def _quantile(ordered: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, max(0, round(q * (len(ordered) - 1))))]
 
 
-class RoundTrips:
-    """Round-trip times with the time each was measured, kept for ``window_s``."""
+V = TypeVar("V", int, float)
+
+
+class _Window(Generic[V]):
+    """Samples with the time each was taken, kept for ``window_s`` (at most ``max_samples``)."""
 
     def __init__(self, window_s: float, max_samples: int = 4096) -> None:
-        """An empty window of ``window_s`` seconds holding at most ``max_samples``."""
+        """An empty window of ``window_s`` seconds."""
         if window_s <= 0:
             raise ValueError(f"window_s = {window_s}: must be positive")
         self.window_s = window_s
-        self._samples: deque[tuple[float, float]] = deque(maxlen=max_samples)
+        self._samples: deque[tuple[float, V]] = deque(maxlen=max_samples)
+
+    def _prune(self, now: float) -> list[V]:
+        """The samples of the window that ends at ``now``, oldest first."""
+        start = now - self.window_s
+        while self._samples and self._samples[0][0] < start:
+            self._samples.popleft()
+        return [v for _, v in self._samples]
+
+
+class RoundTrips(_Window[float]):
+    """Round-trip times with the time each was measured, kept for ``window_s``."""
 
     def add(self, now: float, rtt_s: float) -> None:
         """One round trip of ``rtt_s`` completed at ``now`` (a negative one is dropped)."""
         if rtt_s >= 0.0:
             self._samples.append((now, rtt_s))
 
-    def _prune(self, now: float) -> None:
-        start = now - self.window_s
-        while self._samples and self._samples[0][0] < start:
-            self._samples.popleft()
-
     def stats(self, now: float) -> LinkStats:
         """The figures of the window that ends at ``now``."""
-        self._prune(now)
-        rtts = [r for _, r in self._samples]
+        rtts = self._prune(now)
         if not rtts:
             return LinkStats()
         ordered = sorted(rtts)
@@ -70,31 +79,22 @@ class RoundTrips:
         return LinkStats(len(rtts), _quantile(ordered, 0.5), _quantile(ordered, 0.9), jitter)
 
 
-class SeqLoss:
+class SeqLoss(_Window[int]):
     """The fraction of a sender's sequence numbers that never arrived, over a window."""
-
-    def __init__(self, window_s: float, max_samples: int = 4096) -> None:
-        """An empty window of ``window_s`` seconds."""
-        if window_s <= 0:
-            raise ValueError(f"window_s = {window_s}: must be positive")
-        self.window_s = window_s
-        self._seen: deque[tuple[float, int]] = deque(maxlen=max_samples)
 
     def add(self, now: float, seq: int) -> None:
         """``seq`` arrived at ``now``; a seq at or below the last one starts afresh (a restart)."""
-        if self._seen and seq <= self._seen[-1][1]:
-            self._seen.clear()
-        self._seen.append((now, seq))
+        if self._samples and seq <= self._samples[-1][1]:
+            self._samples.clear()
+        self._samples.append((now, seq))
 
     def loss(self, now: float) -> float:
         """Missing over expected in the window, 0 when fewer than two arrived."""
-        start = now - self.window_s
-        while self._seen and self._seen[0][0] < start:
-            self._seen.popleft()
-        if len(self._seen) < 2:
+        seen = self._prune(now)
+        if len(seen) < 2:
             return 0.0
-        expected = self._seen[-1][1] - self._seen[0][1] + 1
-        return max(0.0, 1.0 - len(self._seen) / expected)
+        expected = seen[-1] - seen[0] + 1
+        return max(0.0, 1.0 - len(seen) / expected)
 
 
 def link_words(q: LinkQuality) -> str:
