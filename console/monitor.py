@@ -91,7 +91,7 @@ def render(instrument: str, v: InstrumentView, now: float) -> str:
     fault = f"  FAULT {state.fault}: {state.fault_detail}" if state.fault else ""
     lines.append(
         f"state {state.fsm_state} (CRTK {state.state}{', busy' if state.is_busy else ''})"
-        f"  owner {state.owner or '-'}  masters {sorted(v.masters) or '-'}{fault}"
+        f"  owner {state.owner or '-'}  masters {v.masters_seen() or '-'}{fault}"
     )
     measured = v.latest.get("measured_js")
     if isinstance(measured, MeasuredJs):

@@ -29,7 +29,7 @@ from typing import Any
 
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import LinkQuality, Message, ServoJv, SetpointJs
+from flexbridge.common.messages import LinkQuality, Message, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.session import is_put
 from flexbridge.console.topics import (
     ALIVE,
@@ -77,6 +77,18 @@ class InstrumentView:
     links_at: dict[str, float] = field(default_factory=dict)
     """When each of those arrived (this watcher's clock)."""
     limits_asked_at: float = -1e9
+
+    def masters_seen(self) -> list[str]:
+        """Every master known to be connected, sorted.
+
+        The slave's own list (``operating_state.masters``: peer to peer the only source,
+        since peers do not relay liveliness tokens) with the tokens this watcher sees itself.
+        """
+        state = self.latest.get("operating_state")
+        known = set(self.masters)
+        if isinstance(state, OperatingState):
+            known.update(state.masters)
+        return sorted(known)
 
     def command_rate(self, now: float) -> float:
         """servo_jv per second over the last 2 s."""

@@ -319,13 +319,15 @@ class Supervisor:
                 self._silence = None  # it never came back: nothing more to tell
             return
         self._silence = None
-        side, text = watchdog.explain_silence(
+        silence = watchdog.explain_silence(
             before.command.master,
-            latest.command.stamp_mono - before.command.stamp_mono,
-            latest.t - before.t,
+            seq_gap=latest.command.seq - before.command.seq,
+            stamp_gap_s=latest.command.stamp_mono - before.command.stamp_mono,
+            arrival_gap_s=latest.t - before.t,
         )
-        self.slave.inbox.count(f"silences_{side}_side")
-        log.warning("command_timeout explained: %s", text)
+        self.slave.inbox.count(f"silences_{silence.side}_side")
+        self.slave.inbox.count(f"silences_{silence.kind}")
+        log.warning("command_timeout explained: %s", silence.text)
 
     def late(self, late_s: float, overrun_s: float, cause: str) -> None:
         """A cycle ran ``late_s`` late, over ``overrun_s``: a FAULT where a joint may move."""

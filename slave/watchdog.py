@@ -88,25 +88,64 @@ def link_verdict(
     )
 
 
-def explain_silence(master: str, stamp_gap_s: float, arrival_gap_s: float) -> tuple[str, str]:
-    """Who was silent, once the master's next command arrives after a ``command_timeout``.
+@dataclass(frozen=True, slots=True)
+class Silence:
+    """Who was silent, told once the master is heard again after a ``command_timeout``.
 
-    ``stamp_gap_s`` is the gap between the two commands' stamps (the master's own clock:
-    a difference, so clock offsets cancel), ``arrival_gap_s`` the gap between their
-    arrivals at the slave. Returns ``("master", text)`` when the master itself sent
-    nothing for most of the gap, ``("link", text)`` when it kept sending and the
-    commands were held up on the way (the network, or Zenoh's threads in this process).
+    Attributes:
+        kind: ``lost`` (the master kept sending: its seq jumped, so commands were sent and
+            never arrived), ``unsent`` (its seq and its own stamps both show a pause: it
+            sent nothing) or ``held_up`` (seq and stamps continuous, the arrival late: the
+            link or the slave's receiving side held the commands up).
+        text: the log line's words.
     """
-    if stamp_gap_s >= 0.5 * arrival_gap_s:
-        return "master", (
-            f"master {master} resumed: its own stamps show it sent nothing for "
-            f"{stamp_gap_s * 1000:.0f} ms (it stalled or stopped), the slave heard nothing "
-            f"for {arrival_gap_s * 1000:.0f} ms"
+
+    kind: str
+    text: str
+
+    @property
+    def side(self) -> str:
+        """``master`` when the master itself was silent, else ``link``."""
+        return "master" if self.kind == "unsent" else "link"
+
+
+def explain_silence(
+    master: str, *, seq_gap: int, stamp_gap_s: float, arrival_gap_s: float
+) -> Silence:
+    """Who was silent, from the commands before and after a ``command_timeout``.
+
+    ``seq_gap`` is the difference of the two commands' seq (1: none between them was
+    sent), ``stamp_gap_s`` the gap between their stamps (the master's own clock: a
+    difference, so clock offsets cancel), ``arrival_gap_s`` the gap between their arrivals
+    at the slave. Stamps alone cannot tell a command lost from one never sent; the seq can.
+    A seq that went back is a new run of the master: it stopped and started again.
+    """
+    if seq_gap < 1:
+        return Silence(
+            "unsent",
+            f"master {master} resumed as a new run (its seq began again): it stopped; the "
+            f"slave heard nothing for {arrival_gap_s * 1000:.0f} ms",
         )
-    return "link", (
+    if seq_gap > 1:
+        return Silence(
+            "lost",
+            f"master {master} resumed: {seq_gap - 1} of its commands never arrived (its seq "
+            f"jumped by {seq_gap} over {stamp_gap_s * 1000:.0f} ms of its own stamps): it "
+            f"kept sending and the link lost them; the slave heard nothing for "
+            f"{arrival_gap_s * 1000:.0f} ms",
+        )
+    if stamp_gap_s >= 0.5 * arrival_gap_s:
+        return Silence(
+            "unsent",
+            f"master {master} resumed: its own stamps and seq show it sent nothing for "
+            f"{stamp_gap_s * 1000:.0f} ms (it stalled or stopped), the slave heard nothing "
+            f"for {arrival_gap_s * 1000:.0f} ms",
+        )
+    return Silence(
+        "held_up",
         f"master {master} resumed: it kept sending (its stamps {stamp_gap_s * 1000:.0f} ms "
-        f"apart) but its commands arrived {arrival_gap_s * 1000:.0f} ms apart: the link or "
-        "the slave's receiving side held them up"
+        f"apart, its seq continuous) but its commands arrived {arrival_gap_s * 1000:.0f} ms "
+        "apart: the link or the slave's receiving side held them up",
     )
 
 

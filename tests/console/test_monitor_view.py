@@ -56,3 +56,16 @@ def test_the_view_shows_the_grasp_force_and_the_link_with_its_speed_scale() -> N
     assert lines[1].startswith("link m1") and "speed" not in lines[1]
     v.links_at["m1"] = 5.0  # a master's view that stopped coming is marked stale
     assert "(last 5 s ago)" in render("lap1", v, now=10.1)
+
+
+def test_the_masters_are_the_slaves_own_list_where_no_token_reaches_the_monitor() -> None:
+    # peer to peer the masters' liveliness tokens reach the slave, not a monitor
+    v = InstrumentView()
+    v.latest["operating_state"] = operating_state(masters=("master1", "master2"))
+    v.received_at["operating_state"] = 10.0
+    assert "masters ['master1', 'master2']" in render("lap1", v, now=10.1)
+    v.masters = {"master3"}  # behind a router the tokens come too
+    assert "masters ['master1', 'master2', 'master3']" in render("lap1", v, now=10.1)
+    v.latest["operating_state"] = operating_state()
+    v.masters = set()
+    assert "masters -" in render("lap1", v, now=10.1)

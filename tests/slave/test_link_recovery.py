@@ -5,8 +5,9 @@ blackhole the link: bytes dropped, nothing closed. All three run under SCHED_FIF
 the machine allows it, as deployed, so that a busy test machine cannot fake a cut. The
 slave must fault within the command timeout plus two periods; once the link is back the
 master's session must find the slave again within about a second (flexbridge's reconnect
-period and open timeout), and after reset and enable commands must flow within 2 s, none
-of them sent before the cut.
+period and open timeout), the slave must tell the commands lost in the cut from a master
+that sent nothing, and after reset and enable commands must flow within 2 s, none of them
+sent before the cut.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ RT = "20"
 def test_a_silent_cut_faults_in_time_and_commands_flow_again_soon_after_it_ends(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str
 ) -> None:
-    procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", RT))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", RT))
     port = loopback_endpoint.rsplit(":", 1)[1]
     proxy = procs([sys.executable, str(PROXY), port, RT])
     via = f"tcp/127.0.0.1:{proxy.expect('PORT').split()[1]}"
@@ -55,6 +56,10 @@ def test_a_silent_cut_faults_in_time_and_commands_flow_again_soon_after_it_ends(
         proxy.send("restore")
         proxy.expect("OK restore")
         restored = time.monotonic()
+        # the master kept sending through the cut: its seq says the commands were lost, where
+        # its stamps alone would say it had sent nothing
+        explained = slave.expect("command_timeout explained", timeout=10)
+        assert "never arrived" in explained and "the link lost them" in explained, explained
         reply = request_state(observer, KEYS, Command.RESET, "ctl")
         assert reply.accepted, reply.reason
         wait_for(lambda: watch.states[-1].fsm_state == "IDLE", 5, "IDLE after reset")

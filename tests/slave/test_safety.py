@@ -239,6 +239,21 @@ def test_after_a_timeout_the_masters_next_command_tells_who_was_silent() -> None
     rig.run(0.05)
     assert rig.counter("silences_master_side") == 1
     assert rig.counter("silences_link_side") == 0
+    assert rig.counter("silences_unsent") == 1
+
+
+def test_commands_lost_on_the_way_are_told_by_the_masters_seq() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.streaming = False  # the link goes silent while the master keeps sending:
+    rig.run(0.2)
+    assert rig.fault == "command_timeout"
+    rig.seq += 20  # 20 commands, at 100 Hz, that never arrived
+    rig.streaming = True
+    rig.run(0.05)
+    assert rig.counter("silences_lost") == 1
+    assert rig.counter("silences_link_side") == 1
+    assert rig.counter("silences_master_side") == 0
 
 
 def test_commands_held_up_on_the_way_are_the_links_fault() -> None:
@@ -257,6 +272,7 @@ def test_commands_held_up_on_the_way_are_the_links_fault() -> None:
     rig.slave.inbox.on_servo_jv("m1", late.encode())
     rig.tick()
     assert rig.counter("silences_link_side") == 1
+    assert rig.counter("silences_held_up") == 1
 
 
 def test_encoders_that_cannot_be_read_fault_with_the_reason_and_stop_the_motors() -> None:

@@ -269,12 +269,23 @@ def test_the_schedule_is_absolute_and_skips_what_cannot_be_caught_up() -> None:
 
 
 def test_the_side_that_was_silent_is_told_by_the_masters_own_stamps() -> None:
-    side, text = watchdog.explain_silence("m1", stamp_gap_s=0.140, arrival_gap_s=0.142)
-    assert side == "master"
-    assert "sent nothing for 140 ms" in text
-    side, text = watchdog.explain_silence("m1", stamp_gap_s=0.010, arrival_gap_s=0.130)
-    assert side == "link"
-    assert "arrived 130 ms apart" in text
+    s = watchdog.explain_silence("m1", seq_gap=1, stamp_gap_s=0.140, arrival_gap_s=0.142)
+    assert (s.kind, s.side) == ("unsent", "master")
+    assert "sent nothing for 140 ms" in s.text
+    s = watchdog.explain_silence("m1", seq_gap=1, stamp_gap_s=0.010, arrival_gap_s=0.130)
+    assert (s.kind, s.side) == ("held_up", "link")
+    assert "arrived 130 ms apart" in s.text
+
+
+def test_a_seq_that_jumped_tells_commands_lost_from_commands_never_sent() -> None:
+    # a 2.3 s cut: the master kept sending at 100 Hz, and the first command to arrive after
+    # it is stamped 2.3 s after the last one before: by the stamps alone, an idle master
+    s = watchdog.explain_silence("m1", seq_gap=231, stamp_gap_s=2.3, arrival_gap_s=2.3)
+    assert (s.kind, s.side) == ("lost", "link")
+    assert "230 of its commands never arrived" in s.text
+    s = watchdog.explain_silence("m1", seq_gap=-40, stamp_gap_s=5.0, arrival_gap_s=5.0)
+    assert (s.kind, s.side) == ("unsent", "master")
+    assert "new run" in s.text
 
 
 def test_a_motor_is_held_when_its_current_says_so_and_the_sense_can_tell() -> None:
