@@ -191,16 +191,19 @@ def run_bimanual(out: Path, report: list[str], realtime_priority: int = 0) -> No
         run.hands()
         report.append("masters left -> lap1 and right -> lap2: both enabled, TELEOP")
         time.sleep(2.5)  # both hands move, then rest
-        for inst, hand in HANDS.items():
-            _check_hand(inst, hand, run.views.by[inst], report)
         run.kill_one("lap2", report)
     finally:
         run.stop_all()
+    # judged after the fact, from what the slaves published and the recorder kept whole:
+    # a live view at a console's priority can lag seconds behind a busy machine
     _check_recording(recording, report)
 
 
 def _check_hand(inst: str, hand: str, view: procs.Observed, report: list[str]) -> None:
-    """The joint this hand drove moved; every other joint of its instrument stayed still."""
+    """The joint this hand drove moved; every other joint of its instrument stayed still.
+
+    ``view.measured`` holds the instrument's measured_js positions in order.
+    """
     if not view.measured:
         raise procs.DemoError(f"{inst}: no measured_js")
     first, last = view.measured[0][1], view.measured[-1][1]
@@ -222,9 +225,14 @@ def _check_hand(inst: str, hand: str, view: procs.Observed, report: list[str]) -
 
 
 def _check_recording(recording: Path, report: list[str]) -> None:
-    """Both instruments recorded, and each one's commands came from its own hand only."""
+    """Both instruments recorded, each hand's joint moved, and its commands were its own.
+
+    From the slaves' measured_js, first to last: the joint a hand drove moved and every
+    other joint of its instrument stayed still; every servo_jv came from its own hand.
+    """
     senders: dict[str, set[str]] = {i: set() for i in HANDS}
     counts: dict[str, int] = dict.fromkeys(HANDS, 0)
+    joints = {i: procs.Observed() for i in HANDS}
     for rec in read_messages(recording):
         where = parse_channel(rec.topic)
         if where is None or where[0] not in HANDS:
@@ -232,6 +240,10 @@ def _check_recording(recording: Path, report: list[str]) -> None:
         counts[where[0]] += 1
         if where[1] == "servo_jv":
             senders[where[0]].add(rec.data["master"])
+        elif where[1] == "measured_js" and rec.data.get("position"):
+            joints[where[0]].measured.append((rec.data["stamp_mono"], rec.data["position"]))
+    for inst, hand in HANDS.items():
+        _check_hand(inst, hand, joints[inst], report)
     report.append(
         f"recorded {recording}: "
         + ", ".join(

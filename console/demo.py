@@ -147,23 +147,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         wait_until(
             lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)", observed
         )
-        first_part = list(observed.measured)
-        jaw = [math.degrees(a) for _, a in observed.jaw]
-        bend_max = max(math.degrees(p[0]) for _, p in first_part)
-        head_max = max(math.degrees(p[1]) for _, p in first_part)
-        jaw_max, jaw_end = max(jaw), jaw[-1]
-        report.append(
-            f"bend reached {bend_max:.1f} deg (asked about {BEND_DEG:g}); "
-            f"head turned {head_max:.1f} deg"
-        )
-        report.append(
-            f"jaws opened to {jaw_max:.1f} deg (asked about {OPEN_DEG:g}) "
-            f"and closed to {jaw_end:.1f} deg"
-        )
-        if abs(bend_max - BEND_DEG) > 0.2 * BEND_DEG:
-            raise DemoError(f"bending reached {bend_max:.1f} deg, not about {BEND_DEG:g}")
-        if abs(jaw_max - OPEN_DEG) > 0.2 * OPEN_DEG or jaw_end > 5.0:
-            raise DemoError(f"the jaws went to {jaw_max:.1f} deg and back to {jaw_end:.1f}")
+        motion_at = len(report)  # the first session's motion, judged from the recording
         wait_until(
             lambda: observed.path()[-1] == "TELEOP" and observed.path().count("TELEOP") >= 2,
             20,
@@ -201,36 +185,82 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         if ctl.returncode != 0:
             raise DemoError("reset was refused")
         wait_until(lambda: observed.state() == "IDLE", 5, "IDLE after reset")
-        report.append("states passed through: " + " -> ".join(observed.path()))
-        final = observed.measured[-1][1]
-        report.append(
-            "final joints: "
-            + ", ".join(
-                f"{n} {v:.2f} {u}"
-                for n, v, u in zip(
-                    ("q1", "q2", "q3", "q4"),
-                    (
-                        math.degrees(final[0]),
-                        math.degrees(final[1]),
-                        final[2] * 1000,
-                        math.degrees(final[3]),
-                    ),
-                    ("deg", "deg", "mm", "deg"),
-                    strict=True,
-                )
-            )
-        )
-        unexpected = [
-            s for _, s in observed.states if s["fsm_state"] == "FAULT" and s["stamp_mono"] < killed
-        ]
-        if unexpected:
-            raise DemoError(f"an unexpected FAULT before the kill: {unexpected[0]['fault']}")
         _ = fault_t
     finally:
         for child in reversed(children):
             if child.p.poll() is None:
                 child.stop(signal.SIGINT if child.name == "record" else signal.SIGTERM)
+    # judged after the fact, from what the slave published and the recorder kept whole: the
+    # live monitor only paces the steps, since at a console's priority it can lag seconds
+    _judge_recording(recording, killed, report, motion_at)
     _summarize_recording(recording, image, report)
+
+
+def _judge_recording(recording: Path, killed: float, report: list[str], motion_at: int) -> None:
+    """The motion, the states and the final joints, from the slave's own messages.
+
+    The first session (its first TELEOP to the IDLE after it) must bend about
+    ``BEND_DEG`` and open the jaws about ``OPEN_DEG`` and close them again; no FAULT may come
+    before ``killed``. Its lines go in at ``motion_at``, the rest at the end of ``report``.
+    """
+    states: list[dict[str, Any]] = []
+    measured: list[tuple[float, list[float]]] = []
+    jaw: list[tuple[float, float]] = []
+    for rec in read_messages(recording):
+        where = parse_channel(rec.topic)
+        topic, d = (where[1] if where else ""), rec.data
+        if topic == "operating_state":
+            states.append(d)
+        elif topic == "measured_js" and d.get("position"):
+            measured.append((d["stamp_mono"], d["position"]))
+        elif topic == "jaw/scissor":
+            jaw.append((d["stamp_mono"], d["theta_total"]))
+    on = next((s["stamp_mono"] for s in states if s["fsm_state"] == "TELEOP"), math.inf)
+    off = next(
+        (s["stamp_mono"] for s in states if s["stamp_mono"] > on and s["fsm_state"] == "IDLE"),
+        -math.inf,
+    )
+    first = [p for t, p in measured if on <= t <= off]
+    jaws = [math.degrees(a) for t, a in jaw if on <= t <= off]
+    if not first or not jaws:
+        raise DemoError("the recording holds no motion of the first session (TELEOP to IDLE)")
+    bend_max = max(math.degrees(p[0]) for p in first)
+    head_max = max(math.degrees(p[1]) for p in first)
+    jaw_max, jaw_end = max(jaws), jaws[-1]
+    report[motion_at:motion_at] = [
+        f"bend reached {bend_max:.1f} deg (asked about {BEND_DEG:g}); "
+        f"head turned {head_max:.1f} deg",
+        f"jaws opened to {jaw_max:.1f} deg (asked about {OPEN_DEG:g}) "
+        f"and closed to {jaw_end:.1f} deg",
+    ]
+    if abs(bend_max - BEND_DEG) > 0.2 * BEND_DEG:
+        raise DemoError(f"bending reached {bend_max:.1f} deg, not about {BEND_DEG:g}")
+    if abs(jaw_max - OPEN_DEG) > 0.2 * OPEN_DEG or jaw_end > 5.0:
+        raise DemoError(f"the jaws went to {jaw_max:.1f} deg and back to {jaw_end:.1f}")
+    path: list[str] = []
+    for s in states:
+        if not path or path[-1] != s["fsm_state"]:
+            path.append(s["fsm_state"])
+    report.append("states passed through: " + " -> ".join(path))
+    final = measured[-1][1]
+    values = (
+        math.degrees(final[0]),
+        math.degrees(final[1]),
+        final[2] * 1000,
+        math.degrees(final[3]),
+    )
+    report.append(
+        "final joints: "
+        + ", ".join(
+            f"{n} {v:.2f} {u}"
+            for n, v, u in zip(
+                ("q1", "q2", "q3", "q4"), values, ("deg", "deg", "mm", "deg"), strict=True
+            )
+        )
+    )
+    unexpected = [s for s in states if s["fsm_state"] == "FAULT" and s["stamp_mono"] < killed]
+    if unexpected:
+        raise DemoError(f"an unexpected FAULT before the kill: {unexpected[0]['fault']}")
 
 
 def _interrupted(signum: int, _frame: object) -> None:

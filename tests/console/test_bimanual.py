@@ -9,8 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from flexbridge.console.bimanual import _check_hand
+from flexbridge.common.messages import MeasuredJs, ServoJv
+from flexbridge.common.states import JOINT_NAMES
+from flexbridge.console.bimanual import _check_hand, _check_recording
 from flexbridge.console.procs import DemoError, Observed
+from flexbridge.console.record import Recorder
 
 
 def test_the_bimanual_demo_passes_end_to_end(tmp_path: Path) -> None:
@@ -43,3 +46,38 @@ def test_a_hand_that_moved_the_wrong_joint_fails_the_demo() -> None:
     both = _observed((0, 0, 0, 0), (math.radians(30), math.radians(5), 0, 0))
     with pytest.raises(DemoError, match="head moved though no hand asked"):
         _check_hand("lap1", "left", both, report)
+
+
+def _recording(path: Path, lap1_bend_deg: float) -> Path:
+    """Both instruments at rest, then lap1 bent by ``lap1_bend_deg`` and lap2's head turned."""
+    rec = Recorder(path)
+    moves = {
+        "lap1": ("left", (math.radians(lap1_bend_deg), 0.0, 0.0, 0.0)),
+        "lap2": ("right", (0.0, math.radians(40.0), 0.0, 0.0)),
+    }
+    for i in range(2):
+        for inst, (hand, moved) in moves.items():
+            position = moved if i else (0.0, 0.0, 0.0, 0.0)
+            joints = MeasuredJs(
+                stamp_mono=10.0 + i,
+                stamp_epoch=1.0,
+                name=JOINT_NAMES,
+                position=position,
+                velocity=(),
+                effort=(),
+            )
+            rec.message("flexbridge", inst, "measured_js", joints)
+            command = ServoJv(
+                seq=i + 1, stamp_mono=10.0 + i, master=hand, velocity=(0.0,) * 4, deadman=True
+            )
+            rec.message("flexbridge", inst, "servo_jv", command)
+    rec.finish()
+    return path
+
+
+def test_the_hands_are_judged_from_the_recording_the_slaves_published(tmp_path: Path) -> None:
+    report: list[str] = []
+    _check_recording(_recording(tmp_path / "moved.mcap", 20.0), report)
+    assert any("left hand -> lap1: bend +20.0 deg" in line for line in report)
+    with pytest.raises(DemoError, match=r"lap1: bend moved \+0\.0 deg"):
+        _check_recording(_recording(tmp_path / "still.mcap", 0.0), [])

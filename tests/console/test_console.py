@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import errno
 import json
+import math
 import signal
 import subprocess
 import time
@@ -15,7 +16,9 @@ from typing import Any
 import pytest
 from mcap.reader import make_reader
 
-from flexbridge.common.messages import OperatingState
+from flexbridge.common.messages import JawScissor, MeasuredJs, OperatingState
+from flexbridge.common.states import JOINT_NAMES, CrtkState, FaultCause, FsmState
+from flexbridge.console.procs import DemoError
 from flexbridge.console.record import Recorder, read_messages
 from flexbridge.console.topics import TOPICS, from_json, parse_channel
 from tests.bridges.foxglove_schema import problems
@@ -346,3 +349,55 @@ def test_the_monitor_view_shows_state_limits_and_boards(
     assert "state IDLE (CRTK DISABLED)" in last
     assert "limits       q1 0..90 deg, q2 -180..180 deg, q3 0.00..8.03 mm, q4 -180..180 deg" in last
     assert "boards       0x10 12.0 V" in last
+
+
+def test_the_demo_judges_the_motion_from_the_recording(tmp_path: Path) -> None:
+    from flexbridge.console.demo import _judge_recording
+
+    def recording(bend_deg: float, fault_at: float | None = None) -> Path:
+        path = tmp_path / f"bend{bend_deg:g}-{fault_at}.mcap"
+        rec = Recorder(path)
+        states = [(1.0, FsmState.IDLE), (2.0, FsmState.TELEOP), (5.0, FsmState.IDLE)]
+        if fault_at is not None:
+            states.append((fault_at, FsmState.FAULT))
+        for t, state in states:
+            crtk = {FsmState.TELEOP: CrtkState.ENABLED, FsmState.FAULT: CrtkState.FAULT}
+            msg = operating_state(
+                stamp_mono=t,
+                fsm_state=state,
+                state=crtk.get(state, CrtkState.DISABLED),
+                fault=FaultCause.ENCODER_STUCK if state is FsmState.FAULT else None,
+                owner="m1" if state is FsmState.TELEOP else None,
+            )
+            rec.message("flexbridge", "lap1", "operating_state", msg)
+        for t, bend, jaw in ((2.5, 0.0, 0.0), (3.0, bend_deg, 60.0), (4.5, bend_deg, 0.0)):
+            joints = MeasuredJs(
+                stamp_mono=t,
+                stamp_epoch=1.0,
+                name=JOINT_NAMES,
+                position=(math.radians(bend), 0.0, 0.0, 0.0),
+                velocity=(),
+                effort=(),
+            )
+            rec.message("flexbridge", "lap1", "measured_js", joints)
+            scissor = JawScissor(
+                stamp_mono=t,
+                stamp_epoch=1.0,
+                delta_l=0.0,
+                theta_total=math.radians(jaw),
+                theta_jaw=math.radians(jaw) / 2,
+                width=0.0,
+                grasp_force=None,
+            )
+            rec.message("flexbridge", "lap1", "jaw/scissor", scissor)
+        rec.finish()
+        return path
+
+    report = ["first", "last"]
+    _judge_recording(recording(45.0), killed=10.0, report=report, motion_at=1)
+    assert report[1].startswith("bend reached 45.0 deg") and report[2].startswith("jaws opened")
+    assert "states passed through: IDLE -> TELEOP -> IDLE" in report
+    with pytest.raises(DemoError, match=r"bending reached 10\.0 deg"):
+        _judge_recording(recording(10.0), killed=10.0, report=[], motion_at=0)
+    with pytest.raises(DemoError, match="unexpected FAULT before the kill: encoder_stuck"):
+        _judge_recording(recording(45.0, fault_at=6.0), killed=10.0, report=[], motion_at=0)
