@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
+from typing import cast
 
 import msgpack
 
@@ -19,77 +21,27 @@ from flexbridge.common.messages import (
     SetpointJs,
     StateCommand,
 )
-from flexbridge.common.states import JOINT_NAMES, Command, CrtkState, FsmState
+from tests.messages import EXAMPLES
 
 CONTROL_PERIOD_US = 5000.0  # the slave's default 200 Hz loop
 
 
 def samples() -> list[Message]:
-    """One realistic message of each type the control loop handles."""
+    """One realistic message of each type the control loop handles (the tests' examples,
+    filled in as the slave sends them: efforts, a grasp force, every counter and board)."""
+    e = EXAMPLES
+    measured = cast(MeasuredJs, e[MeasuredJs])
+    diagnostics = cast(Diagnostics, e[Diagnostics])
     return [
-        ServoJv(
-            seq=123456,
-            stamp_mono=12345.25,
-            master="master1",
-            velocity=(0.3, -0.5, 0.002, 0.1),
-            deadman=True,
-        ),
-        StateCommand(command=Command.ENABLE, sender="master1", stamp_epoch=1765650000.25),
-        OperatingState(
-            stamp_mono=12345.25,
-            stamp_epoch=1765650000.25,
-            seq=99,
-            state=CrtkState.ENABLED,
-            is_homed=True,
-            is_busy=False,
-            fsm_state=FsmState.TELEOP,
-            fault=None,
-            fault_detail="",
-            owner="master1",
-            masters=("master1",),
-        ),
-        MeasuredJs(
-            stamp_mono=12345.25,
-            stamp_epoch=1765650000.25,
-            name=JOINT_NAMES,
-            position=(0.5, 1.0, 0.002, -0.3),
-            velocity=(0.1, 0.0, 0.0, 0.0),
-            effort=(0.01, 0.0, 1.5, 0.0),
-        ),
-        JawMeasuredJs(
-            stamp_mono=12345.25,
-            stamp_epoch=1765650000.25,
-            name=("jaw",),
-            position=(0.66,),
-            velocity=(0.1,),
-            effort=(2.0,),
-        ),
-        JawScissor(
-            stamp_mono=12345.25,
-            stamp_epoch=1765650000.25,
-            delta_l=0.002,
-            theta_total=0.66,
-            theta_jaw=0.33,
-            width=0.0145,
-            grasp_force=2.0,
-        ),
-        SetpointJs(
-            stamp_mono=12345.25,
-            stamp_epoch=1765650000.25,
-            name=JOINT_NAMES,
-            velocity=(0.3, 0.0, 0.0, 0.1),
-            limited=(False, True, False, False),
-            seq=123456,
-            cmd_stamp_mono=12345.2,
-            master="master1",
-        ),
-        Diagnostics(
-            stamp_mono=12345.25,
-            stamp_epoch=1765650000.25,
-            loop_rate_hz=200.0,
-            loop_period_mean_ms=5.0,
-            loop_period_max_ms=5.4,
-            loop_overruns=0,
+        e[ServoJv],
+        e[StateCommand],
+        e[OperatingState],
+        dataclasses.replace(measured, velocity=(0.1, 0.0, 0.0, 0.0), effort=(0.01, 0.0, 1.5, 0.0)),
+        dataclasses.replace(cast(JawMeasuredJs, e[JawMeasuredJs]), effort=(2.0,)),
+        dataclasses.replace(cast(JawScissor, e[JawScissor]), grasp_force=2.0),
+        e[SetpointJs],
+        dataclasses.replace(
+            diagnostics,
             counters={f"counter_{i}": i for i in range(12)},
             boards=tuple(
                 BoardStatus(address=0x10 + i, status_flags=0, vin=12.0, errors=0) for i in range(3)
