@@ -199,14 +199,14 @@ def run_bimanual(out: Path, report: list[str], realtime_priority: int = 0) -> No
     _check_recording(recording, report)
 
 
-def _check_hand(inst: str, hand: str, view: procs.Observed, report: list[str]) -> None:
+def _check_hand(inst: str, hand: str, positions: list[list[float]], report: list[str]) -> None:
     """The joint this hand drove moved; every other joint of its instrument stayed still.
 
-    ``view.measured`` holds the instrument's measured_js positions in order.
+    ``positions``: the instrument's measured_js positions, in order.
     """
-    if not view.measured:
+    if not positions:
         raise procs.DemoError(f"{inst}: no measured_js")
-    first, last = view.measured[0][1], view.measured[-1][1]
+    first, last = positions[0], positions[-1]
     moved = {j: math.degrees(last[j] - first[j]) for j in (0, 1, 3)}
     _, _, driven = MOVES[inst]
     names = {0: "bend", 1: "head", 3: "rod"}
@@ -232,7 +232,7 @@ def _check_recording(recording: Path, report: list[str]) -> None:
     """
     senders: dict[str, set[str]] = {i: set() for i in HANDS}
     counts: dict[str, int] = dict.fromkeys(HANDS, 0)
-    joints = {i: procs.Observed() for i in HANDS}
+    joints: dict[str, list[list[float]]] = {i: [] for i in HANDS}
     for rec in read_messages(recording):
         where = parse_channel(rec.topic)
         if where is None or where[0] not in HANDS:
@@ -241,7 +241,7 @@ def _check_recording(recording: Path, report: list[str]) -> None:
         if where[1] == "servo_jv":
             senders[where[0]].add(rec.data["master"])
         elif where[1] == "measured_js" and rec.data.get("position"):
-            joints[where[0]].measured.append((rec.data["stamp_mono"], rec.data["position"]))
+            joints[where[0]].append(rec.data["position"])
     for inst, hand in HANDS.items():
         _check_hand(inst, hand, joints[inst], report)
     report.append(

@@ -77,11 +77,13 @@ class Child:
 
 @dataclass
 class Observed:
-    """What the demo saw through the monitor's JSON stream."""
+    """The states a monitor's JSON stream showed: what the demos pace their steps by.
+
+    Nothing is judged from it (a console can lag a busy slave): the demos judge from the
+    recording, after the fact.
+    """
 
     states: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
-    measured: list[tuple[float, list[float]]] = field(default_factory=list)
-    jaw: list[tuple[float, float]] = field(default_factory=list)
 
     def take(self, line: str) -> None:
         try:
@@ -91,10 +93,6 @@ class Observed:
         topic, msg, t = item.get("topic"), item.get("msg", {}), item.get("t", 0.0)
         if topic == "operating_state":
             self.states.append((t, msg))
-        elif topic == "measured_js" and msg.get("position"):
-            self.measured.append((t, msg["position"]))
-        elif topic == "jaw/scissor":
-            self.jaw.append((t, msg["theta_total"]))
 
     def state(self) -> str:
         return self.states[-1][1]["fsm_state"] if self.states else "?"

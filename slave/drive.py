@@ -51,11 +51,14 @@ class Drive:
         """Forget the control law's state: the motors are being stopped."""
         self.output = self.controller.reset()
 
-    def new_state(self, machine: fsm.Machine, latest: Arrival | None, now: float) -> None:
-        """A new state (or a pause, a resume) applies nothing from before."""
+    def new_state(self, heard_t: float | None) -> None:
+        """A new state (or a pause, a resume) applies nothing from before.
+
+        ``heard_t``: in TELEOP, when the owner was last heard (the silence clock starts there).
+        """
         self.last_cmd = None
-        if machine.state is FsmState.TELEOP:
-            self.last_cmd_t = latest.t if latest else now
+        if heard_t is not None:
+            self.last_cmd_t = heard_t
 
     def command(self, machine: fsm.Machine, arrival: Arrival | None) -> Vector:
         """The joint velocities asked for now; ``arrival`` is a newly arrived owner command."""

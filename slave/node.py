@@ -34,23 +34,24 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
 from flexbridge.common.messages import LinkPing, LinkQuality
 from flexbridge.common.realtime import make_realtime, settle_heap
-from flexbridge.common.states import Command, FsmState
+from flexbridge.common.states import Command, FaultCause, FsmState
 from flexbridge.common.systemd import Notifier
-from flexbridge.slave import watchdog, wiring
+from flexbridge.slave import fsm, watchdog, wiring
 from flexbridge.slave.config import SlaveConfig
-from flexbridge.slave.cpustat import CpuClock
+from flexbridge.slave.cpustat import CpuClock, CpuTimes
 from flexbridge.slave.drive import Drive
 from flexbridge.slave.encoders import EncoderSource
+from flexbridge.slave.estimate import Estimate
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.inbox import Arrival, Inbox
 from flexbridge.slave.link import LinkGuard
 from flexbridge.slave.motors import MotorBank
-from flexbridge.slave.schedule import FixedRate
+from flexbridge.slave.schedule import FixedRate, Tick
 from flexbridge.slave.sensing import Sensing
 from flexbridge.slave.supervisor import Supervisor
 from flexbridge.slave.telemetry import LoopStats, Outbox, Telemetry, Trace
@@ -79,9 +80,9 @@ class Alias(Generic[T]):
 class Slave:
     """The slave process: its parts, and the loop that runs them in order."""
 
-    machine: Alias[Any] = Alias("supervisor.machine")
+    machine: Alias[fsm.Machine] = Alias("supervisor.machine")
     homed: Alias[bool] = Alias("supervisor.homed")
-    est: Alias[Any] = Alias("sensing.est")
+    est: Alias[Estimate | None] = Alias("sensing.est")
     applied: Alias[tuple[float, ...]] = Alias("drive.output.applied")
     """The joint velocities applied now."""
     limited: Alias[tuple[bool, ...]] = Alias("drive.output.limited")
@@ -137,7 +138,7 @@ class Slave:
         self.supervisor = Supervisor(self)
         self._link_seq = 0
 
-    def fault(self, cause: Any, detail: str) -> None:
+    def fault(self, cause: FaultCause, detail: str) -> None:
         """Enter FAULT with ``cause`` (a no-op if already there)."""
         self.supervisor.fault(cause, detail)
 
@@ -241,19 +242,21 @@ class Slave:
         settle_heap()
         if self.trace is not None:
             self.trace.loop_started()
+        cpu = CpuClock()
         try:
-            with self._stall_clock() as judge_late:
-                schedule = FixedRate(self.period_s, self.clock())
-                while not stop.is_set():
-                    self._wait(schedule, stop)
-                    if stop.is_set():
-                        break
-                    tick = schedule.tick(self.clock())
-                    judge_late(tick.now, tick.period_s, tick.late_s)
-                    self.tick(tick.now, tick.late_s)
-                    self.publish(tick.now)
-                    self.notifier.watchdog(tick.now)  # from the loop: a hung loop restarts
+            cpu_before = cpu.sample()
+            schedule = FixedRate(self.period_s, self.clock())
+            while not stop.is_set():
+                self._wait(schedule, stop)
+                if stop.is_set():
+                    break
+                tick = schedule.tick(self.clock())
+                cpu_before = self._judge_late(tick, cpu, cpu_before)
+                self.tick(tick.now, tick.late_s)
+                self.publish(tick.now)
+                self.notifier.watchdog(tick.now)  # from the loop: a hung loop is restarted
         finally:
+            cpu.close()
             self.shutdown()
 
     def _wait(self, schedule: FixedRate, stop: threading.Event) -> None:
@@ -266,31 +269,24 @@ class Slave:
                 self.inbox.wake.clear()
                 self._early()
 
-    @contextlib.contextmanager
-    def _stall_clock(self) -> Iterator[Callable[[float, float, float], None]]:
-        """A judge of each tick's lateness, with the CPU the process lost to say why."""
-        cpu = CpuClock()
-        overrun_s = self.cfg.loop.overrun_fault_ms / 1000.0
-        before = [cpu.sample()]
+    def _judge_late(self, tick: Tick, cpu: CpuClock, before: CpuTimes | None) -> CpuTimes | None:
+        """Count the tick's period; a late one, with the CPU the machine lost to say why.
 
-        def judge_late(now: float, period_s: float, late_s: float) -> None:
-            cpu_now = cpu.sample()
-            self.stats.periods.append(period_s)
-            if self.trace is not None:
-                self.trace.periods.append(period_s)
-            if late_s > self.period_s:
-                self.stats.overruns += 1
-                self.stats.late(now, late_s)
-                if late_s > overrun_s:
-                    lost = cpu_now - before[0] if cpu_now and before[0] else None
-                    cause = watchdog.stall_cause(lost, period_s, cpu.cpus)
-                    self.supervisor.late(late_s, overrun_s, cause)
-            before[0] = cpu_now
-
-        try:
-            yield judge_late
-        finally:
-            cpu.close()
+        Returns the CPU sample taken now, the next tick's ``before``.
+        """
+        now = cpu.sample()
+        self.stats.periods.append(tick.period_s)
+        if self.trace is not None:
+            self.trace.periods.append(tick.period_s)
+        if tick.late_s > self.period_s:
+            self.stats.overruns += 1
+            self.stats.late(tick.now, tick.late_s)
+            overrun_s = self.cfg.loop.overrun_fault_ms / 1000.0
+            if tick.late_s > overrun_s:
+                lost = now - before if now and before else None
+                cause = watchdog.stall_cause(lost, tick.period_s, cpu.cpus)
+                self.supervisor.late(tick.late_s, overrun_s, cause)
+        return now
 
     def _early(self) -> None:
         """Woken between ticks: handle state requests at once, apply a new owner command at once."""

@@ -66,7 +66,11 @@ class Supervisor:
         if m != before:
             s.inbox.set_owner(m.owner)
             s.reports.changed = True
-            s.drive.new_state(m, s.inbox.latest(m.owner or ""), s.clock())
+            heard = None
+            if m.state is FsmState.TELEOP:
+                latest = s.inbox.latest(m.owner or "")
+                heard = latest.t if latest else s.clock()
+            s.drive.new_state(heard)
             log.info("state %s -> %s", before.state, m.state)
             if m.state is not FsmState.FAULT:
                 owner = f", owner {m.owner}" if m.owner else ""

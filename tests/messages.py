@@ -7,7 +7,7 @@ with :func:`operating_state`, so that a field added to the contract is added her
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, cast
 
 from flexbridge.common.messages import (
     AuditEntry,
@@ -139,19 +139,24 @@ EXAMPLES: dict[type[Message], Message] = {
 }
 
 
+IDLE = {
+    "stamp_mono": 1.0,
+    "stamp_epoch": 1.0,
+    "seq": 1,
+    "state": CrtkState.DISABLED,
+    "fsm_state": FsmState.IDLE,
+    "owner": None,
+    "masters": (),
+}
+"""What turns the operating_state example (TELEOP) into a homed slave in IDLE at t = 1 s."""
+
+
 def operating_state(**changes: Any) -> OperatingState:
     """An operating_state of a homed slave in IDLE at t = 1 s, with ``changes`` applied."""
-    base = OperatingState(
-        stamp_mono=1.0,
-        stamp_epoch=1.0,
-        seq=1,
-        state=CrtkState.DISABLED,
-        is_homed=True,
-        is_busy=False,
-        fsm_state=FsmState.IDLE,
-        fault=None,
-        fault_detail="",
-        owner=None,
-        masters=(),
-    )
-    return dataclasses.replace(base, **changes)
+    example = cast(OperatingState, EXAMPLES[OperatingState])
+    return dataclasses.replace(example, **{**IDLE, **changes})
+
+
+def link_quality(**changes: Any) -> LinkQuality:
+    """The link_quality example with ``changes`` applied."""
+    return dataclasses.replace(cast(LinkQuality, EXAMPLES[LinkQuality]), **changes)

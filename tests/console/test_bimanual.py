@@ -12,7 +12,7 @@ import pytest
 from flexbridge.common.messages import MeasuredJs, ServoJv
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.bimanual import _check_hand, _check_recording
-from flexbridge.console.procs import DemoError, Observed
+from flexbridge.console.procs import DemoError
 from flexbridge.console.record import Recorder
 
 
@@ -31,10 +31,8 @@ def test_the_bimanual_demo_passes_end_to_end(tmp_path: Path) -> None:
     assert (tmp_path / "bimanual.mcap").stat().st_size > 0
 
 
-def _observed(*positions: tuple[float, float, float, float]) -> Observed:
-    o = Observed()
-    o.measured = [(float(i), list(p)) for i, p in enumerate(positions)]
-    return o
+def _observed(*positions: tuple[float, float, float, float]) -> list[list[float]]:
+    return [list(p) for p in positions]
 
 
 def test_a_hand_that_moved_the_wrong_joint_fails_the_demo() -> None:

@@ -6,22 +6,16 @@ from flexbridge.common.messages import JawScissor, LinkQuality
 from flexbridge.common.states import CrtkState, FsmState
 from flexbridge.console.monitor import render
 from flexbridge.console.watch import InstrumentView
-from tests.messages import operating_state
+from tests.messages import link_quality, operating_state
 
 
 def _link(observer: str, scale: float | None, reason: str) -> LinkQuality:
-    return LinkQuality(
-        stamp_mono=1.0,
-        stamp_epoch=1.0,
-        seq=1,
+    return link_quality(
         observer=observer,
         peer="m1" if observer == "slave" else "lap1",
-        window_s=2.0,
-        samples=40,
         rtt_p50_s=0.2015,
         rtt_p90_s=0.2045,
         jitter_s=0.0013,
-        loss=0.0,
         speed_scale=scale,
         reason=reason,
     )
