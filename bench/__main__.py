@@ -11,6 +11,7 @@ from bench import (
     bench_loop,
     bench_master,
     bench_messages,
+    bench_velocity,
     e2e,
     link,
 )
@@ -26,6 +27,7 @@ def main() -> int:
         bench_messages,
         bench_kinematics,
         bench_loop,
+        bench_velocity,
         bench_master,
         bench_bridges,
         e2e,

@@ -113,6 +113,9 @@ class TimedBench:
         finally:
             self.cpu_s += time.thread_time() - t0
 
+    def edge_times(self) -> dict[str, float]:
+        return self.bench.edge_times()
+
     def errors(self) -> int:
         return 0
 

@@ -15,6 +15,7 @@ from flexbridge.common.kinematics.bending import BendingGeometry
 from flexbridge.common.kinematics.gripper import GripperGeometry
 from flexbridge.common.kinematics.transmission import Transmission
 from flexbridge.common.security import SlaveSecuritySettings
+from flexbridge.slave.velocity import RateWindow
 
 SPOOL_RADIUS_MM = 3.0
 """Default tendon spool radius: the tendon moves 2 pi r per spool turn."""
@@ -318,6 +319,33 @@ class EncoderSettings:
         "FAULT (encoder_jump) when counts change faster than this times the motor's free speed",
         range=(1.1, 100),
     )
+    velocity_counts: int = setting(
+        4,
+        "the velocity estimate spans at least this many counts between timed edges (4: a "
+        "whole quadrature cycle, which cancels the spacing error of its edges) ...",
+        range=(1, 64),
+    )
+    velocity_window_ms: float = setting(
+        10.0,
+        "... or at least this long, whichever comes first: its lag is about half the span",
+        unit="ms",
+        range=(1, 500),
+    )
+    velocity_stop_ms: float = setting(
+        300.0,
+        "no encoder edge for this long reads zero velocity: the slowest rate told from rest "
+        "is one count in this time",
+        unit="ms",
+        range=(10, 5000),
+    )
+
+    def rate_window(self) -> RateWindow:
+        """The velocity estimate's span (:mod:`flexbridge.slave.velocity`)."""
+        return RateWindow(
+            counts=self.velocity_counts,
+            window_s=self.velocity_window_ms / 1000.0,
+            stop_s=self.velocity_stop_ms / 1000.0,
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -2,7 +2,9 @@
 
 * :class:`GpiodEncoders`: 4x quadrature decoding of the Romi encoders on the Pi's GPIO
   with libgpiod v2 (the ``pi`` extra). A thread waits for edge events on every A and B
-  line and feeds each motor's :class:`QuadratureDecoder`; ``read`` returns the counts.
+  line and feeds each motor's :class:`QuadratureDecoder`; ``read`` returns the counts,
+  ``edge_times`` when each count last changed, from the kernel's stamp of the edge event
+  (CLOCK_MONOTONIC, the loop's clock): what the velocity estimate times edges by.
 * The simulated source is the sim bench's plant (:mod:`flexbridge.slave.sim.bench`).
 
 The decoder is a pure state table: every valid transition of (A, B) moves the count by
@@ -31,6 +33,15 @@ class EncoderSource(Protocol):
 
     def read(self) -> dict[str, int]:
         """The current count of every motor role."""
+        ...
+
+    def edge_times(self) -> dict[str, float]:
+        """When each motor's count last changed, as of the last :meth:`read`.
+
+        Seconds of the loop's clock (CLOCK_MONOTONIC). A motor missing from it has had no
+        edge yet, or its source cannot time edges: the estimate then times the count's
+        changes by the reads.
+        """
         ...
 
     def errors(self) -> int:
@@ -111,6 +122,8 @@ class GpiodEncoders:
         self._lock = threading.Lock()
         self._levels = {line: self._level(line) for line in self._owner}
         self._decoders = {role: QuadratureDecoder() for role in self._lines}
+        self._edge_ns: dict[str, int] = {}
+        self._edges: dict[str, float] = {}
         self._missed = 0
         for role, (a, b) in self._lines.items():
             dec = self._decoders[role]
@@ -139,12 +152,22 @@ class GpiodEncoders:
                     self._levels[line] = level
                     role, _ = self._owner[line]
                     a, b = self._lines[role]
-                    self._decoders[role].update(self._levels[a], self._levels[b])
+                    decoder = self._decoders[role]
+                    before = decoder.count
+                    decoder.update(self._levels[a], self._levels[b])
+                    if decoder.count != before:
+                        self._edge_ns[role] = event.timestamp_ns
 
     def read(self) -> dict[str, int]:
-        """The current count of every role."""
+        """The current count of every role (and, for :meth:`edge_times`, their edges' times)."""
         with self._lock:
+            self._edges = {role: ns / 1e9 for role, ns in self._edge_ns.items()}
             return {role: d.count for role, d in self._decoders.items()}
+
+    def edge_times(self) -> dict[str, float]:
+        """When each role's count last changed (kernel stamps, CLOCK_MONOTONIC seconds)."""
+        with self._lock:
+            return dict(self._edges)
 
     def errors(self) -> int:
         """Missed edges (an edge the same way twice) and undecodable steps, since start."""

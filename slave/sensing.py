@@ -2,8 +2,10 @@
 
 Each read is stamped with the loop clock before and after it (:class:`ReadTime`): the
 counts were taken somewhere in between, and a thread can wait for the GIL or a CPU on
-either side of the read, for milliseconds on a busy machine. From two reads come each
-motor's rate, the joints' estimate (:mod:`.estimate`), and the plausibility checks of
+either side of the read, for milliseconds on a busy machine. Each motor's rate comes
+from the times of its encoder's edges (:mod:`.velocity`), which the source stamps
+(the kernel, on the Pi), or else from the reads' midpoints. From two reads come the
+joints' estimate (:mod:`.estimate`), and the plausibility checks of
 :mod:`.watchdog` (a jump over the longest the interval can have been, motion that the
 speeds sent should have made over its best estimate). A check that fails is returned as
 what it found, never acted on here: the supervisor decides what it means.
@@ -20,6 +22,7 @@ from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.encoders import EncoderError, EncoderSource
 from flexbridge.slave.estimate import Estimate, estimate
 from flexbridge.slave.motors import MotorBank
+from flexbridge.slave.velocity import EdgeRate
 
 GRASP_DIRECTION = {"gripper": -1}
 """Motors that close on what they hold, and which way: the gripper closes as dL shrinks."""
@@ -99,6 +102,9 @@ class Sensing:
         """When the encoders were last read (loop clock)."""
         self.motion = {role: watchdog.MotionWatch() for role in bank.motors}
         self.rps: dict[str, float] = dict.fromkeys(bank.motors, 0.0)
+        """Each motor's shaft speed (rev/s, the joint's sign), from its edges' times."""
+        window = cfg.encoders.rate_window()
+        self.rates = {role: EdgeRate(window) for role in bank.motors}
 
     def _read(self) -> tuple[dict[str, int], ReadTime]:
         before = self.clock()
@@ -119,6 +125,7 @@ class Sensing:
         missing = set(self.bank.motors) - set(self.counts)
         if missing:
             raise LookupError(f"no encoder reading for {', '.join(sorted(missing))}")
+        self._rates(self.counts, self.read_t)
         self.est = self._estimate(self.counts)
         self.at_rest()
 
@@ -140,14 +147,22 @@ class Sensing:
         found = None
         if self.counts and check:
             found = self._check(counts, dt, read.longest_since(previous))
-        if self.counts and dt > 0:
-            for role, m in self.bank.motors.items():
-                delta = counts[role] - self.counts[role]
-                t = m.transmission
-                self.rps[role] = t.direction * delta / t.counts_per_motor_rev / dt
+        self._rates(counts, read)
         self.counts, self.read_t = counts, read
         self.est = self._estimate(counts)
         return found
+
+    def _rates(self, counts: dict[str, int], read: ReadTime) -> None:
+        """Each motor's rate from its edges' times (a read's midpoint where not stamped)."""
+        try:
+            edges = self.encoders.edge_times()
+        except Exception as e:
+            raise EncoderError(f"encoders cannot be read: {type(e).__name__}: {e}") from e
+        mid = 0.5 * (read.before + read.after)
+        for role, m in self.bank.motors.items():
+            t = m.transmission
+            counts_per_s = self.rates[role].update(counts[role], edges.get(role, mid), read.after)
+            self.rps[role] = t.direction * counts_per_s / t.counts_per_motor_rev
 
     def _estimate(self, counts: dict[str, int]) -> Estimate:
         c = self.cfg

@@ -103,8 +103,9 @@ class SimBench:
                     wiring=m.direction * m.transmission.direction,
                 )
             )
-        self.plant = Plant(channels)
+        self.plant = Plant(channels, clock())
         self._last = clock()
+        self._edges: dict[str, float] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._cpu_s = 0.0
@@ -143,7 +144,14 @@ class SimBench:
         """Every motor's encoder count (the simulated encoder source)."""
         with self._simulating():
             self.advance()
-            return {name: c.counts for name, c in self.plant.channels.items()}
+            channels = self.plant.channels.items()
+            self._edges = {name: c.edge_t for name, c in channels if c.edge_t is not None}
+            return {name: c.counts for name, c in channels}
+
+    def edge_times(self) -> dict[str, float]:
+        """When each motor's count last changed, as of the last :meth:`read` (the clock's time)."""
+        with self._lock:
+            return dict(self._edges)
 
     def errors(self) -> int:
         """Missed encoder edges: none, the plant's counts are exact."""
@@ -167,6 +175,7 @@ class SimBench:
             steps = max(1, math.ceil(dt / 0.002))
             for _ in range(min(steps, 1000)):
                 self.plant.step(dt / steps)
+            self.plant.t = now
 
     def start(self) -> None:
         """Advance from a thread every 4 ms until :meth:`stop`."""

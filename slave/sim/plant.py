@@ -6,8 +6,10 @@ For each motor channel, every :meth:`Plant.step`:
 2. the shaft speed follows ``duty * max_speed`` as a first-order lag with the motor's
    time constant (exact for any step length);
 3. the shaft angle integrates the speed; the encoder reports ``floor(revs * 12)`` (a
-   Romi encoder, 4x decoded), or stays where it was while stuck, or counts only ``slip``
-   of the motion while slipping (a loose magnet or coupling);
+   Romi encoder, 4x decoded; its edges evenly spaced unless ``edge_error`` says not),
+   or stays where it was while stuck, or counts only ``slip`` of the motion while
+   slipping (a loose magnet or coupling); the time of its latest edge is interpolated
+   within the step, as the kernel stamps a GPIO edge event;
 4. the output travel (through the channel's :class:`Transmission`) is held inside the
    mechanism's hard stops: at a stop the shaft is held and its speed is zero;
 5. the motor current, for the board's current sense, is the DC-motor relation
@@ -46,6 +48,23 @@ class MotorModel:
     no_load_current_a: float = 0.1
     nominal_vin_v: float = 12.0
     counts_per_rev: int = 12
+    edge_error: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    """Where each of a quadrature cycle's four edges lies off even spacing (in counts, each
+    under 0.5): a real encoder's A and B are not exactly 90 degrees apart, nor its duty 50 %."""
+
+    def count_at(self, position: float) -> int:
+        """The count at ``position`` (in counts): the last edge at or below it."""
+        n = math.floor(position)
+        e = self.edge_error
+        if position < n + e[n % 4]:
+            return n - 1
+        if position >= n + 1 + e[(n + 1) % 4]:
+            return n + 1
+        return n
+
+    def edge_of(self, count: int) -> float:
+        """Where (in counts) the edge into ``count`` from below lies."""
+        return count + self.edge_error[count % 4]
 
 
 @dataclass
@@ -68,6 +87,8 @@ class Channel:
     slip: float = 1.0
     """Fraction of the shaft's motion the encoder counts (1: healthy)."""
     current_a: float = 0.0
+    edge_t: float | None = None
+    """When the encoder's count last changed (plant time); None before its first edge."""
     encoder_revs: float = 0.0
     """The shaft angle the encoder believes (equal to ``revs`` while healthy)."""
     _bounds: tuple[float, float, float, float] | None = field(
@@ -93,13 +114,13 @@ class Channel:
             raise ValueError(f"{self.name}: zero travel lies outside its hard stops")
         self.revs = self.transmission.zero_counts / self.model.counts_per_rev
         self.encoder_revs = self.revs
-        self.counts = self.transmission.zero_counts
+        self.counts = self.model.count_at(self.transmission.zero_counts)
 
     def heal_encoder(self) -> None:
         """End a stuck or slipping encoder: it reads the true shaft angle again."""
         self.stuck, self.slip = False, 1.0
         self.encoder_revs = self.revs
-        self.counts = math.floor(self.revs * self.model.counts_per_rev)
+        self.counts = self.model.count_at(self.revs * self.model.counts_per_rev)
 
     @property
     def travel(self) -> float:
@@ -114,11 +135,13 @@ class Channel:
 class Plant:
     """Every simulated motor channel, stepped together."""
 
-    def __init__(self, channels: list[Channel]) -> None:
-        """A plant of ``channels`` (names must be unique)."""
+    def __init__(self, channels: list[Channel], t: float = 0.0) -> None:
+        """A plant of ``channels`` (names must be unique), its clock at ``t`` seconds."""
         self.channels = {c.name: c for c in channels}
         if len(self.channels) != len(channels):
             raise ValueError("two plant channels share a name")
+        self.t = t
+        """The plant's time: where the last step ended (the encoders' edges are stamped in it)."""
 
     def counts(self, name: str) -> int:
         """The encoder reading of channel ``name`` (the simulated encoder source)."""
@@ -131,10 +154,11 @@ class Plant:
         for board in {id(c.board): c.board for c in self.channels.values()}.values():
             board.advance()
         for c in self.channels.values():
-            self._step_channel(c, dt)
+            self._step_channel(c, dt, self.t)
+        self.t += dt
 
     @staticmethod
-    def _step_channel(c: Channel, dt: float) -> None:
+    def _step_channel(c: Channel, dt: float, start: float) -> None:
         m = c.model
         duty = c.wiring * c.board.current_speed(c.motor) / SPEED_MAX
         duty *= c.board.vin_volts / m.nominal_vin_v
@@ -147,8 +171,14 @@ class Plant:
             revs = min(hi, max(lo, revs))
             c.speed_rps = 0.0
         if not c.stuck:
+            before = c.encoder_revs * m.counts_per_rev
             c.encoder_revs += (revs - c.revs) * c.slip
-            c.counts = math.floor(c.encoder_revs * m.counts_per_rev)
+            after = c.encoder_revs * m.counts_per_rev
+            counts = m.count_at(after)
+            if counts != c.counts and after != before:
+                edge = m.edge_of(counts if after > before else counts + 1)
+                c.edge_t = start + dt * min(1.0, max(0.0, (edge - before) / (after - before)))
+            c.counts = counts
         c.revs = revs
         driven = duty != 0.0
         current = m.stall_current_a * (duty - c.speed_rps / m.max_speed_rps)

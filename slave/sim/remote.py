@@ -11,7 +11,9 @@ with an in-process bench (``--hardware sim --sim-socket PATH``) serves it too.
 Wire format: each request and reply is a msgpack map preceded by its length (4 bytes,
 big-endian). Requests: ``{"op": "rdwr", "msgs": [[addr, "w", bytes] | [addr, "r", n]]}``
 -> ``{"ok": true, "reads": [bytes, ...]}`` or ``{"ok": false, "errno": n, "error": s}``;
-``{"op": "counts"}``; ``{"op": "snapshot"}``; ``{"op": "inject", "fault": s, "args": [..]}``.
+``{"op": "counts"}`` -> ``{"ok": true, "counts": {role: n}, "edges": {role: t}}`` (when each
+count last changed, CLOCK_MONOTONIC seconds); ``{"op": "snapshot"}``;
+``{"op": "inject", "fault": s, "args": [..]}``.
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ class BenchServer:
             if op == "rdwr":
                 return self._rdwr(request.get("msgs"))
             if op == "counts":
-                return {"ok": True, "counts": self.bench.read()}
+                counts = self.bench.read()
+                return {"ok": True, "counts": counts, "edges": self.bench.edge_times()}
             if op == "snapshot":
                 return {"ok": True, "snapshot": self.bench.snapshot()}
             if op == "inject":
@@ -160,6 +163,7 @@ class RemoteBench:
             BenchLinkError: nothing listens there.
         """
         self.path = str(path)
+        self._edges: dict[str, float] = {}
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._sock.settimeout(timeout_s)
         try:
@@ -211,10 +215,15 @@ class RemoteBench:
             BenchLinkError: the bench is gone.
         """
         reply = self.call({"op": "counts"})
-        counts = reply.get("counts")
-        if not isinstance(counts, dict):
+        counts, edges = reply.get("counts"), reply.get("edges", {})
+        if not isinstance(counts, dict) or not isinstance(edges, dict):
             raise BenchLinkError(f"{self.path}: bad counts reply")
+        self._edges = {str(k): float(v) for k, v in edges.items()}
         return {str(k): int(v) for k, v in counts.items()}
+
+    def edge_times(self) -> dict[str, float]:
+        """When each motor's count last changed, as of the last :meth:`read`."""
+        return dict(self._edges)
 
     def errors(self) -> int:
         """Missed encoder edges: none on the bench."""

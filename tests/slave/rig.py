@@ -48,6 +48,9 @@ class TroubledEncoders:
             raise OSError(19, "No such device")
         return self.bench.read()
 
+    def edge_times(self) -> dict[str, float]:
+        return self.bench.edge_times()
+
     def errors(self) -> int:
         return 0
 

@@ -55,6 +55,7 @@ class EdgeType(enum.Enum):
 class Event:
     line_offset: int
     event_type: EdgeType
+    timestamp_ns: int = 0
 
 
 class FakeRequest:
@@ -68,13 +69,14 @@ class FakeRequest:
         self.cond = threading.Condition()
         self.released = False
 
-    def drive(self, line: int, level: int) -> None:
+    def drive(self, line: int, level: int, stamp_ns: int | None = None) -> None:
         with self.cond:
             if self.levels[line] == level:
                 return
             self.levels[line] = level
             kind = EdgeType.RISING_EDGE if level else EdgeType.FALLING_EDGE
-            self.events.append(Event(line, kind))
+            ns = time.monotonic_ns() if stamp_ns is None else stamp_ns
+            self.events.append(Event(line, kind, ns))
             self.cond.notify_all()
 
     def get_value(self, line: int) -> Value:
@@ -153,7 +155,7 @@ def test_edges_become_4x_counts_per_motor(fake_gpiod: dict[str, Any]) -> None:
     # the kernel's buffer overflowed: a rising edge, its falling edge lost, a rising edge
     req.drive(20, 1)
     with req.cond:
-        req.events.append(Event(20, EdgeType.RISING_EDGE))
+        req.events.append(Event(20, EdgeType.RISING_EDGE, time.monotonic_ns()))
         req.cond.notify_all()
     deadline = time.monotonic() + 2.0
     while enc.errors() == 0 and time.monotonic() < deadline:
@@ -161,6 +163,29 @@ def test_edges_become_4x_counts_per_motor(fake_gpiod: dict[str, Any]) -> None:
     assert enc.errors() == 1
     enc.close()
     assert req.released
+
+
+def test_each_count_is_timed_by_the_kernels_stamp_of_its_latest_edge(
+    fake_gpiod: dict[str, Any],
+) -> None:
+    enc = GpiodEncoders("/dev/gpiochip0", {"gripper": (20, 21), "rod": (23, 24)})
+    req: FakeRequest = fake_gpiod["request"]
+    assert enc.edge_times() == {}  # no edge yet: nothing to time
+    for i, (a, b) in enumerate(CYCLE):  # four edges, 1 ms apart by the kernel's clock
+        req.drive(20, a, 5_000_000_000 + i * 1_000_000)
+        req.drive(21, b, 5_000_000_000 + i * 1_000_000)
+    settle(enc, "gripper", 4)
+    assert enc.edge_times() == {"gripper": pytest.approx(5.003)}
+    # an edge the same way twice counts nothing, so it does not move the time
+    with req.cond:
+        req.events.append(Event(20, EdgeType.FALLING_EDGE, 9_000_000_000))
+        req.cond.notify_all()
+    deadline = time.monotonic() + 2.0
+    while enc.errors() == 0 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    enc.read()
+    assert enc.edge_times() == {"gripper": pytest.approx(5.003)}
+    enc.close()
 
 
 def test_unavailable_lines_fail_clearly(fake_gpiod: dict[str, Any]) -> None:
