@@ -9,9 +9,13 @@ happens), then:
 2. runs an idle slave (IDLE, every speed zero) for M minutes per variant and counts what
    its log reports: FAULTs with their causes, board timeouts cleared in IDLE, stalls.
 
+3. with ``--reversals R``, runs the scenario that once faulted ``encoder_stuck`` on a
+   healthy encoder: a slave and a scripted master, the rod at full speed reversed every
+   0.4 s, R times per realtime variant, and counts the slave's FAULTs by cause.
+
 Usage: ``python -m bench.stress [--demos N] [--hogs K] [--idle-minutes M]
-[--realtime 20,0]``. The figures go to stdout as markdown tables; each demo's logs are
-kept under ``--out``.
+[--realtime 20,0] [--reversals R]``. The figures go to stdout as markdown tables; each
+run's logs are kept under ``--out``.
 """
 
 from __future__ import annotations
@@ -151,8 +155,112 @@ def run_idle(minutes: float, priority: int, log: Path) -> dict[str, object]:
     }
 
 
+REVERSALS = 12
+"""Full-speed rod reversals per run of the reversal scenario (one every 0.4 s)."""
+
+
+def reversal_script(path: Path) -> Path:
+    """A scripted SpaceMouse: enable, then the rod at full speed, reversed every 0.4 s."""
+    lines = [
+        'format = "split"',
+        "logical_max = 350",
+        "[[segment]]\nseconds = 1.0",
+        '[[segment]]\nseconds = 0.2\nbuttons = ["left"]',
+        "[[segment]]\nseconds = 0.5",
+    ]
+    for i in range(REVERSALS):
+        lines.append(f"[[segment]]\nseconds = 0.4\nrx = {1.0 if i % 2 == 0 else -1.0}")
+    lines.append("[[segment]]\nseconds = 0.5")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def run_reversals(out: Path, priority: int) -> tuple[list[tuple[str, str]], bool]:
+    """One run of the reversal scenario: the slave's FAULTs (cause, detail), and whether
+    it reached TELEOP."""
+    out.mkdir(parents=True, exist_ok=True)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    script = reversal_script(out / "reversals.toml")
+    config = out / "master.toml"  # full deflection: the rod's speed limit, 3 rad/s
+    config.write_text("[mapping.q4_rod]\nmax_velocity = 3.0\n", encoding="utf-8")
+    rt = ["--realtime-priority", str(priority)]
+    with (out / "slave.log").open("w") as slave_log, (out / "master.log").open("w") as mlog:
+        slave = subprocess.Popen(
+            [*FLEXBRIDGE, "slave", "--listen", endpoint, *rt],
+            stdout=slave_log,
+            stderr=subprocess.STDOUT,
+        )
+        master = None
+        try:
+            deadline = time.monotonic() + 60
+            while "INIT -> IDLE" not in (out / "slave.log").read_text(errors="replace"):
+                if time.monotonic() > deadline or slave.poll() is not None:
+                    return [("no_start", "the slave did not reach IDLE")], False
+                time.sleep(0.1)
+            master = subprocess.Popen(
+                [
+                    *FLEXBRIDGE,
+                    "master",
+                    "--input",
+                    f"sim:{script}",
+                    "--connect",
+                    endpoint,
+                    "--quiet",
+                    *rt,
+                ],
+                stdout=mlog,
+                stderr=subprocess.STDOUT,
+            )
+            time.sleep(2.0 + 0.4 * REVERSALS + 1.0)
+        finally:
+            if master is not None:
+                _end(master)
+            _end(slave)
+    text = (out / "slave.log").read_text(encoding="utf-8", errors="replace")
+    return [m.groups() for m in _FAULT.finditer(text)], "-> TELEOP" in text
+
+
 def _interrupted(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
+
+
+def _reversal_series(runs: int, variants: list[int], out: Path) -> None:
+    """``runs`` of the reversal scenario per realtime variant, interleaved; the table."""
+    if runs <= 0:
+        return
+    found: dict[int, list[tuple[list[tuple[str, str]], bool]]] = {v: [] for v in variants}
+    for i in range(runs):
+        for v in variants:
+            faults, teleop = run_reversals(out / f"reversals-rt{v}-{i:02d}", v)
+            found[v].append((faults, teleop))
+            mark = "; ".join(f"{c}: {d}" for c, d in faults) or "no FAULT"
+            print(f"reversals {i + 1}/{runs} realtime {v}: {mark} (load {_load()})", flush=True)
+    rows = []
+    for v, results in found.items():
+        encoder = sum(1 for faults, _ in results for c, _ in faults if c.startswith("encoder"))
+        other = collections.Counter(
+            c for faults, _ in results for c, _ in faults if not c.startswith("encoder")
+        )
+        rows.append(
+            [
+                str(v) if v else "off",
+                str(len(results)),
+                str(sum(teleop for _, teleop in results)),
+                str(encoder),
+                "; ".join(f"{n}x {c}" for c, n in other.most_common()) or "-",
+            ]
+        )
+    print()
+    print(
+        table(
+            ["realtime priority", "runs", "reached TELEOP", "encoder faults", "other faults"],
+            rows,
+        )
+    )
+    print()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -163,6 +271,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--idle-minutes", type=float, default=30.0, help="0: no idle run")
     parser.add_argument(
         "--realtime", default="20,0", help="comma-separated priorities to compare (0: none)"
+    )
+    parser.add_argument(
+        "--reversals", type=int, default=0, help="runs of the full-speed rod reversal scenario"
     )
     parser.add_argument("--out", default="out/stress", help="where the logs go")
     args = parser.parse_args(argv)
@@ -196,9 +307,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "; ".join(f"{n}x {why}" for why, n in causes.most_common()) or "-",
                 ]
             )
-        if rows:
+        if args.demos > 0:
             print()
             print(table(["realtime priority", "demos", "passed", "failures (cause)"], rows))
+        _reversal_series(args.reversals, variants, out)
         idle_rows = []
         if args.idle_minutes > 0:
             for v in variants:

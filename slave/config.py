@@ -128,6 +128,14 @@ class MotorSettings:
     static_duty: float = setting(
         0.0, "duty added in the direction of motion to overcome friction", range=(0, 0.5)
     )
+    time_constant_s: float = setting(
+        0.02,
+        "mechanical time constant, the slowest the motor gets: its speed follows its duty "
+        "with this lag at most (the encoder check predicts the travel for any lag up to "
+        "it; measure it as the time to 63 % of a speed step, loaded and cold)",
+        unit="s",
+        range=(0, 1),
+    )
     torque_constant_nm_per_a: float = setting(
         0.0018, "motor torque constant, at the motor shaft", unit="N m/A", range=(0, 1)
     )

@@ -17,6 +17,7 @@ Status flags are turned into fault causes by :func:`fault_from_status` (pure).
 from __future__ import annotations
 
 import errno
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from flexbridge.common.messages import BoardStatus
@@ -29,6 +30,8 @@ from flexbridge.slave.motoron.errors import MotorBusError
 from flexbridge.slave.watchdog import frame_due
 
 _NACK = (errno.EREMOTEIO, errno.EIO, errno.ENXIO)
+_CHANGES_KEPT = 64
+"""Speed changes kept per motor between two reads (a read takes them all, every cycle)."""
 
 # latched bits that mean the board stopped by itself or saw garbage
 _LATCHED_ERRORS = int(
@@ -94,8 +97,16 @@ class BoardState:
 class MotorBank:
     """The boards of the motor table and the motors on them."""
 
-    def __init__(self, bus: I2CBus, cfg: SlaveConfig) -> None:
-        """Drivers for every board the enabled motors use (no bus traffic yet)."""
+    def __init__(
+        self, bus: I2CBus, cfg: SlaveConfig, clock: Callable[[], float] | None = None
+    ) -> None:
+        """Drivers for every board the enabled motors use (no bus traffic yet).
+
+        ``clock`` stamps each frame when its write completed (:meth:`take_changes`);
+        without one, a frame is stamped with the ``now`` it was sent at.
+        """
+        self._clock = clock
+        self._changes: dict[str, list[tuple[float, int]]] = {}
         b = cfg.boards
         self.setup = BoardSetup(
             command_timeout_ms=b.command_timeout_ms,
@@ -154,11 +165,32 @@ class MotorBank:
             except MotorBusError:
                 board.errors += 1
                 raise
+            written = self._clock() if self._clock is not None else now
+            for role, m in self.motors.items():
+                if m.board == addr and target[m.channel - 1] != board.speeds[m.channel - 1]:
+                    log = self._changes.setdefault(role, [])
+                    log.append((written, target[m.channel - 1]))
+                    del log[:-_CHANGES_KEPT]
             if board.sent_at > -1e8:
                 board.longest_gap_s = max(board.longest_gap_s, now - board.sent_at)
             board.speeds, board.sent_at = target, now
             sent += 1
         return sent
+
+    def take_changes(self, role: str, until: float) -> list[tuple[float, int]]:
+        """The motor's speed changes written up to ``until``, oldest first, as (when, speed).
+
+        Each is taken once: what the encoder plausibility check integrates between two
+        reads. A change written after ``until`` stays for the next call.
+        """
+        log = self._changes.get(role)
+        if not log:
+            return []
+        n = 0
+        while n < len(log) and log[n][0] <= until:
+            n += 1
+        taken, log[:] = log[:n], log[n:]
+        return taken
 
     def sent_speed(self, role: str) -> int:
         """The speed last sent to a motor's board for that motor."""

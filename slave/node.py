@@ -126,7 +126,7 @@ class Slave:
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.stats = LoopStats()
         self.inbox = Inbox(self.keys, clock)
-        self.bank = MotorBank(bus, cfg)
+        self.bank = MotorBank(bus, cfg, clock)
         self.encoders = encoders
         self.sensing = Sensing(cfg, self.bank, encoders, clock)
         self.drive = Drive(cfg, self.bank, self.inbox.count)

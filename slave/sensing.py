@@ -35,6 +35,11 @@ class ReadTime:
     before: float
     after: float
 
+    @property
+    def midpoint(self) -> float:
+        """The best estimate of when the counts were taken."""
+        return 0.5 * (self.before + self.after)
+
     def since(self, previous: ReadTime) -> float:
         """The best estimate of the time between two reads (their midpoints).
 
@@ -101,6 +106,8 @@ class Sensing:
         self.read_t = ReadTime(0.0, 0.0)
         """When the encoders were last read (loop clock)."""
         self.motion = {role: watchdog.MotionWatch() for role in bank.motors}
+        self._sent = dict.fromkeys(bank.motors, 0)
+        """Each motor's speed in effect at the last read (the start of the next interval)."""
         self.rps: dict[str, float] = dict.fromkeys(bank.motors, 0.0)
         """Each motor's shaft speed (rev/s, the joint's sign), from its edges' times."""
         window = cfg.encoders.rate_window()
@@ -134,6 +141,8 @@ class Sensing:
         for role, m in self.bank.motors.items():
             if board is None or m.board == board:
                 self.motion[role] = watchdog.MotionWatch()
+                self.bank.take_changes(role, float("inf"))
+                self._sent[role] = self.bank.sent_speed(role)
 
     def sense(self, *, check: bool) -> Finding | None:
         """Read the encoders, update the rates and the estimate; ``check``: judge them too.
@@ -143,10 +152,10 @@ class Sensing:
         """
         counts, read = self._read()
         previous = self.read_t
-        dt = read.since(previous)
+        segments = {role: self._segments(role, previous, read) for role in self.bank.motors}
         found = None
         if self.counts and check:
-            found = self._check(counts, dt, read.longest_since(previous))
+            found = self._check(counts, segments, read.longest_since(previous))
         self._rates(counts, read)
         self.counts, self.read_t = counts, read
         self.est = self._estimate(counts)
@@ -168,7 +177,31 @@ class Sensing:
         c = self.cfg
         return estimate(counts, c.motors, c.bending.geometry, c.gripper.geometry)
 
-    def _check(self, counts: dict[str, int], dt: float, longest_dt: float) -> Finding | None:
+    def _segments(self, role: str, previous: ReadTime, read: ReadTime) -> list[tuple[float, int]]:
+        """The speeds the motor's board was sent between two reads: (seconds, speed) in order.
+
+        Each speed counts from when its frame was written (a command applied between
+        ticks, a frame written late in a starved tick), not from the read before it.
+        """
+        start, end = previous.midpoint, read.midpoint
+        segments = []
+        speed, cursor = self._sent[role], start
+        for written, new in self.bank.take_changes(role, end):
+            at = min(end, max(cursor, written))
+            if at > cursor:
+                segments.append((at - cursor, speed))
+            speed, cursor = new, at
+        if end > cursor:
+            segments.append((end - cursor, speed))
+        self._sent[role] = speed
+        return segments
+
+    def _check(
+        self,
+        counts: dict[str, int],
+        segments: dict[str, list[tuple[float, int]]],
+        longest_dt: float,
+    ) -> Finding | None:
         """Jumps over the longest the interval can have been; motion over its best estimate."""
         for role, m in self.bank.motors.items():
             delta = counts[role] - self.counts[role]
@@ -179,8 +212,7 @@ class Sensing:
             board = self.bank.boards[m.board]
             self.motion[role], unseen = watchdog.check_motion(
                 self.motion[role],
-                target_speed=self.bank.sent_speed(role),
-                dt=dt,
+                segments=segments[role],
                 measured=m.transmission.rate(delta),  # the travel of delta counts
                 vin_v=board.vin,
                 motor=m,

@@ -27,7 +27,9 @@ measures and carries out. Each judgment returns a :class:`Verdict` naming the tr
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -323,6 +325,9 @@ class MotionWatch:
 
     speed: float = 0.0
     unseen: float = 0.0
+    rates: tuple[float, ...] = (0.0, 0.0)
+    """The motor's travel rate (mm/s or deg/s) for each time constant it may have
+    (:data:`LAG_SPAN`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -348,11 +353,105 @@ class MotionCheck:
     grasp_direction: int = 0
 
 
+def ramp_pieces(
+    speed: float, target: float, dt: float, *, accel: int, decel: int
+) -> tuple[float, list[tuple[float, float, float]]]:
+    """The board's speed over ``dt`` toward ``target``, as linear pieces, exactly.
+
+    The same rules as :func:`~flexbridge.slave.motoron.protocol.ramp` (deceleration while
+    the speed shrinks toward zero, acceleration while it grows, a change of sign through
+    zero), followed through every change of rule within ``dt``. Returns the speed at the
+    end and the pieces ``(seconds, speed at start, speed at end)``.
+    """
+    pieces: list[tuple[float, float, float]] = []
+    left = dt
+    while left > 0 and speed != target:
+        same_side = (speed > 0 and target > 0) or (speed < 0 and target < 0)
+        if speed != 0 and not (same_side and abs(target) > abs(speed)):
+            limit, goal = decel, (target if same_side else 0.0)
+        else:
+            limit, goal = accel, target
+        if limit == 0:
+            speed = goal  # no limit: the board jumps there
+            continue
+        per_s = limit / p.RAMP_PERIOD_S
+        need = abs(goal - speed) / per_s
+        if need > left:
+            end = speed + math.copysign(per_s * left, goal - speed)
+            pieces.append((left, speed, end))
+            return end, pieces
+        pieces.append((need, speed, goal))
+        speed, left = goal, left - need
+    if left > 0:
+        pieces.append((left, speed, speed))
+    return speed, pieces
+
+
+def lagged(rate: float, r0: float, r1: float, h: float, tau: float) -> tuple[float, float]:
+    """A first-order lag's travel over ``h`` and its rate at the end, exactly.
+
+    The input rate goes linearly from ``r0`` to ``r1`` over ``h`` seconds; the output
+    starts at ``rate`` and follows with time constant ``tau`` (0: no lag).
+    """
+    mean = 0.5 * (r0 + r1) * h
+    if tau <= 0:
+        return mean, r1
+    slope = (r1 - r0) / h if h > 0 else 0.0
+    offset = rate - r0 + slope * tau  # the transient's size at the start
+    decay = math.exp(-h / tau)
+    return mean - slope * tau * h + offset * tau * (1 - decay), r1 - slope * tau + offset * decay
+
+
+LAG_SPAN = (0.0, 1.0)
+"""The motor's real time constant is known only as at most the configured one (a motor
+turns up faster as it warms, or unloaded): the check predicts the travel for each of these
+multiples of the configured one and believes the prediction that the encoder contradicts
+least. A healthy motor lies between them; a stuck encoder contradicts them all."""
+
+
+def ramp_travel(
+    watch: MotionWatch,
+    segments: Sequence[tuple[float, int]],
+    *,
+    accel: int,
+    decel: int,
+    motor: MotorSettings,
+    vin_v: float | None,
+) -> tuple[tuple[float, ...], MotionWatch]:
+    """The travel the speeds sent drive over ``segments``, and the prediction at the end.
+
+    ``segments`` are ``(seconds, the speed the board was sent)`` in order; the board ramps
+    from ``watch.speed`` through each, and the motor follows the board with its
+    mechanical time constant (each of :data:`LAG_SPAN` times the configured one) from
+    ``watch.rates``. The board's travel rate is piecewise linear in its speed (linear,
+    less the static duty's dead band), so each ramp piece is cut at the dead band's
+    edges, and each cut passes through the lag, exactly. Returns the travel for each time
+    constant and the next watch (its unseen travel unchanged).
+    """
+    knee = motor.static_duty * p.SPEED_MAX
+    taus = [k * motor.time_constant_s for k in LAG_SPAN]
+    speed, rates = watch.speed, list(watch.rates)
+    travel = [0.0] * len(taus)
+    for seconds, target in segments:
+        speed, pieces = ramp_pieces(speed, float(target), seconds, accel=accel, decel=decel)
+        for h, v0, v1 in pieces:
+            lo, hi = min(v0, v1), max(v0, v1)
+            cuts = sorted({v0, v1, *(k for k in (-knee, knee) if lo < k < hi)}, reverse=v1 < v0)
+            if v0 == v1:
+                cuts = [v0, v1]
+            for a, b in itertools.pairwise(cuts):
+                ra, rb = travel_rate(a, motor, vin_v), travel_rate(b, motor, vin_v)
+                share = h if hi == lo else h * abs(b - a) / (hi - lo)
+                for i, tau in enumerate(taus):
+                    moved, rates[i] = lagged(rates[i], ra, rb, share, tau)
+                    travel[i] += moved
+    return tuple(travel), MotionWatch(speed, watch.unseen, tuple(rates))
+
+
 def check_motion(
     watch: MotionWatch,
     *,
-    target_speed: int,
-    dt: float,
+    segments: Sequence[tuple[float, int]],
     measured: float,
     vin_v: float | None,
     motor: MotorSettings,
@@ -361,35 +460,49 @@ def check_motion(
 ) -> tuple[MotionWatch, float | None]:
     """One step: the next watch and, when the unseen travel reached the bound, that travel.
 
-    ``target_speed`` is the speed the slave last sent the motor's board, ``dt`` the time
-    between the two encoder reads, ``measured`` the travel the encoder reported between
-    them. A ``held`` motor (:func:`is_held`: by an object or a stop) is not expected to
-    move. Travel commanded in ``limits.grasp_direction`` (the gripper closing) is never
-    counted as unseen, because a gentle grasp at low duty cannot be told from a stuck
-    encoder by the current; a stuck encoder there closes the jaws as the operator asks,
-    and the next opening finds it.
+    ``segments`` cover the time between the two encoder reads: ``(seconds, the speed the
+    board was sent)`` in order, each speed from the moment it was written (a command
+    applied between ticks, a frame written late in a starved tick), not from the read
+    before it. ``measured`` is the travel the encoder reported between the reads. The
+    motor follows the board with a time constant known only as a bound (:data:`LAG_SPAN`):
+    of the predictions, the one the encoder contradicts least is believed, so a healthy
+    motor turning ahead of or behind the configured time constant through a reversal is
+    not suspect, while a stuck encoder (no motion) or one counting the wrong way
+    contradicts every prediction alike. A ``held`` motor (:func:`is_held`: by an object
+    or a stop) is not expected to move. Travel commanded in ``limits.grasp_direction``
+    (the gripper closing) is never counted as unseen, because a gentle grasp at low duty
+    cannot be told from a stuck encoder by the current; a stuck encoder there closes the
+    jaws as the operator asks, and the next opening finds it.
     """
-    if dt <= 0:
+    if sum(seconds for seconds, _ in segments) <= 0:
         return watch, None
-    before = watch.speed
-    after = p.ramp(
-        before,
-        float(target_speed),
-        dt,
-        accel=(limits.accel, limits.accel),
-        decel=(limits.decel, limits.decel),
+    expected, after = ramp_travel(
+        watch,
+        segments,
+        accel=limits.accel,
+        decel=limits.decel,
+        motor=motor,
+        vin_v=vin_v,
     )
-    expected = 0.5 * (travel_rate(before, motor, vin_v) + travel_rate(after, motor, vin_v)) * dt
-    if held or expected * limits.grasp_direction > 0:
-        return MotionWatch(after, watch.unseen), None
-    # with nothing commanded, motion is the lag catching up (coasting on); motion against
-    # the command is the lag too (a reversal: the motor still turns the old way for a
-    # time constant) and explains nothing, but it is no evidence against the encoder
-    along = (measured if expected > 0 else -measured) if expected != 0.0 else abs(measured)
-    unseen = max(0.0, watch.unseen + abs(expected) - max(0.0, along) / limits.credit)
+    if held:  # not expected to move (the prediction runs on: a motor misjudged held while
+        return after, None  # it accelerates from rest draws the current of one held)
+    if any(e * limits.grasp_direction > 0 for e in expected):
+        return after, None
+    unseen = max(0.0, watch.unseen + min(_unseen(e, measured, limits.credit) for e in expected))
     if unseen >= limits.bound:
-        return MotionWatch(after, 0.0), unseen
-    return MotionWatch(after, unseen), None
+        return MotionWatch(after.speed, 0.0, after.rates), unseen
+    return MotionWatch(after.speed, unseen, after.rates), None
+
+
+def _unseen(expected: float, measured: float, credit: float) -> float:
+    """The unseen travel one prediction adds: commanded travel the encoder did not explain.
+
+    With nothing commanded, motion is the motor coasting on, and explains nothing away.
+    Motion against the prediction explains nothing, and is no further evidence against
+    the encoder than no motion at all.
+    """
+    along = (measured if expected > 0 else -measured) if expected != 0.0 else abs(measured)
+    return abs(expected) - max(0.0, along) / credit
 
 
 def jump_verdict(

@@ -397,9 +397,11 @@ class MotoronEmulator:
 
     # --- time ---
 
-    def advance(self) -> None:
-        """Catch up with the clock: the command timeout, the no-power latch, the ramps."""
-        now = self._clock()
+    def advance(self, now: float | None = None) -> None:
+        """Catch up with the clock (or with ``now``, a step of the plant's): the command
+        timeout, the no-power latch, the ramps.
+        """
+        now = self._clock() if now is None else now
         dt = now - self._last_update
         if dt < 0:
             return

@@ -152,7 +152,7 @@ class Plant:
         if dt <= 0:
             return
         for board in {id(c.board): c.board for c in self.channels.values()}.values():
-            board.advance()
+            board.advance(self.t + dt)  # the board's ramp at this step's end, not the clock's
         for c in self.channels.values():
             self._step_channel(c, dt, self.t)
         self.t += dt

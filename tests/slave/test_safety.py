@@ -8,7 +8,9 @@ says when nothing is applied, and state requests answered by the loop.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import random
 
 import pytest
 
@@ -63,6 +65,23 @@ def test_a_stuck_encoder_faults_within_the_documented_travel(role: str, level: i
     per_cycle = abs(_travel_rate(rig, role, duty)) * rig.period
     assert moved <= bound(role) + per_cycle + 1e-9, (moved, bound(role), per_cycle)
     assert rig.speeds() == [0] * 6
+
+
+@pytest.mark.parametrize("role", ["head", "flexion", "gripper"])
+def test_an_encoder_stuck_before_a_start_from_rest_faults_within_the_bound(role: str) -> None:
+    rig = Rig()
+    rig.enable()
+    start = rig.travel(role)
+    rig.bench.inject("stuck", role)
+    rig.velocity = CASES[role][1]
+    while rig.state == "TELEOP":
+        rig.tick()
+        assert rig.clock.t < 1e4
+    assert rig.fault == "encoder_stuck", rig.slave.machine.fault_detail
+    # from rest, one more cycle: a motor starting draws the current of one held, and a
+    # held motor's travel is not judged (docs/slave.md)
+    per_cycle = abs(_travel_rate(rig, role, 1.0)) * rig.period
+    assert abs(rig.travel(role) - start) <= bound(role) + 2 * per_cycle
 
 
 def _travel_rate(rig: Rig, role: str, duty: float) -> float:
@@ -321,3 +340,58 @@ def test_a_gripper_encoder_stuck_while_closing_is_found_at_the_next_opening() ->
         assert rig.clock.t < 1e4
     assert rig.fault == "encoder_stuck"
     assert rig.travel("gripper") - start <= CFG.encoders.unseen_travel_mm + 0.01
+
+
+def _reversals(rig: Rig, seconds: float, seed: int, *, stuck_at: float | None = None) -> float:
+    """Full-speed rod reversals every 0.4 s on a starved slave; the rod's worst unseen travel.
+
+    Commands come at 100 Hz and are applied as they arrive, between ticks (as the loop's
+    early wake-up does); one tick in five runs 5-40 ms late. ``stuck_at``: the rod's
+    encoder sticks then.
+    """
+    rng = random.Random(seed)
+    slave, start = rig.slave, rig.clock.t
+    rig.streaming = False
+    next_send, worst = start, 0.0
+    while rig.clock.t - start < seconds and rig.state == "TELEOP":
+        late = rng.uniform(0.005, 0.040) if rng.random() < 0.2 else 0.0
+        tick_t = rig.clock.t + rig.period + late
+        while next_send < tick_t:
+            rig.clock.t = max(rig.clock.t, next_send)
+            rig.send((0.0, 0.0, 0.0, -3.0 if int((next_send - start) / 0.4) % 2 else 3.0))
+            slave.inbox.wake.clear()
+            slave._early()
+            next_send += 0.01
+        if stuck_at is not None and rig.clock.t - start >= stuck_at:
+            rig.bench.inject("stuck", "rod")
+            stuck_at = None
+        rig.clock.t = tick_t
+        slave.tick(tick_t, late)
+        rig._answer_probe()
+        assert slave.link.scale == 1.0  # at full speed throughout
+        worst = max(worst, slave.sensing.motion["rod"].unseen)
+    return worst
+
+
+@pytest.mark.parametrize("sim_tau_s", [0.005, 0.012, 0.02])
+def test_full_speed_reversals_on_a_starved_slave_are_not_a_stuck_encoder(sim_tau_s: float) -> None:
+    """The issue's spurious encoder_stuck: the check once took a speed written between two
+    reads to have been in effect since the first, and the motor to follow its board
+    without lag; on a starved slave with reversals that made 3-5 deg of unseen travel out
+    of a 3 deg bound. The motor's real time constant may be anything up to the configured
+    one (20 ms)."""
+    sim = dataclasses.replace(CFG.sim, time_constant_s=sim_tau_s)
+    for seed in range(3):
+        rig = Rig(dataclasses.replace(CFG, sim=sim))
+        rig.enable()
+        worst = _reversals(rig, 4.0, seed)
+        assert rig.state == "TELEOP", rig.slave.machine.fault_detail
+        assert worst < 0.6 * bound("rod"), worst
+
+
+def test_a_rod_encoder_stuck_during_reversals_on_a_starved_slave_still_faults() -> None:
+    rig = Rig()
+    rig.enable()
+    _reversals(rig, 4.0, seed=1, stuck_at=1.3)
+    assert rig.fault == "encoder_stuck", rig.slave.machine.fault_detail
+    assert "rod encoder stuck" in rig.slave.machine.fault_detail

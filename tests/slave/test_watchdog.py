@@ -185,23 +185,23 @@ def _run(
 ) -> tuple[float, float | None, float]:
     """Drive ``target`` for ``seconds``; the encoder reports ``seen`` of the true travel.
 
-    Returns (true travel, unseen travel at the fault or None, true travel at the fault).
+    The true motor follows the board's ramp with its time constant (Euler steps of 0.1 ms,
+    not the check's own exact lag). Returns (true travel, unseen travel at the fault or
+    None, true travel at the fault).
     """
     w = MotionWatch()
-    true = 0.0
+    true, board, rate = 0.0, 0.0, 0.0
+    fine = 0.0001
     for _ in range(round(seconds / dt)):
-        before = w.speed
-        after = p.ramp(before, target, dt, accel=(140, 140), decel=(300, 300))
-        step = (
-            0.5
-            * (watchdog.travel_rate(before, motor, 12.0) + watchdog.travel_rate(after, motor, 12.0))
-            * dt
-        )
+        step = 0.0
+        for _ in range(round(dt / fine)):
+            board = p.ramp(board, target, fine, accel=(140, 140), decel=(300, 300))
+            rate += (watchdog.travel_rate(board, motor, 12.0) - rate) * fine / motor.time_constant_s
+            step += rate * fine
         true += 0.0 if stalled else step
         w, unseen = watchdog.check_motion(
             w,
-            target_speed=target,
-            dt=dt,
+            segments=((dt, target),),
             measured=0.0 if stalled else step * seen,
             vin_v=12.0,
             motor=motor,
@@ -219,8 +219,8 @@ def test_a_stuck_encoder_faults_within_the_bound_at_any_duty(speed: int) -> None
     assert unseen is not None, f"speed {speed}: never detected"
     assert unseen >= 3.0
     # the joint really moved about the bound: at most one step of travel beyond it
-    one_step = abs(watchdog.travel_rate(speed, HEAD, 12.0)) * 0.005
-    assert abs(at_fault) <= 3.0 + one_step + 1e-9
+    rate = abs(watchdog.travel_rate(speed, HEAD, 12.0))
+    assert abs(at_fault) <= 3.0 + rate * 0.005 + 1e-9
 
 
 @pytest.mark.parametrize("seen", [0.0, 0.2, 0.4])
@@ -345,8 +345,7 @@ def test_travel_in_the_grasp_direction_is_never_unseen() -> None:
     for _ in range(1000):
         w, unseen = watchdog.check_motion(
             w,
-            target_speed=400,
-            dt=0.005,
+            segments=((0.005, 400),),
             measured=0.0,
             vin_v=12.0,
             motor=HEAD,
@@ -358,8 +357,7 @@ def test_travel_in_the_grasp_direction_is_never_unseen() -> None:
     for _ in range(1000):
         w, unseen = watchdog.check_motion(
             w,
-            target_speed=-400,
-            dt=0.005,
+            segments=((0.005, -400),),
             measured=0.0,
             vin_v=12.0,
             motor=HEAD,
@@ -380,8 +378,7 @@ def test_motion_against_the_command_is_lag_not_evidence_against_the_encoder() ->
     def step(measured: float) -> MotionWatch:
         return watchdog.check_motion(
             MotionWatch(speed=100.0),  # the board's ramp is past zero, the new way
-            target_speed=300,
-            dt=0.005,
+            segments=((0.005, 300),),
             measured=measured,
             vin_v=12.0,
             motor=HEAD,
