@@ -398,8 +398,9 @@ class MotoronEmulator:
     # --- time ---
 
     def advance(self, now: float | None = None) -> None:
-        """Catch up with the clock (or with ``now``, a step of the plant's): the command
-        timeout, the no-power latch, the ramps.
+        """Catch up: the command timeout, the no-power latch, the ramps.
+
+        Up to the clock, or to ``now`` (the end of a step of the plant's).
         """
         now = self._clock() if now is None else now
         dt = now - self._last_update
