@@ -220,7 +220,7 @@ def run_reversals(out: Path, priority: int) -> tuple[list[tuple[str, str]], bool
                 _end(master)
             _end(slave)
     text = (out / "slave.log").read_text(encoding="utf-8", errors="replace")
-    return [m.groups() for m in _FAULT.finditer(text)], "-> TELEOP" in text
+    return [(m[1], m[2]) for m in _FAULT.finditer(text)], "-> TELEOP" in text
 
 
 def _interrupted(signum: int, _frame: object) -> None:
