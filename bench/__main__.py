@@ -11,6 +11,7 @@ from bench import (
     bench_loop,
     bench_master,
     bench_messages,
+    bench_recorder,
     bench_velocity,
     e2e,
     link,
@@ -30,6 +31,7 @@ def main() -> int:
         bench_velocity,
         bench_master,
         bench_bridges,
+        bench_recorder,
         e2e,
         link,
     ):

@@ -48,6 +48,7 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
 from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.console.recover import RecoverError, default_output, recover
 from flexbridge.console.ros2types import RosTopic, msgdef, ros_topics, to_cdr, typestore
 from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema
 from flexbridge.console.watch import Watch, presence_name
@@ -116,28 +117,39 @@ class Recorder:
         self._ros_topics: dict[tuple[str, str], dict[str, RosTopic]] = {}
         """ros2: each instrument's topic names, worked out on its first message."""
         self.path = Path(path)
-        if stream is not None:
-            self._stream = stream
-        else:
-            try:
-                # 0600: a recording holds who commanded what, and the slave's configuration
-                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-                self._stream = os.fdopen(fd, "wb")
-            except FileExistsError:
-                raise RecordError(
-                    f"{self.path}: exists already; the recorder never overwrites"
-                ) from None
-            except OSError as e:
-                raise RecordError(f"{self.path}: cannot create: {e.strerror}") from None
-        self._writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        self.paths: list[Path] = []
+        """Every file written, in order (more than one when :meth:`rotate` split it)."""
         self._lock = threading.Lock()
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self.gaps = Gaps()
         self.error: str = ""
         self._last_flush = time.monotonic()
         self._closed = False
+        self._start(self.path, stream)
+        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+        self._stop = threading.Event()
+        self._flusher.start()
+
+    def _start(self, path: Path, stream: IO[bytes] | None = None) -> None:
+        """Create ``path`` (never overwriting) and start an MCAP file in it."""
+        if stream is None:
+            try:
+                # 0600: a recording holds who commanded what, and the slave's configuration
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+                stream = os.fdopen(fd, "wb")
+            except FileExistsError:
+                raise RecordError(
+                    f"{path}: exists already; the recorder never overwrites"
+                ) from None
+            except OSError as e:
+                raise RecordError(f"{path}: cannot create: {e.strerror}") from None
+        self._stream = stream
+        self.path = path
+        self.paths.append(path)
+        self._writer = Writer(self._stream, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        profile = self.profile
         self._guard(
             lambda: self._writer.start(
                 profile="ros2" if profile == "ros2" else "", library="flexbridge"
@@ -145,9 +157,27 @@ class Recorder:
         )
         meta = {**CLOCKS, "wire_version": str(SCHEMA_VERSION), "profile": profile}
         self._guard(lambda: self._writer.add_metadata("flexbridge.clocks", meta))
-        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
-        self._stop = threading.Event()
-        self._flusher.start()
+
+    def rotate(self, path: str | Path) -> None:
+        """Close the file in progress (whole, with its summary) and go on in a new one.
+
+        MCAP's summary keeps an index entry per chunk (one a second) until the file is
+        closed: splitting a long recording bounds that memory.
+
+        Raises:
+            RecordError: ``path`` exists or cannot be created (the old file is closed).
+        """
+        with self._lock:
+            if self._closed or self.error:
+                return
+            self._guard(self._writer.finish)
+            with contextlib.suppress(OSError):
+                self._stream.close()
+            try:
+                self._start(Path(path))
+            except RecordError as e:
+                self.error = f"{e}; the recording stopped there, every file before it is whole"
+                self._closed = True
 
     def _guard(self, action: Any) -> bool:
         """Run a write; a full disk or an I/O error stops the recording with a clear error."""
@@ -349,9 +379,28 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=prog, description="Record every topic as MCAP (Foxglove opens it)."
     )
-    parser.add_argument("out", help="the .mcap file to create (never overwritten)")
+    parser.add_argument(
+        "out",
+        nargs="?",
+        help="the .mcap file to create (never overwritten); with --recover, where the "
+        "recovered file goes (default: NAME.recovered.mcap beside it)",
+    )
+    parser.add_argument(
+        "--recover",
+        metavar="FILE",
+        help="make a recording cut short by a crash whole: every message up to the crash "
+        "into a complete MCAP file that every reader opens (the original is left as it is)",
+    )
     parser.add_argument(
         "--duration", type=seconds, help="seconds to record (default: until SIGINT)"
+    )
+    parser.add_argument(
+        "--split-minutes",
+        type=seconds,
+        metavar="M",
+        help="close the file every M minutes and go on in OUT-001.mcap, OUT-002.mcap, ... "
+        "(each file whole; MCAP's summary keeps about 4 MB an hour in memory until its file "
+        "closes)",
     )
     add_instrument_arguments(parser, every=True)
     parser.add_argument(
@@ -375,9 +424,18 @@ def _schema_bytes(name: str, schema: dict[str, Any]) -> bytes:
     return found
 
 
+def part_path(out: Path, n: int) -> Path:
+    """The ``n``-th file of a split recording: ``OUT.mcap``, then ``OUT-001.mcap``, ..."""
+    if n == 0:
+        return out
+    stem = out.name[: -len(".mcap")] if out.name.endswith(".mcap") else out.name
+    return out.with_name(f"{stem}-{n:03d}.mcap")
+
+
 def summary(rec: Recorder) -> str:
     """Per-topic counts and gaps, for the end of a recording."""
-    lines = [f"wrote {rec.path} (profile {rec.profile})"]
+    files = ", ".join(str(p) for p in rec.paths)
+    lines = [f"wrote {files} (profile {rec.profile})"]
     for topic in [*TOPICS, ALIVE]:
         if topic in rec.counts:
             lines.append(f"  {topic:<18} {rec.counts[topic]:>8}")
@@ -390,11 +448,24 @@ def summary(rec: Recorder) -> str:
     return "\n".join(lines)
 
 
+def _refused(args: argparse.Namespace) -> str | None:
+    """What is wrong with the command line for a recording, or None."""
+    if args.out is None:
+        return "the .mcap file to create is missing (or --recover FILE)"
+    for flag, value in (("--duration", args.duration), ("--split-minutes", args.split_minutes)):
+        if value is not None and value <= 0:
+            return f"{flag} {value}: must be > 0"
+    return None
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:
     """Entry point of ``flexbridge record``."""
     args = build_parser(prog).parse_args(argv)
-    if args.duration is not None and args.duration <= 0:
-        return error(prog, f"--duration {args.duration}: must be > 0", 2)
+    if args.recover is not None:
+        return _recover(prog, Path(args.recover), args.out)
+    refused = _refused(args)
+    if refused:
+        return error(prog, refused, 2)
     try:
         settings, profile = console_network(args)
         if args.profile == "ros2":
@@ -417,19 +488,13 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                 file=sys.stderr,
                 flush=True,
             )
-            deadline = time.monotonic() + args.duration if args.duration else float("inf")
-            next_progress = time.monotonic() + PROGRESS_S
-            while not stop.is_set() and time.monotonic() < deadline and not rec.error:
-                stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
-                if time.monotonic() >= next_progress:
-                    next_progress += PROGRESS_S
-                    total = sum(rec.counts.values())
-                    print(f"recording: {total} messages so far", file=sys.stderr, flush=True)
+            _until_done(rec, args, stop)
             watch.close()
     finally:
         rec.finish()
         if not any(t != ALIVE for t in rec.counts):
-            Path(args.out).unlink(missing_ok=True)  # an empty recording is no recording
+            for path in rec.paths:  # an empty recording is no recording
+                path.unlink(missing_ok=True)
     print(summary(rec))
     if not any(t != ALIVE for t in rec.counts):
         where = ", ".join(settings.connect or settings.listen) or "the default endpoint"
@@ -442,4 +507,43 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         return 1
     if rec.error:
         return error(prog, f"{rec.error}", 1)
+    return 0
+
+
+def _until_done(rec: Recorder, args: argparse.Namespace, stop: threading.Event) -> None:
+    """Record until a signal, the duration or an error; split and say how much, on time."""
+    deadline = time.monotonic() + args.duration if args.duration else float("inf")
+    next_progress = time.monotonic() + PROGRESS_S
+    split_s = args.split_minutes * 60.0 if args.split_minutes else None
+    next_split = time.monotonic() + split_s if split_s else float("inf")
+    while not stop.is_set() and time.monotonic() < deadline and not rec.error:
+        stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
+        if split_s is not None and time.monotonic() >= next_split:
+            next_split += split_s
+            rec.rotate(part_path(Path(args.out), len(rec.paths)))
+            print(f"recording: now in {rec.path}", file=sys.stderr, flush=True)
+        if time.monotonic() >= next_progress:
+            next_progress += PROGRESS_S
+            total = sum(rec.counts.values())
+            print(f"recording: {total} messages so far", file=sys.stderr, flush=True)
+
+
+def _recover(prog: str, src: Path, out: str | None) -> int:
+    """``--recover``: the recording at ``src`` written whole; what was found, on stdout."""
+    dst = Path(out) if out else default_output(src)
+    try:
+        check_recording(src)
+        found = recover(src, dst)
+    except (RecordError, RecoverError) as e:
+        return error(prog, e, 2)
+    span = (found.last_ns - found.first_ns) / 1e9 if found.messages else 0.0
+    ending = (
+        "it ended inside a record (a crash): the torn tail was dropped"
+        if found.torn
+        else "it ended whole"
+    )
+    print(
+        f"recovered {found.messages} messages on {found.channels} channels ({span:.1f} s) "
+        f"from {src} into {dst}; {ending}"
+    )
     return 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import errno
 import json
@@ -14,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from flexbridge.common.messages import JawScissor, MeasuredJs, OperatingState
 from flexbridge.common.states import JOINT_NAMES, CrtkState, FaultCause, FsmState
@@ -170,6 +171,73 @@ def test_a_killed_recorder_leaves_a_file_that_reads_to_its_last_second(
     assert killed - last <= 1.1
     states = [m.data["seq"] for m in messages if m.topic.endswith("/operating_state")]
     assert states == list(range(states[0], states[0] + len(states)))  # nothing torn in between
+    # mcap's own high-level readers find nothing in it until it is recovered
+    assert _mcap_reads(out) == 0
+    recovered = run("record", "--recover", str(out))
+    assert recovered.returncode == 0, recovered.stderr
+    fixed = tmp_path / "crash.recovered.mcap"
+    assert f"recovered {len(messages)} messages" in recovered.stdout
+    assert fixed.stat().st_mode & 0o777 == 0o600
+    with fixed.open("rb") as f:  # the seeking reader: summary, statistics, every message
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == len(messages)
+        got = [(c.topic.lstrip("/"), m.log_time) for _, c, m in reader.iter_messages()]
+    assert sorted(got) == sorted((m.topic, m.log_time_ns) for m in messages)
+    assert _mcap_reads(fixed) == len(messages)
+    assert [m.data for m in read_messages(fixed)] == [m.data for m in messages]
+    again = run("record", "--recover", str(out))
+    assert again.returncode == 2
+    assert "exists already; recovery never overwrites" in again.stderr
+
+
+def test_a_split_recording_is_whole_files_in_order(
+    procs: Callable[[list[str]], Proc], slave: Proc, loopback_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "long.mcap"
+    recorder = procs(
+        flexbridge("record", str(out), "--split-minutes", "0.02", "--connect", loopback_endpoint)
+    )
+    recorder.expect("recording")
+    recorder.expect("now in")
+    time.sleep(2.0)
+    recorder.kill(signal.SIGINT)
+    assert recorder.p.wait(timeout=20) == 0
+    parts = [out, *sorted(tmp_path.glob("long-*.mcap"))]
+    assert parts[1] == tmp_path / "long-001.mcap" and len(parts) >= 3
+    seqs = []
+    for part in parts:  # each one whole: its summary read by the seeking reader
+        with part.open("rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics is not None
+            assert summary.statistics.message_count > 0
+            assert "flexbridge.clocks" in {m.name for m in reader.iter_metadata()}
+        seqs += [m.data["seq"] for m in read_messages(part) if m.topic.endswith("operating_state")]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # nothing lost between files
+    assert recorder.expect("wrote ").endswith(", ".join(str(p) for p in parts) + " (profile json)")
+
+
+def _mcap_reads(path: Path) -> int:
+    """Messages mcap's NonSeekingReader yields before it stops (or fails on a torn file)."""
+    n = 0
+    with path.open("rb") as f, contextlib.suppress(Exception):
+        for _ in NonSeekingReader(f).iter_messages():
+            n += 1
+    return n
+
+
+def test_recover_refuses_what_is_not_a_recording(tmp_path: Path) -> None:
+    junk = tmp_path / "notes.mcap"
+    junk.write_text("not a recording")
+    done = run("record", "--recover", str(junk))
+    assert done.returncode == 2
+    assert "not an MCAP file" in done.stderr
+    assert not (tmp_path / "notes.recovered.mcap").exists()
+    missing = run("record")
+    assert missing.returncode == 2
+    assert "the .mcap file to create is missing" in missing.stderr
 
 
 class FullDisk:

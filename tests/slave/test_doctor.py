@@ -13,7 +13,6 @@ import os
 import shutil
 import socket
 import subprocess
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,12 @@ def doctor(*argv: str, user: list[str] | None = None) -> tuple[int, dict[str, di
         timeout=90,
     )
     assert "Traceback" not in done.stderr, done.stderr
-    doc = json.loads(done.stdout)
+    try:
+        doc = json.loads(done.stdout)
+    except json.JSONDecodeError:
+        raise AssertionError(
+            f"not JSON (exit {done.returncode}): stdout {done.stdout!r}, stderr {done.stderr!r}"
+        ) from None
     return done.returncode, {c["name"]: c for c in doc["checks"]}
 
 
@@ -141,19 +145,19 @@ def test_a_monitor_reaches_the_slave_or_says_how_to(
 
 
 @pytest.mark.skipif(
-    shutil.which("setpriv") is None or os.geteuid() != 0, reason="needs setpriv and root"
+    shutil.which("setpriv") is None or shutil.which("prlimit") is None or os.geteuid() != 0,
+    reason="needs setpriv, prlimit and root",
 )
-def test_realtime_refused_names_the_limit_to_set() -> None:
-    folder = Path(tempfile.mkdtemp(prefix="flexbridge-doctor-"))  # one nobody can reach
-    os.chmod(folder, 0o755)
-    config = folder / "slave.toml"
+def test_realtime_refused_names_the_limit_to_set(tmp_path: Path) -> None:
+    """Refused: root without CAP_SYS_NICE and with an rtprio limit of 0, as an ordinary user
+    is. (It once ran as nobody, which cannot run the project's interpreter at all when the
+    checkout sits in a directory only its owner may enter: empty stdout, a JSONDecodeError.)"""
+    config = tmp_path / "slave.toml"
     config.write_text("[loop]\nrealtime_priority = 20\n")
-    os.chmod(config, 0o644)
-    nobody = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "--inh-caps=-all"]
-    rc, checks = doctor("--hardware", "sim", "--config", str(config), user=[*nobody, "--"])
+    refused = ["prlimit", "--rtprio=0:0", "--", "setpriv", "--bounding-set=-sys_nice", "--"]
+    rc, checks = doctor("--hardware", "sim", "--config", str(config), user=refused)
     assert rc == 1
     assert checks["realtime"]["status"] == "fail"
     assert "rtprio 20" in checks["realtime"]["fix"]
     rc, checks = doctor("--hardware", "sim", "--config", str(config))
     assert rc == 0 and checks["realtime"]["status"] == "pass"  # root may
-    shutil.rmtree(folder)
