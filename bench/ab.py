@@ -38,7 +38,9 @@ observers, routed = int(sys.argv[1]), sys.argv[2] == "1"
 rate, seconds = float(sys.argv[3]), float(sys.argv[4])
 with tempfile.TemporaryDirectory() as tmp:
     doc = e2e.run_one(Path(tmp), observers, routed, rate, seconds)
-lat = [f - s for s, _, f in doc["commands"]]
+# (stamp, arrival, frame) before the trace held every applied command; now (stamp,
+# arrival, applied, frames, seq): the commands that changed a speed, either way
+lat = [c[2] - c[0] for c in doc["commands"] if len(c) < 4 or c[3]]
 print(json.dumps({
     "commands": len(lat),
     "p50_ms": pct(lat, 0.5) * 1e3,

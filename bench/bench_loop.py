@@ -327,10 +327,10 @@ def latency(
             token.undeclare()  # type: ignore[no-untyped-call]
         probe.undeclare()  # type: ignore[no-untyped-call]
     bench.stop()
-    samples = list(slave.stats.latencies)
-    zenoh = [a - s for s, a, _ in samples]
-    apply = [f - a for _, a, f in samples]
-    total = [f - s for s, _, f in samples]
+    samples = [x for x in slave.stats.latencies if x[3]]  # those that changed a speed
+    zenoh = [a - s for s, a, *_ in samples]
+    apply = [f - a for _, a, f, *_ in samples]
+    total = [f - s for s, _, f, *_ in samples]
     return baseline, zenoh, apply, total
 
 

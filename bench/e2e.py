@@ -272,8 +272,13 @@ def run_one(
     record: bool = False,
     extra_toml: str = "",
     remote_bench: bool = False,
+    motion: str = "",
 ) -> dict[str, Any]:
-    """One configuration: returns the slave's trace and the observers' reports."""
+    """One configuration: returns the slave's trace and the observers' reports.
+
+    ``motion``: the scripted puck after the enable (:func:`motion_script`); by default
+    the gripper's axis back and forth.
+    """
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     procs: list[subprocess.Popen[str]] = []
@@ -283,7 +288,10 @@ def run_one(
     script = tmp / "e2e.toml"
     script.write_text(
         SCRIPT
-        + "".join(SEG.format(tz=(0.5 if i % 2 else -0.5)) for i in range(int(seconds / 0.15)))
+        + (
+            motion
+            or "".join(SEG.format(tz=(0.5 if i % 2 else -0.5)) for i in range(int(seconds / 0.15)))
+        )
     )
     try:
         if routed:
@@ -408,7 +416,7 @@ def run() -> str:
             base_cpu = None
             for n in (0, 8, 32):
                 doc = run_one(tmp, n, routed, rate, seconds)
-                lat = [f - s for s, _, f in doc["commands"]]
+                lat = [f - s for s, _, f, frames, _ in doc["commands"] if frames]
                 where = ("router" if routed else "peer") + f" {rate:g} Hz"
                 p99 = pct(lat, 0.99)
                 if rate == 200.0:
@@ -493,8 +501,136 @@ def run() -> str:
             scale,
         ),
     ]
-    head += ["", pinned_table(seconds)]
+    head += ["", axis_table(seconds), "", pinned_table(seconds)]
     return "\n".join(head)
+
+
+AXES = {"q1 bend": "ry", "q2 head": "rz", "q3 gripper": "tz", "q4 rod": "rx"}
+"""Each joint and the SpaceMouse axis the default mapping drives it from."""
+
+
+def motion_script(axis: str, moving: bool, seconds: float) -> str:
+    """The puck after the enable: ``axis`` back and forth every 0.15 s, or held at half."""
+    if not moving:
+        return f"[[segment]]\nseconds = {seconds:g}\n{axis} = 0.5\n"
+    return "".join(
+        f"[[segment]]\nseconds = 0.15\n{axis} = {0.5 if i % 2 else -0.5}\n"
+        for i in range(int(seconds / 0.15))
+    )
+
+
+def counted(doc: dict[str, Any], moving: bool) -> tuple[list[tuple[float, float]], dict[str, int]]:
+    """The latencies a surgeon feels, and which commands they count.
+
+    Moving: report -> the frame that carries its speeds, for each command that changed a
+    speed. Held: report -> applied, for every command (the board has its speeds already:
+    no frame is needed). The stamp is the master's, taken as it publishes the report it
+    has just read and filtered. Each latency in two parts: stamp -> arrival (the transport,
+    and the slave's Zenoh callback waiting for its turn at the GIL) and arrival -> applied
+    (the hand-off to the loop, the control law and the frame).
+    """
+    rows = doc["commands"]
+    seqs = [r[4] for r in rows]
+    framed = [r for r in rows if r[3]]
+    use = framed if moving else rows
+    counts = {
+        "sent": (max(seqs) - min(seqs) + 1) if seqs else 0,
+        "applied": len(rows),
+        "changed a speed": len(framed),
+    }
+    return [(arrival - stamp, applied - arrival) for stamp, arrival, applied, *_ in use], counts
+
+
+def axis_table(seconds: float, rounds: int = 3) -> str:
+    """Every joint, moving and held, peer to peer at 200 Hz, against the floor of each round.
+
+    The configurations are interleaved round by round; each round measures its own zenoh
+    floor and frame first. Figures: the median of the rounds' p50 and p99 with their
+    min-max; the ratio is each round's p99 over that round's floor + one frame.
+    """
+    results: dict[tuple[str, bool], list[tuple[list[float], dict[str, int]]]] = {}
+    floors: list[tuple[float, float, float]] = []
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        for _ in range(rounds):
+            zenoh, frame = pct(zenoh_floor(4.0), 0.99), i2c_floor(200)
+            floor = zenoh + frame
+            floors.append((zenoh, frame, pct(pipeline_floor("handoff", 4.0), 0.99)))
+            for joint, axis in AXES.items():
+                for moving in (True, False):
+                    doc = run_one(
+                        tmp, 0, False, 200.0, seconds, motion=motion_script(axis, moving, seconds)
+                    )
+                    parts, counts = counted(doc, moving)
+                    lat = [a + b for a, b in parts]
+                    p99 = pct(lat, 0.99)
+                    figures = [
+                        pct(lat, 0.5),
+                        p99,
+                        p99 / floor,
+                        pct([a for a, _ in parts], 0.99),
+                        pct([b for _, b in parts], 0.99),
+                    ]
+                    results.setdefault((joint, moving), []).append((figures, counts))
+
+    def spread(values: list[float], scale: float, fmt: str) -> str:
+        mid = sorted(values)[len(values) // 2] * scale
+        return f"{mid:{fmt}} ({min(values) * scale:{fmt}}-{max(values) * scale:{fmt}})"
+
+    rows = []
+    for (joint, moving), runs in results.items():
+        c = runs[0][1]
+        rows.append(
+            [
+                joint,
+                "moving" if moving else "held",
+                "report -> frame" if moving else "report -> applied",
+                f"{c['sent']} / {c['applied']} / {c['changed a speed']}",
+                spread([f[0] for f, _ in runs], 1e3, ".2f"),
+                spread([f[1] for f, _ in runs], 1e3, ".2f"),
+                spread([f[2] for f, _ in runs], 1.0, ".2f"),
+                spread([f[3] for f, _ in runs], 1e3, ".2f"),
+                spread([f[4] for f, _ in runs], 1e3, ".2f"),
+            ]
+        )
+    zenoh_s = spread([f[0] for f in floors], 1e3, ".2f")
+    frame_s = spread([f[1] for f in floors], 1e3, ".3f")
+    least_s = spread([f[2] for f in floors], 1e3, ".2f")
+    return "\n".join(
+        [
+            f"### Report -> frame by joint, moving and held (peer to peer, 200 Hz, SCHED_FIFO "
+            f"{RT}, {rounds} interleaved rounds)",
+            "",
+            "Moving: the axis back and forth every 0.15 s; counted, each command that changed a "
+            "speed, from the master's stamp to its frame. Held: the axis held at half; counted, "
+            "every command, from its stamp to its application (no frame is needed: the board "
+            "has its speed). Commands: sent by the master (its seq range) / applied by the "
+            "slave / changed a speed, in the first round. Ratio: each round's p99 over that "
+            "round's zenoh floor p99 + one frame through the simulated bench. The last two "
+            "columns split the p99: stamp -> arrival (the transport, and the slave's Zenoh "
+            "callback waiting for the GIL) and arrival -> applied (hand-off, control law, "
+            "frame).",
+            "",
+            f"Floors of the rounds (median, min-max): zenoh put -> callback p99 {zenoh_s} ms; "
+            f"one frame through the simulated bench {frame_s} ms; the least a Python slave can "
+            f"do (decode in the callback, hand to a loop thread, one frame) p99 {least_s} ms.",
+            "",
+            table(
+                [
+                    "joint",
+                    "puck",
+                    "counted",
+                    "commands",
+                    "p50 [ms]",
+                    "p99 [ms]",
+                    "p99 / (floor + frame)",
+                    "p99 stamp -> arrival [ms]",
+                    "p99 arrival -> applied [ms]",
+                ],
+                rows,
+            ),
+        ]
+    )
 
 
 PI5_SLOWDOWN = 2.5
@@ -564,5 +700,7 @@ def soak(seconds: float, observers: int = 32) -> str:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--soak":
         print(soak(float(sys.argv[2])))
+    elif len(sys.argv) >= 2 and sys.argv[1] == "--axes":
+        print(axis_table(float(sys.argv[2]) if len(sys.argv) > 2 else 5.0))
     else:
         print(run())

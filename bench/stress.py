@@ -160,7 +160,8 @@ REVERSALS = 12
 
 
 def reversal_script(path: Path) -> Path:
-    """A scripted SpaceMouse: enable, then the rod at full speed, reversed every 0.4 s."""
+    """A scripted SpaceMouse: enable, then the rod at full speed, reversed every 0.4 s
+    (the master's low-pass off for the rod's axis: each reversal a step)."""
     lines = [
         'format = "split"',
         "logical_max = 350",
@@ -184,8 +185,11 @@ def run_reversals(out: Path, priority: int) -> tuple[list[tuple[str, str]], bool
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
     script = reversal_script(out / "reversals.toml")
-    config = out / "master.toml"  # full deflection: the rod's speed limit, 3 rad/s
-    config.write_text("[mapping.q4_rod]\nmax_velocity = 3.0\n", encoding="utf-8")
+    config = out / "master.toml"  # full deflection: the rod's speed limit, 3 rad/s, and no
+    # low-pass: each reversal a step from full speed one way to full speed the other
+    config.write_text(
+        "[mapping.q4_rod]\nmax_velocity = 3.0\n[filter.rx]\ncutoff_hz = 0.0\n", encoding="utf-8"
+    )
     rt = ["--realtime-priority", str(priority)]
     with (out / "slave.log").open("w") as slave_log, (out / "master.log").open("w") as mlog:
         slave = subprocess.Popen(

@@ -181,8 +181,9 @@ class Slave:
             return
         velocity = self.drive.command(machine, arrival)
         sent = self.drive.step(now, velocity, self.sensing.est, self.sensing.rps, self.link.scale)
-        if arrival is not None and sent:
-            self.stats.latencies.append((arrival.command.stamp_mono, arrival.t, self.clock()))
+        if arrival is not None:
+            c = arrival.command
+            self.stats.latencies.append((c.stamp_mono, arrival.t, self.clock(), sent, c.seq))
 
     def followed(self) -> str | None:
         """The master whose link sets the speed scale: the owner, else the first alive."""

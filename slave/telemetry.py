@@ -91,10 +91,12 @@ class LoopStats:
     overruns: int = 0
     worst_late: tuple[float, float] | None = None
     """(when, how late) of the worst late tick in the last ``STALL_MEMORY_S``."""
-    latencies: collections.deque[tuple[float, float, float]] = field(
-        default_factory=lambda: collections.deque(maxlen=4096)
+    latencies: collections.deque[tuple[float, float, float, int, int]] = field(
+        default_factory=lambda: collections.deque(maxlen=65536)
     )
-    """(command stamp, arrival, frame written) for each command that changed a speed."""
+    """(command stamp, arrival, applied, frames sent, seq) for each owner command applied:
+    applied is when its frame was written where it changed a speed (frames > 0), when the
+    drive found nothing to change otherwise (the board already has its speeds)."""
 
     def late(self, now: float, late_s: float) -> None:
         """Remember a late tick."""

@@ -56,6 +56,8 @@ class MotorModel:
         """The count at ``position`` (in counts): the last edge at or below it."""
         n = math.floor(position)
         e = self.edge_error
+        if not any(e):  # evenly spaced
+            return n
         if position < n + e[n % 4]:
             return n - 1
         if position >= n + 1 + e[(n + 1) % 4]:
@@ -64,7 +66,8 @@ class MotorModel:
 
     def edge_of(self, count: int) -> float:
         """Where (in counts) the edge into ``count`` from below lies."""
-        return count + self.edge_error[count % 4]
+        e = self.edge_error
+        return count + e[count % 4] if any(e) else float(count)
 
 
 @dataclass
