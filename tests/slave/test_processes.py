@@ -392,9 +392,13 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
     assert slave.p.wait(timeout=10) == 0
     doc = json.loads(trace.read_text())
     commands = doc["commands"]
-    assert len(commands) >= 10  # the puck reversed 12 times: the gripper's speed changed
-    for stamp, arrival, frame in commands:
-        assert stamp <= arrival <= frame < stamp + 1.0  # one clock across the processes
+    framed = [c for c in commands if c[3]]
+    assert len(framed) >= 10  # the puck reversed 12 times: the gripper's speed changed
+    assert len(framed) < len(commands)  # and commands at rest changed nothing
+    seqs = [c[4] for c in commands]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # each applied once, in order
+    for stamp, arrival, applied, _, _ in commands:
+        assert stamp <= arrival <= applied < stamp + 1.0  # one clock across the processes
     # the window starts at the loop, so the periods fill it at 200 Hz
     assert abs(len(doc["periods_s"]) - doc["wall_s"] * 200) < 0.1 * doc["wall_s"] * 200
     assert doc["wall_s"] > 2.0
