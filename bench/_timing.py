@@ -30,3 +30,17 @@ def pct(values: list[float], q: float) -> float:
         return float("nan")
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+def spread(values: list[float], fmt: str, scale: float = 1.0) -> str:
+    """The median of repeated runs, with their min-max (once, where they all agree).
+
+    ``scale`` multiplies every value first (1e3: seconds as milliseconds).
+    """
+    ordered = sorted(v * scale for v in values)
+    n = len(ordered)
+    mid = ordered[n // 2] if n % 2 else 0.5 * (ordered[n // 2 - 1] + ordered[n // 2])
+    lo, hi = ordered[0], ordered[-1]
+    if format(lo, fmt) == format(hi, fmt):
+        return format(mid, fmt)
+    return f"{mid:{fmt}} ({lo:{fmt}}-{hi:{fmt}})"

@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import subprocess
 import sys
 from pathlib import Path
 
-from bench._timing import table
+from bench._timing import spread, table
 
 HERE = Path(__file__).resolve().parents[1]
 
@@ -61,11 +60,6 @@ def measure(
     )
     result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
     return result
-
-
-def spread(values: list[float], fmt: str) -> str:
-    """The median, and the range of the rounds."""
-    return f"{statistics.median(values):{fmt}} ({min(values):{fmt}}-{max(values):{fmt}})"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
 
-from bench._timing import table
+from bench._timing import spread, table
 
 MINUTES = 15.0
 WARMUP_MIN = 5.0
@@ -110,14 +109,6 @@ def one(minutes: float, write: bool, split_s: int = 0) -> dict[str, float]:
         timeout=1800,
     )
     return json.loads(done.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
-
-
-def spread(values: list[float], fmt: str) -> str:
-    """The median with the min-max."""
-    return (
-        f"{format(statistics.median(values), fmt)} "
-        f"({format(min(values), fmt)}-{format(max(values), fmt)})"
-    )
 
 
 SPLIT_S = 300

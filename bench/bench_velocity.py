@@ -35,7 +35,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from bench._timing import table
+from bench._timing import spread, table
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.control import tendon_slopes
 from flexbridge.slave.drive import Drive
@@ -202,15 +202,6 @@ def lateness(seed: int) -> Callable[[], float]:
         return rng.uniform(0.002, 0.020) if rng.random() < 0.05 else rng.uniform(0.0, 0.0005)
 
     return draw
-
-
-def spread(values: list[float], fmt: str) -> str:
-    """The median, with the min-max of the rounds."""
-    med = statistics.median(values)
-    lo, hi = min(values), max(values)
-    if lo == hi:
-        return format(med, fmt)
-    return f"{format(med, fmt)} ({format(lo, fmt)}-{format(hi, fmt)})"
 
 
 Measured = tuple[Figures, Figures, Figures]

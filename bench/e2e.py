@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._procs import flex, wait_line
-from bench._timing import pct, table
+from bench._timing import pct, spread, table
 from flexbridge.master.sim import SPLIT_PERIOD_S
 
 SCRIPT = """format = "split"
@@ -573,10 +573,6 @@ def axis_table(seconds: float, rounds: int = 3) -> str:
                     ]
                     results.setdefault((joint, moving), []).append((figures, counts))
 
-    def spread(values: list[float], scale: float, fmt: str) -> str:
-        mid = sorted(values)[len(values) // 2] * scale
-        return f"{mid:{fmt}} ({min(values) * scale:{fmt}}-{max(values) * scale:{fmt}})"
-
     rows = []
     for (joint, moving), runs in results.items():
         c = runs[0][1]
@@ -586,16 +582,16 @@ def axis_table(seconds: float, rounds: int = 3) -> str:
                 "moving" if moving else "held",
                 "report -> frame" if moving else "report -> applied",
                 f"{c['sent']} / {c['applied']} / {c['changed a speed']}",
-                spread([f[0] for f, _ in runs], 1e3, ".2f"),
-                spread([f[1] for f, _ in runs], 1e3, ".2f"),
-                spread([f[2] for f, _ in runs], 1.0, ".2f"),
-                spread([f[3] for f, _ in runs], 1e3, ".2f"),
-                spread([f[4] for f, _ in runs], 1e3, ".2f"),
+                spread([f[0] for f, _ in runs], ".2f", 1e3),
+                spread([f[1] for f, _ in runs], ".2f", 1e3),
+                spread([f[2] for f, _ in runs], ".2f"),
+                spread([f[3] for f, _ in runs], ".2f", 1e3),
+                spread([f[4] for f, _ in runs], ".2f", 1e3),
             ]
         )
-    zenoh_s = spread([f[0] for f in floors], 1e3, ".2f")
-    frame_s = spread([f[1] for f in floors], 1e3, ".3f")
-    least_s = spread([f[2] for f in floors], 1e3, ".2f")
+    zenoh_s = spread([f[0] for f in floors], ".2f", 1e3)
+    frame_s = spread([f[1] for f in floors], ".3f", 1e3)
+    least_s = spread([f[2] for f in floors], ".2f", 1e3)
     return "\n".join(
         [
             f"### Report -> frame by joint, moving and held (peer to peer, 200 Hz, SCHED_FIFO "

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 from mcap.records import Channel, Header, Metadata, Schema
 from mcap.records import Message as McapMessage
@@ -77,7 +78,7 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     return found
 
 
-def _copy(reader: StreamReader, out: object) -> Recovered:
+def _copy(reader: StreamReader, out: IO[bytes]) -> Recovered:
     writer: Writer | None = None
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
@@ -92,7 +93,7 @@ def _copy(reader: StreamReader, out: object) -> Recovered:
             torn = True
             break
         if isinstance(record, Header):
-            writer = Writer(out, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
+            writer = Writer(out, compression=CompressionType.ZSTD)
             writer.start(profile=record.profile, library=record.library)
             continue
         if writer is None:

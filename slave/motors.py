@@ -106,7 +106,6 @@ class MotorBank:
         without one, a frame is stamped with the ``now`` it was sent at.
         """
         self._clock = clock
-        self._changes: dict[str, list[tuple[float, int]]] = {}
         b = cfg.boards
         self.setup = BoardSetup(
             command_timeout_ms=b.command_timeout_ms,
@@ -117,6 +116,12 @@ class MotorBank:
         )
         self.keepalive_s = b.keepalive_ms / 1000.0
         self.motors: dict[str, MotorSettings] = dict(cfg.motors.enabled())
+        self._on_board: dict[int, list[tuple[str, int]]] = {}
+        """Each board's motors: (role, index of its channel in the frame)."""
+        for role, m in self.motors.items():
+            self._on_board.setdefault(m.board, []).append((role, m.channel - 1))
+        self._changes: dict[str, list[tuple[float, int]]] = {role: [] for role in self.motors}
+        """Each motor's speed changes not yet taken: (when written, speed)."""
         self.boards = {
             addr: BoardState(Motoron(bus, addr, read_delay_s=b.read_delay_ms / 1000.0))
             for addr in cfg.motors.boards
@@ -166,10 +171,10 @@ class MotorBank:
                 board.errors += 1
                 raise
             written = self._clock() if self._clock is not None else now
-            for role, m in self.motors.items():
-                if m.board == addr and target[m.channel - 1] != board.speeds[m.channel - 1]:
-                    log = self._changes.setdefault(role, [])
-                    log.append((written, target[m.channel - 1]))
+            for role, i in self._on_board[addr]:
+                if target[i] != board.speeds[i]:
+                    log = self._changes[role]
+                    log.append((written, target[i]))
                     del log[:-_CHANGES_KEPT]
             if board.sent_at > -1e8:
                 board.longest_gap_s = max(board.longest_gap_s, now - board.sent_at)
@@ -183,7 +188,7 @@ class MotorBank:
         Each is taken once: what the encoder plausibility check integrates between two
         reads. A change written after ``until`` stays for the next call.
         """
-        log = self._changes.get(role)
+        log = self._changes[role]
         if not log:
             return []
         n = 0

@@ -46,7 +46,7 @@ class ReadTime:
         The error of one interval is at most half of both reads' durations, and it does not
         add up: the midpoints' differences telescope over consecutive reads.
         """
-        return 0.5 * (self.before + self.after - previous.before - previous.after)
+        return self.midpoint - previous.midpoint
 
     def longest_since(self, previous: ReadTime) -> float:
         """The longest the time between two reads can have been."""
@@ -113,13 +113,15 @@ class Sensing:
         window = cfg.encoders.rate_window()
         self.rates = {role: EdgeRate(window) for role in bank.motors}
 
-    def _read(self) -> tuple[dict[str, int], ReadTime]:
+    def _read(self) -> tuple[dict[str, int], dict[str, float], ReadTime]:
+        """The counts, the times of their latest edges, and when they were read."""
         before = self.clock()
         try:
             counts = self.encoders.read()
+            edges = self.encoders.edge_times()  # as of that read
         except Exception as e:
             raise EncoderError(f"encoders cannot be read: {type(e).__name__}: {e}") from e
-        return counts, ReadTime(before, self.clock())
+        return counts, edges, ReadTime(before, self.clock())
 
     def prime(self) -> None:
         """INIT's read: every motor has a count, and the predictions start from rest.
@@ -128,11 +130,11 @@ class Sensing:
             LookupError: a motor without an encoder reading.
             EncoderError: the encoders cannot be read.
         """
-        self.counts, self.read_t = self._read()
+        self.counts, edges, self.read_t = self._read()
         missing = set(self.bank.motors) - set(self.counts)
         if missing:
             raise LookupError(f"no encoder reading for {', '.join(sorted(missing))}")
-        self._rates(self.counts, self.read_t)
+        self._rates(self.counts, edges, self.read_t)
         self.est = self._estimate(self.counts)
         self.at_rest()
 
@@ -150,24 +152,20 @@ class Sensing:
         Raises:
             EncoderError: the encoders cannot be read.
         """
-        counts, read = self._read()
+        counts, edges, read = self._read()
         previous = self.read_t
         segments = {role: self._segments(role, previous, read) for role in self.bank.motors}
         found = None
         if self.counts and check:
             found = self._check(counts, segments, read.longest_since(previous))
-        self._rates(counts, read)
+        self._rates(counts, edges, read)
         self.counts, self.read_t = counts, read
         self.est = self._estimate(counts)
         return found
 
-    def _rates(self, counts: dict[str, int], read: ReadTime) -> None:
-        """Each motor's rate from its edges' times (a read's midpoint where not stamped)."""
-        try:
-            edges = self.encoders.edge_times()
-        except Exception as e:
-            raise EncoderError(f"encoders cannot be read: {type(e).__name__}: {e}") from e
-        mid = 0.5 * (read.before + read.after)
+    def _rates(self, counts: dict[str, int], edges: dict[str, float], read: ReadTime) -> None:
+        """Each motor's rate from its edges' times (the read's midpoint where not stamped)."""
+        mid = read.midpoint
         for role, m in self.bank.motors.items():
             t = m.transmission
             counts_per_s = self.rates[role].update(counts[role], edges.get(role, mid), read.after)

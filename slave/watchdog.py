@@ -313,6 +313,13 @@ def is_held(
     return abs(current_a) - m.no_load_current_a >= max(fraction * held_a, resolution_a)
 
 
+LAG_SPAN = (0.0, 1.0)
+"""The motor's real time constant is known only as at most the configured one (a motor
+turns up faster as it warms, or unloaded): the check predicts the travel for each of these
+multiples of the configured one and believes the prediction that the encoder contradicts
+least. A healthy motor lies between them; a stuck encoder contradicts them all."""
+
+
 @dataclass(frozen=True, slots=True)
 class MotionWatch:
     """One motor's plausibility state.
@@ -325,7 +332,7 @@ class MotionWatch:
 
     speed: float = 0.0
     unseen: float = 0.0
-    rates: tuple[float, ...] = (0.0, 0.0)
+    rates: tuple[float, ...] = (0.0,) * len(LAG_SPAN)
     """The motor's travel rate (mm/s or deg/s) for each time constant it may have
     (:data:`LAG_SPAN`)."""
 
@@ -402,13 +409,6 @@ def lagged(rate: float, r0: float, r1: float, h: float, tau: float) -> tuple[flo
     return mean - slope * tau * h + offset * tau * (1 - decay), r1 - slope * tau + offset * decay
 
 
-LAG_SPAN = (0.0, 1.0)
-"""The motor's real time constant is known only as at most the configured one (a motor
-turns up faster as it warms, or unloaded): the check predicts the travel for each of these
-multiples of the configured one and believes the prediction that the encoder contradicts
-least. A healthy motor lies between them; a stuck encoder contradicts them all."""
-
-
 def ramp_travel(
     watch: MotionWatch,
     segments: Sequence[tuple[float, int]],
@@ -436,9 +436,8 @@ def ramp_travel(
         speed, pieces = ramp_pieces(speed, float(target), seconds, accel=accel, decel=decel)
         for h, v0, v1 in pieces:
             lo, hi = min(v0, v1), max(v0, v1)
-            cuts = sorted({v0, v1, *(k for k in (-knee, knee) if lo < k < hi)}, reverse=v1 < v0)
-            if v0 == v1:
-                cuts = [v0, v1]
+            knees = sorted(k for k in (-knee, knee) if lo < k < hi)
+            cuts = [v0, *(reversed(knees) if v1 < v0 else knees), v1]
             for a, b in itertools.pairwise(cuts):
                 ra, rb = travel_rate(a, motor, vin_v), travel_rate(b, motor, vin_v)
                 share = h if hi == lo else h * abs(b - a) / (hi - lo)
