@@ -396,6 +396,11 @@ def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
         # the same tick find it first (board_timeout); both must name the slave's stall
         assert slave.machine.fault in (FaultCause.LOOP_OVERRUN, FaultCause.BOARD_TIMEOUT)
         assert "the slave stalled" in slave.machine.fault_detail
+        # the late tick is counted when it runs: after a board_timeout found in the stalled
+        # tick itself, that is the next tick, which this thread can outrun on a busy machine
+        deadline = time.monotonic() + 2.0
+        while slave.stats.overruns == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert slave.stats.overruns >= 1
     finally:
         stop.set()
