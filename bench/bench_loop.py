@@ -276,7 +276,9 @@ def latency(
     m_profile = profile_for(sec, "master", "m1")
     bench = SimBench(cfg)
     bench.start()
-    slave = Slave(cfg, bench, bench)
+    slave = Slave(cfg, bench, bench, trace=True)
+    trace = slave.trace
+    assert trace is not None
     done = threading.Event()
     baseline: list[float] = []
     with open_session(cfg.zenoh, "slave", s_profile) as s_session, slave.attached(s_session):
@@ -316,7 +318,7 @@ def latency(
                 time.sleep(0.05)
             else:
                 raise RuntimeError("the slave refused to enable")
-            slave.stats.latencies.clear()
+            trace.commands.clear()
             baseline.clear()
             for i in range(commands):
                 put((0.0, 0.3 if i % 2 else 0.1, 0.0, 0.0))
@@ -327,7 +329,7 @@ def latency(
             token.undeclare()  # type: ignore[no-untyped-call]
         probe.undeclare()  # type: ignore[no-untyped-call]
     bench.stop()
-    samples = [x for x in slave.stats.latencies if x[3]]  # those that changed a speed
+    samples = [x for x in trace.commands if x[3]]  # those that changed a speed
     zenoh = [a - s for s, a, *_ in samples]
     apply = [f - a for _, a, f, *_ in samples]
     total = [f - s for s, _, f, *_ in samples]

@@ -12,10 +12,16 @@ happens), then:
 3. with ``--reversals R``, runs the scenario that once faulted ``encoder_stuck`` on a
    healthy encoder: a slave and a scripted master, the rod at full speed reversed every
    0.4 s, R times per realtime variant, and counts the slave's FAULTs by cause.
+4. with ``--soak M``, runs the whole system for M minutes: a slave, a scripted master
+   moving every axis back and forth, and a recorder (``--soak-split S``: ``record
+   --split-minutes S``), at the first realtime variant; it samples each process's
+   resident memory every 30 s and reports its growth per hour over the whole run and
+   over its second half (a leak keeps its rate; a cache that fills levels off), the
+   slave's FAULTs and what the recording holds.
 
 Usage: ``python -m bench.stress [--demos N] [--hogs K] [--idle-minutes M]
-[--realtime 20,0] [--reversals R]``. The figures go to stdout as markdown tables; each
-run's logs are kept under ``--out``.
+[--realtime 20,0] [--reversals R] [--soak M [--soak-split S]]``. The figures go to
+stdout as markdown tables; each run's logs are kept under ``--out``.
 """
 
 from __future__ import annotations
@@ -227,6 +233,166 @@ def run_reversals(out: Path, priority: int) -> tuple[list[tuple[str, str]], bool
     return [(m[1], m[2]) for m in _FAULT.finditer(text)], "-> TELEOP" in text
 
 
+SOAK_SAMPLE_S = 30.0
+"""How often the soak reads each process's resident memory."""
+SOAK_WARMUP_S = 120.0
+"""The soak's growth is counted from here: imports, caches and Zenoh's pools are filled."""
+
+
+def soak_script(path: Path, seconds: float) -> Path:
+    """A scripted SpaceMouse: enable, then each axis in turn back and forth (0.5 s each
+    way, at 60 %), for ``seconds``: every joint moves and comes back, so none reaches a
+    limit however long the soak."""
+    lines = [
+        'format = "split"',
+        "logical_max = 350",
+        "[[segment]]\nseconds = 1.0",
+        '[[segment]]\nseconds = 0.2\nbuttons = ["left"]',
+        "[[segment]]\nseconds = 0.5",
+    ]
+    axes = ("rx", "ry", "rz", "tz")
+    for i in range(int(seconds / 0.5) + 1):
+        axis = axes[(i // 2) % len(axes)]
+        lines.append(f"[[segment]]\nseconds = 0.5\n{axis} = {0.6 if i % 2 == 0 else -0.6}")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def rss_kb(pid: int) -> int:
+    """A process's resident memory (``VmRSS``, kB); 0 once it has gone."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def growth_mb_per_h(samples: list[tuple[float, int]]) -> float:
+    """The least-squares slope of (seconds, kB) samples, in MB per hour (0 for fewer than 2)."""
+    if len(samples) < 2:
+        return 0.0
+    n = len(samples)
+    mt = sum(t for t, _ in samples) / n
+    mk = sum(k for _, k in samples) / n
+    var = sum((t - mt) ** 2 for t, _ in samples)
+    if var == 0:
+        return 0.0
+    slope = sum((t - mt) * (k - mk) for t, k in samples) / var  # kB per second
+    return slope * 3600 / 1000
+
+
+def run_soak(out: Path, minutes: float, priority: int, split: float) -> None:
+    """The whole system for ``minutes``: each process's memory over time, as a table."""
+    out.mkdir(parents=True, exist_ok=True)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    seconds = minutes * 60
+    script = soak_script(out / "soak.toml", seconds + 60)
+    rt = ["--realtime-priority", str(priority)]
+    quiet = ["--quiet", *rt]
+    recording = out / "soak.mcap"
+    for old in out.glob("soak*.mcap"):
+        old.unlink()
+    split_args = ["--split-minutes", f"{split:g}"] if split > 0 else []
+    procs: dict[str, subprocess.Popen[Any]] = {}
+    logs = {name: (out / f"soak-{name}.log").open("w") for name in ("slave", "master", "record")}
+    samples: dict[str, list[tuple[float, int]]] = {name: [] for name in logs}
+    try:
+        procs["slave"] = subprocess.Popen(
+            [*FLEXBRIDGE, "slave", "--listen", endpoint, *rt],
+            stdout=logs["slave"],
+            stderr=subprocess.STDOUT,
+        )
+        deadline = time.monotonic() + 60
+        while "INIT -> IDLE" not in (out / "soak-slave.log").read_text(errors="replace"):
+            if time.monotonic() > deadline or procs["slave"].poll() is not None:
+                print("soak: the slave did not reach IDLE", flush=True)
+                return
+            time.sleep(0.1)
+        procs["record"] = subprocess.Popen(
+            [*FLEXBRIDGE, "record", str(recording), "--connect", endpoint, *split_args],
+            stdout=logs["record"],
+            stderr=subprocess.STDOUT,
+        )
+        procs["master"] = subprocess.Popen(
+            [*FLEXBRIDGE, "master", "--input", f"sim:{script}", "--connect", endpoint, *quiet],
+            stdout=logs["master"],
+            stderr=subprocess.STDOUT,
+        )
+        start = time.monotonic()
+        while (elapsed := time.monotonic() - start) < seconds:
+            time.sleep(min(SOAK_SAMPLE_S, seconds - elapsed))
+            t = time.monotonic() - start
+            for name, proc in procs.items():
+                samples[name].append((t, rss_kb(proc.pid)))
+            mb = ", ".join(f"{n} {samples[n][-1][1] / 1000:.1f}" for n in procs)
+            print(f"soak {t / 60:.1f}/{minutes:g} min: RSS [MB] {mb} (load {_load()})", flush=True)
+    finally:
+        for name in ("record", "master", "slave"):  # the recorder first: no master_lost in it
+            if name in procs:
+                procs[name].send_signal(signal.SIGINT)
+                try:
+                    procs[name].wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    _end(procs[name])
+        for f in logs.values():
+            f.close()
+    _soak_report(out, minutes, priority, split, samples)
+
+
+def _soak_report(
+    out: Path,
+    minutes: float,
+    priority: int,
+    split: float,
+    samples: dict[str, list[tuple[float, int]]],
+) -> None:
+    """The soak's table, its FAULTs and the recorder's last line."""
+    seconds = minutes * 60
+    text = (out / "soak-slave.log").read_text(encoding="utf-8", errors="replace")
+    faults = [m.groups() for m in _FAULT.finditer(text)]
+    rows = []
+    for name, got in samples.items():
+        warm = [(t, k) for t, k in got if t >= SOAK_WARMUP_S]
+        half = [(t, k) for t, k in got if t >= seconds / 2]
+        if not warm:
+            continue
+        rows.append(
+            [
+                name,
+                f"{warm[0][1] / 1000:.1f}",
+                f"{warm[-1][1] / 1000:.1f}",
+                f"{growth_mb_per_h(warm):+.2f}",
+                f"{growth_mb_per_h(half):+.2f}",
+            ]
+        )
+    print()
+    print(
+        f"### Soak: {minutes:g} min, slave at realtime {priority or 'off'}, every axis moving, "
+        f"recorder{f' split every {split:g} min' if split else ''}\n"
+    )
+    print(
+        table(
+            [
+                "process",
+                f"RSS at {SOAK_WARMUP_S / 60:g} min [MB]",
+                "RSS at the end [MB]",
+                "growth [MB/h]",
+                "growth, second half [MB/h]",
+            ],
+            rows,
+        )
+    )
+    tail = (out / "soak-record.log").read_text(encoding="utf-8", errors="replace").strip()
+    print(f"\nslave FAULTs: {len(faults)}" + "".join(f"; {c}: {d}" for c, d in faults[:3]))
+    print("recorder: " + (tail.splitlines()[-1] if tail else "(no output)") + "\n", flush=True)
+
+
 def _interrupted(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
 
@@ -279,6 +445,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--reversals", type=int, default=0, help="runs of the full-speed rod reversal scenario"
     )
+    parser.add_argument(
+        "--soak", type=float, default=0.0, help="minutes of the whole system's memory soak"
+    )
+    parser.add_argument(
+        "--soak-split", type=float, default=0.0, help="the soak's record --split-minutes"
+    )
     parser.add_argument("--out", default="out/stress", help="where the logs go")
     args = parser.parse_args(argv)
     for sig in (signal.SIGTERM, signal.SIGHUP):  # through the cleanup: hogs and demos end
@@ -315,6 +487,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print()
             print(table(["realtime priority", "demos", "passed", "failures (cause)"], rows))
         _reversal_series(args.reversals, variants, out)
+        if args.soak > 0:
+            run_soak(out / "soak", args.soak, variants[0] if variants else 0, args.soak_split)
         idle_rows = []
         if args.idle_minutes > 0:
             for v in variants:

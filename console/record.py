@@ -114,6 +114,8 @@ class Recorder:
         self.profile = profile
         self.skipped = 0
         """Messages the profile has no form for (ros2: commands, diagnostics, liveliness)."""
+        self.dropped = 0
+        """Messages that arrived but were dropped before the file (:attr:`Watch.dropped`)."""
         self._ros_topics: dict[tuple[str, str], dict[str, RosTopic]] = {}
         """ros2: each instrument's topic names, worked out on its first message."""
         self.path = Path(path)
@@ -218,12 +220,16 @@ class Recorder:
         schema: bytes,
         stamp: float | None,
         sequence: int = 0,
+        received_ns: int | None = None,
     ) -> None:
-        """One message on channel ``key``, already encoded for the profile."""
+        """One message on channel ``key``, already encoded for the profile.
+
+        ``received_ns``: when it arrived (wall clock, ns); now by default.
+        """
         with self._lock:
             if self._closed or self.error:
                 return
-            now_ns = time.time_ns()
+            now_ns = time.time_ns() if received_ns is None else received_ns
             pub_ns = round(stamp * 1e9) if stamp else now_ns
 
             def put() -> None:
@@ -233,8 +239,13 @@ class Recorder:
             if self._guard(put):
                 self.counts[topic] = self.counts.get(topic, 0) + 1
 
-    def message(self, prefix: str, instrument: str, topic: str, msg: Any) -> None:
-        """A message from a :class:`Watch` callback."""
+    def message(
+        self, prefix: str, instrument: str, topic: str, msg: Any, received_ns: int | None = None
+    ) -> None:
+        """A message from a :class:`Watch` callback.
+
+        ``received_ns``: its arrival (wall clock, ns), the log time (now by default).
+        """
         key = f"{prefix}/{instrument}/{topic}"
         if isinstance(msg, ServoJv):
             key = f"{key}/{msg.master}"
@@ -242,7 +253,7 @@ class Recorder:
         elif isinstance(msg, OperatingState):
             self.gaps.see(key, msg.seq)
         if self.profile == "ros2":
-            self._ros2(prefix, instrument, topic, msg)
+            self._ros2(prefix, instrument, topic, msg, received_ns)
             return
         if topic == ALIVE:
             self.write(
@@ -252,6 +263,7 @@ class Recorder:
                 schema_name="Liveliness",
                 schema=_schema_bytes("Liveliness", ALIVE_SCHEMA),
                 stamp=None,
+                received_ns=received_ns,
             )
             return
         assert isinstance(msg, Message)
@@ -264,9 +276,12 @@ class Recorder:
             schema=_schema_bytes(cls.__name__, json_schema(cls)),
             stamp=getattr(msg, "stamp_epoch", None),
             sequence=getattr(msg, "seq", None) or 0,
+            received_ns=received_ns,
         )
 
-    def _ros2(self, prefix: str, instrument: str, topic: str, msg: Any) -> None:
+    def _ros2(
+        self, prefix: str, instrument: str, topic: str, msg: Any, received_ns: int | None
+    ) -> None:
         """The state as CDR on the ROS 2 topic names; what has no ROS form is skipped."""
         converted = to_cdr(msg, instrument) if isinstance(msg, Message) else None
         if converted is None:
@@ -285,6 +300,7 @@ class Recorder:
             schema=msgdef(ros_type).encode(),
             stamp=msg.stamp_epoch,
             sequence=getattr(msg, "seq", None) or 0,
+            received_ns=received_ns,
         )
 
     def flush(self) -> None:
@@ -441,6 +457,8 @@ def summary(rec: Recorder) -> str:
             lines.append(f"  {topic:<18} {rec.counts[topic]:>8}")
     if rec.skipped:
         lines.append(f"  {'(no ROS 2 form)':<18} {rec.skipped:>8}")
+    if rec.dropped:
+        lines.append(f"  {'(dropped: behind)':<18} {rec.dropped:>8}")
     gaps = {k: n for k, n in rec.gaps.missing.items() if n}
     lines.append(
         "  sequence gaps: " + (", ".join(f"{k} {n}" for k, n in sorted(gaps.items())) or "none")
@@ -480,7 +498,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                 session,
                 args.prefix,
                 instrument,
-                lambda i, t, _now, m: rec.message(args.prefix, i, t, m),
+                lambda i, t, now, m: rec.message(args.prefix, i, t, m, wall_ns(now)),
                 presence=presence_name("record", profile.identity),
             )
             print(
@@ -488,8 +506,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
                 file=sys.stderr,
                 flush=True,
             )
-            _until_done(rec, args, stop)
+            _until_done(rec, args, stop, watch)
             watch.close()
+            rec.dropped = watch.dropped
     finally:
         rec.finish()
         if not any(t != ALIVE for t in rec.counts):
@@ -510,7 +529,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
     return 0
 
 
-def _until_done(rec: Recorder, args: argparse.Namespace, stop: threading.Event) -> None:
+def wall_ns(monotonic_s: float) -> int:
+    """The wall clock (ns since the epoch) at an instant of ``time.monotonic()``."""
+    return time.time_ns() - round((time.monotonic() - monotonic_s) * 1e9)
+
+
+def _until_done(
+    rec: Recorder, args: argparse.Namespace, stop: threading.Event, watch: Watch
+) -> None:
     """Record until a signal, the duration or an error; split and say how much, on time."""
     deadline = time.monotonic() + args.duration if args.duration else float("inf")
     next_progress = time.monotonic() + PROGRESS_S
@@ -525,7 +551,8 @@ def _until_done(rec: Recorder, args: argparse.Namespace, stop: threading.Event) 
         if time.monotonic() >= next_progress:
             next_progress += PROGRESS_S
             total = sum(rec.counts.values())
-            print(f"recording: {total} messages so far", file=sys.stderr, flush=True)
+            behind = f", {watch.dropped} dropped (the disk fell behind)" if watch.dropped else ""
+            print(f"recording: {total} messages so far{behind}", file=sys.stderr, flush=True)
 
 
 def _recover(prog: str, src: Path, out: str | None) -> int:

@@ -5,6 +5,15 @@ under a prefix, keeps the latest of each message per instrument (an
 :class:`InstrumentView`) and hands each message to an optional callback. It never
 publishes and never queries: any number of watches can run, anywhere.
 
+Zenoh's callbacks only note the arrival (the time, the key and the payload's bytes) and
+queue it; one thread of the watch's own decodes, updates the views and calls the
+callback, in arrival order. Zenoh's threads are never held by a slow consumer (a recorder
+writing and compressing its file), and the decoding's allocations stay in one thread: a
+recorder whose every Zenoh thread decoded and wrote (each with its own allocator arena)
+took about 15 MB more memory. If the consumer falls behind by more than
+:data:`MAX_BACKLOG` messages the newest are dropped and counted (:attr:`Watch.dropped`),
+so memory stays bounded; a recorder reports them.
+
 Figures a watcher can measure on its own clock:
 
 * the command rate: ``servo_jv`` messages per second over the last 2 s;
@@ -18,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import queue
 import re
 import socket
 import threading
@@ -42,6 +52,11 @@ from flexbridge.console.topics import (
 
 OnMessage = Callable[[str, str, float, Any], None]
 """(instrument, topic, receive time (monotonic), message or alive dict)."""
+CLOSE_S = 5.0
+"""How long :meth:`Watch.close` waits for the messages that had arrived to be handed on."""
+MAX_BACKLOG = 20_000
+"""Messages a watch holds for a consumer that falls behind: about 38 s of one
+instrument's whole traffic (530 messages a second); beyond it the newest are dropped."""
 
 
 def presence_name(command: str, identity: str = "") -> str:
@@ -116,11 +131,13 @@ class Watch:
         topics: dict[str, type[Message]] | None = None,
         clock: Callable[[], float] = time.monotonic,
         presence: str | None = None,
+        backlog: int = MAX_BACKLOG,
     ) -> None:
         """Subscribe now; :meth:`close` undeclares.
 
         ``presence``: declare ``alive/monitor/<presence>`` for the instrument watched (not
         with every instrument), so that ``flexbridge list`` shows this monitor.
+        ``backlog``: how many arrivals may wait for a consumer that falls behind.
         """
         self.prefix = prefix
         self.instrument = instrument
@@ -129,6 +146,16 @@ class Watch:
         self.views: dict[str, InstrumentView] = {}
         self.lock = threading.Lock()
         self.topics = TOPICS if topics is None else topics
+        self.backlog = backlog
+        self.dropped = 0
+        """Messages dropped because the consumer was ``backlog`` behind."""
+        self.backlog_peak = 0
+        """The most messages that waited for the consumer at once."""
+        self._arrivals: queue.SimpleQueue[
+            tuple[Callable[[str, Any, float], None], str, Any, float] | None
+        ] = queue.SimpleQueue()
+        self._worker = threading.Thread(target=self._deliver, name="watch", daemon=True)
+        self._worker.start()
         self._subs: list[Any] = []
         if presence and instrument:
             token = Keys(instrument, prefix=prefix).alive("monitor", presence)
@@ -137,14 +164,40 @@ class Watch:
             self._subs.append(
                 session.declare_subscriber(
                     selector(prefix, instrument, topic_selector(topic)),
-                    self._handler(topic, cls),
+                    self._arrival(self._handler(topic, cls), payload=True),
                 )
             )
         self._subs.append(
             session.liveliness().declare_subscriber(
-                selector(prefix, instrument, "alive/**"), self._on_alive, history=True
+                selector(prefix, instrument, "alive/**"),
+                self._arrival(self._on_alive, payload=False),
+                history=True,
             )
         )
+
+    def _arrival(
+        self, handle: Callable[[str, Any, float], None], *, payload: bool
+    ) -> Callable[[Any], None]:
+        """Zenoh's callback: the arrival, queued for :meth:`_deliver` (payload or put/delete)."""
+        arrivals = self._arrivals
+
+        def on_sample(sample: Any) -> None:
+            now = self.clock()
+            waiting = arrivals.qsize()
+            if waiting >= self.backlog:
+                self.dropped += 1
+                return
+            self.backlog_peak = max(self.backlog_peak, waiting + 1)
+            data = bytes(sample.payload.to_bytes()) if payload else is_put(sample)
+            arrivals.put((handle, str(sample.key_expr), data, now))
+
+        return on_sample
+
+    def _deliver(self) -> None:
+        """The watch's thread: each arrival decoded and handed on, in order, until closed."""
+        while (item := self._arrivals.get()) is not None:
+            handle, key, data, now = item
+            handle(key, data, now)
 
     def view(self, instrument: str) -> InstrumentView:
         """The view of one instrument (created empty on first use)."""
@@ -153,15 +206,14 @@ class Watch:
             found = self.views[instrument] = InstrumentView()
         return found
 
-    def _handler(self, topic: str, cls: type[Message]) -> Callable[[Any], None]:
-        def on_sample(sample: Any) -> None:
-            now = self.clock()
-            where = split_key(self.prefix, str(sample.key_expr))
+    def _handler(self, topic: str, cls: type[Message]) -> Callable[[str, Any, float], None]:
+        def on_message(key: str, payload: Any, now: float) -> None:
+            where = split_key(self.prefix, key)
             if where is None or topic_of(where[1]) != topic:
                 return
             instrument = where[0]
             try:
-                msg = cls.decode(bytes(sample.payload.to_bytes()))
+                msg = cls.decode(payload)
             except ProtocolError:
                 with self.lock:
                     self.view(instrument).rejected += 1
@@ -174,8 +226,8 @@ class Watch:
                     v.commands.append(now)
                     v.sent[(msg.master, msg.seq)] = now
                     if len(v.sent) > 4000:
-                        for key in list(v.sent)[:2000]:
-                            del v.sent[key]
+                        for old in list(v.sent)[:2000]:
+                            del v.sent[old]
                 elif isinstance(msg, LinkQuality):
                     v.links[msg.observer], v.links_at[msg.observer] = msg, now
                 elif isinstance(msg, SetpointJs) and msg.master is not None and msg.seq is not None:
@@ -185,16 +237,13 @@ class Watch:
             if self.on_message is not None:
                 self.on_message(instrument, topic, now, msg)
 
-        return on_sample
+        return on_message
 
-    def _on_alive(self, sample: Any) -> None:
-        now = self.clock()
-        key = str(sample.key_expr)
+    def _on_alive(self, key: str, alive: Any, now: float) -> None:
         where = split_key(self.prefix, key)
         if where is None:
             return
         instrument, topic = where
-        alive = is_put(sample)
         with self.lock:
             v = self.view(instrument)
             if topic.startswith("alive/slave/"):
@@ -205,8 +254,22 @@ class Watch:
             self.on_message(instrument, ALIVE, now, {"key": key, "alive": alive})
 
     def close(self) -> None:
-        """Undeclare every subscription (and the presence token)."""
+        """Undeclare every subscription and the presence token; hand on what had come.
+
+        What had arrived before is delivered (a recorder writes everything it heard), then
+        the watch's thread ends.
+        """
         for sub in self._subs:
             with contextlib.suppress(Exception):  # closing must not fail on a closed session
                 sub.undeclare()
         self._subs = []
+        if self._worker.is_alive():
+            self._arrivals.put(None)
+            if threading.current_thread() is not self._worker:  # closed from its own callback
+                self._worker.join(timeout=CLOSE_S)
+
+    def drain(self, timeout: float = CLOSE_S) -> bool:
+        """Wait until every arrival so far has been handed on (tests, summaries)."""
+        done = threading.Event()
+        self._arrivals.put((lambda *_: done.set(), "", None, 0.0))
+        return done.wait(timeout)

@@ -152,7 +152,7 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
             finally:
                 slave.shutdown()  # motors first, whatever happened
                 if slave.trace is not None:
-                    doc = slave.trace.document(slave.stats)
+                    doc = slave.trace.document()
                     Path(args.trace).write_text(json.dumps(doc), encoding="utf-8")
     except (SessionError, HardwareError) as e:
         return error(prog, e, 1)

@@ -181,9 +181,9 @@ class Slave:
             return
         velocity = self.drive.command(machine, arrival)
         sent = self.drive.step(now, velocity, self.sensing.est, self.sensing.rps, self.link.scale)
-        if arrival is not None:
+        if arrival is not None and self.trace is not None:
             c = arrival.command
-            self.stats.latencies.append((c.stamp_mono, arrival.t, self.clock(), sent, c.seq))
+            self.trace.commands.append((c.stamp_mono, arrival.t, self.clock(), sent, c.seq))
 
     def followed(self) -> str | None:
         """The master whose link sets the speed scale: the owner, else the first alive."""

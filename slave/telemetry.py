@@ -53,6 +53,11 @@ class Trace:
     published: collections.Counter[str] = field(default_factory=collections.Counter)
     measured_stamps: list[float] = field(default_factory=list)
     """``stamp_mono`` of every measured_js published: what an observer should have heard."""
+    commands: list[tuple[float, float, float, int, int]] = field(default_factory=list)
+    """(command stamp, arrival, applied, frames sent, seq) for each owner command applied:
+    applied is when its frame was written where it changed a speed (frames > 0), when the
+    drive found nothing to change otherwise (the board already has its speeds). Kept only
+    under ``--trace``: a slave that runs for hours keeps none (about 190 bytes each)."""
     simulation_cpu: Callable[[], float] = lambda: 0.0
     """CPU seconds the simulated bench has used (in this process), excluded from ``cpu_s``."""
     _start: tuple[float, float, float] | None = None
@@ -61,7 +66,7 @@ class Trace:
         """Start the CPU window here: start-up (imports, INIT, the first collection) is out."""
         self._start = (time.monotonic(), time.process_time(), self.simulation_cpu())
 
-    def document(self, stats: LoopStats) -> dict[str, Any]:
+    def document(self) -> dict[str, Any]:
         """The JSON document: periods, per-command latency, publications, CPU.
 
         ``cpu_s`` is the process's CPU (every thread: the loop, Zenoh's callbacks and its
@@ -72,7 +77,7 @@ class Trace:
         sim_s = self.simulation_cpu() - sim
         return {
             "periods_s": self.periods,
-            "commands": [list(x) for x in stats.latencies],
+            "commands": [list(x) for x in self.commands],
             "published": dict(self.published),
             "measured_stamps": self.measured_stamps,
             "cpu_s": time.process_time() - cpu - sim_s,
@@ -91,12 +96,6 @@ class LoopStats:
     overruns: int = 0
     worst_late: tuple[float, float] | None = None
     """(when, how late) of the worst late tick in the last ``STALL_MEMORY_S``."""
-    latencies: collections.deque[tuple[float, float, float, int, int]] = field(
-        default_factory=lambda: collections.deque(maxlen=65536)
-    )
-    """(command stamp, arrival, applied, frames sent, seq) for each owner command applied:
-    applied is when its frame was written where it changed a speed (frames > 0), when the
-    drive found nothing to change otherwise (the board already has its speeds)."""
 
     def late(self, now: float, late_s: float) -> None:
         """Remember a late tick."""

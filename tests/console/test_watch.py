@@ -1,0 +1,106 @@
+"""The watch behind every console: arrivals queued by Zenoh's callbacks, handed on by its own
+thread in order, bounded for a consumer that falls behind, and delivered whole on close."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from typing import Any
+
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import MeasuredJs
+from flexbridge.common.session import open_session
+from flexbridge.console.watch import Watch
+from tests.conftest import connector, has_subscribers, listener
+from tests.messages import EXAMPLES
+from tests.processes import wait_for
+
+KEYS = Keys("lap1")
+
+
+def _measured(i: int) -> bytes:
+    example = EXAMPLES[MeasuredJs]
+    assert isinstance(example, MeasuredJs)
+    return dataclasses.replace(example, stamp_mono=float(i)).encode()
+
+
+def _sessions(endpoint: str) -> tuple[Any, Any]:
+    return open_session(listener(endpoint)), open_session(connector(endpoint))
+
+
+def test_messages_reach_the_callback_in_order_on_the_watchs_own_thread(
+    loopback_endpoint: str,
+) -> None:
+    got: list[tuple[str, float]] = []
+    threads: set[str] = set()
+
+    def on(_instrument: str, topic: str, _now: float, msg: Any) -> None:
+        threads.add(threading.current_thread().name)
+        if topic == "measured_js":
+            got.append((topic, msg.stamp_mono))
+
+    pub_ctx, sub_ctx = _sessions(loopback_endpoint)
+    with pub_ctx as pub_session, sub_ctx as sub_session:
+        watch = Watch(sub_session, "flexbridge", "lap1", on)
+        pub = pub_session.declare_publisher(KEYS.measured_js)
+        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+        for i in range(200):
+            pub.put(_measured(i))
+        wait_for(lambda: len(got) == 200, 10.0, "200 measured_js")
+        watch.close()
+    assert [t for _, t in got] == [float(i) for i in range(200)]
+    assert threads == {"watch"}  # never Zenoh's threads
+    assert watch.dropped == 0
+
+
+def test_a_consumer_that_falls_behind_costs_the_newest_messages_counted_not_memory(
+    loopback_endpoint: str,
+) -> None:
+    release = threading.Event()
+    got: list[float] = []
+
+    def on(_instrument: str, topic: str, _now: float, msg: Any) -> None:
+        if topic == "measured_js":
+            release.wait(20.0)  # a recorder stuck on its disk
+            got.append(msg.stamp_mono)
+
+    pub_ctx, sub_ctx = _sessions(loopback_endpoint)
+    with pub_ctx as pub_session, sub_ctx as sub_session:
+        watch = Watch(sub_session, "flexbridge", "lap1", on, backlog=10)
+        pub = pub_session.declare_publisher(KEYS.measured_js)
+        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+        for i in range(100):
+            pub.put(_measured(i))
+        wait_for(lambda: watch.dropped >= 89, 10.0, "the arrivals beyond the backlog")
+        time.sleep(0.2)  # any still on their way
+        assert watch.backlog_peak == 10
+        release.set()
+        assert watch.drain()
+        watch.close()
+    # the first waited in the callback, ten queued behind it; the rest were dropped
+    assert len(got) + watch.dropped == 100
+    assert 10 <= len(got) <= 11
+    assert got == sorted(got)
+    assert got[0] == 0.0
+
+
+def test_closing_hands_on_everything_that_had_arrived(loopback_endpoint: str) -> None:
+    got: list[float] = []
+
+    def on(_instrument: str, topic: str, _now: float, msg: Any) -> None:
+        if topic == "measured_js":
+            time.sleep(0.002)  # slower than they come: a backlog when close is called
+            got.append(msg.stamp_mono)
+
+    pub_ctx, sub_ctx = _sessions(loopback_endpoint)
+    with pub_ctx as pub_session, sub_ctx as sub_session:
+        watch = Watch(sub_session, "flexbridge", "lap1", on)
+        pub = pub_session.declare_publisher(KEYS.measured_js)
+        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+        for i in range(300):
+            pub.put(_measured(i))
+        wait_for(lambda: watch.backlog_peak > 0 and len(got) > 0, 10.0, "a backlog")
+        time.sleep(0.2)  # let Zenoh deliver the rest to the queue
+        watch.close()
+        assert len(got) == 300  # close waited for the queue, not only the first
