@@ -196,9 +196,9 @@ def check_service(unit: str) -> Check:
 # --- the report ---
 
 
-def report(checks: list[Check]) -> str:
-    """One line per check, and its fix under a failure or a warning."""
-    lines = []
+def report(checks: list[Check], role: str = "") -> str:
+    """One line per check, and its fix under a failure or a warning; ``role`` heads it."""
+    lines = [f"flexbridge doctor: this machine as the {role} (--role)"] if role else []
     for c in checks:
         lines.append(f"{c.status:<4}  {c.name}: {c.detail}")
         if c.fix and c.status != PASS:
@@ -252,7 +252,13 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         prog=prog,
         description="Check this machine for a role: devices, permissions, network, config.",
     )
-    parser.add_argument("--role", choices=("slave", "master", "monitor"), default="slave")
+    parser.add_argument(
+        "--role",
+        choices=("slave", "master", "monitor"),
+        default="slave",
+        help="which machine this is: the slave's Pi (the default), the master's workstation "
+        "or a monitor's; the report's first line names it",
+    )
     parser.add_argument("--config", metavar="FILE", help="the role's TOML")
     parser.add_argument(
         "--hardware",
@@ -278,5 +284,5 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge doctor") -> 
     if args.json:
         print(json.dumps({"role": args.role, "checks": [asdict(c) for c in checks]}, indent=2))
     else:
-        print(report(checks))
+        print(report(checks, args.role))
     return 1 if any(c.status == FAIL for c in checks) else 0

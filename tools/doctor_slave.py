@@ -160,7 +160,10 @@ def checks(
     if args.hardware == "motoron":
         out.append(check_bus(cfg))
         out.append(check_chip(cfg))
-    if service is not None and service.status == PASS and "active" in service.detail:
+    if any(c.name == "i2c bus" and c.status == FAIL for c in out):
+        # the boards cannot be reached: said once above, not the same failure again
+        out.append(Check("boards", WARN, "not read: the i2c bus failed above", ""))
+    elif service is not None and service.status == PASS and "active" in service.detail:
         out.append(
             Check(
                 "boards",

@@ -191,7 +191,14 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     text = validate.synthesize(
         args.format, seed=args.seed, points=args.points, noise=args.noise, geometry=_geometry(args)
     )
-    Path(args.output).write_text(text, encoding="utf-8")
+    try:  # never over a file that exists (a measurement, perhaps), as record and certs
+        with open(args.output, "x", encoding="utf-8") as f:
+            f.write(text)
+    except FileExistsError:
+        raise ModelRangeError(
+            f"{args.output}: exists already; synthesize never overwrites (remove it or name "
+            "another file)"
+        ) from None
     print(f"wrote {args.output} ({args.format}, synthetic)")
     return 0
 
@@ -308,6 +315,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge kinematics")
         status: int = args.run(args)
     except (ModelRangeError, ConfigError, validate.ValidationInputError, PlotUnavailableError) as e:
         return error(prog, e, 2)
+    except BrokenPipeError:
+        raise  # the reader went away (| head): the dispatcher stops quietly
     except OSError as e:
         return error(prog, e, 1)
     return status

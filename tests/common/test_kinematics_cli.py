@@ -142,3 +142,23 @@ def test_console_script_as_the_readme_shows() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["delta_l_mm"] == 3.0
+
+
+def test_a_long_table_into_a_reader_that_leaves_early_ends_quietly() -> None:
+    """``flexbridge kinematics table ... | head -2``: no ``Broken pipe`` error, exit 0."""
+    head = subprocess.Popen(["head", "-2"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexbridge.tools", "kinematics", "table"]
+        + ["--from", "0", "--to", "10", "--step", "0.001"],
+        stdout=head.stdin,
+        stderr=subprocess.PIPE,
+        text=True,
+        timeout=60,
+    )
+    assert head.stdin is not None and head.stdout is not None
+    head.stdin.close()
+    first = head.stdout.read().decode().splitlines()
+    head.wait(timeout=10)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert first[0].startswith("| dL [mm]")

@@ -172,6 +172,10 @@ def test_synthesize_cli(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> N
     assert main(["synthesize", str(out), "--seed", "-1"]) == 2
     assert main(["synthesize", str(out), "--noise", "nan"]) == 2
     assert "must be >= 0" in capsys.readouterr().err
+    before = out.read_text()
+    assert main(["synthesize", str(out), "--seed", "4"]) == 2  # never over a file
+    assert "exists already" in capsys.readouterr().err
+    assert out.read_text() == before
 
 
 @pytest.mark.parametrize("d0", ["0", "-3", "nan"])

@@ -84,7 +84,20 @@ def test_a_missing_bus_and_chip_are_named_with_their_fix(tmp_path: Path) -> None
     assert (
         checks["gpio chip"]["status"] == "fail" and "[encoders] chip" in checks["gpio chip"]["fix"]
     )
-    assert checks["hardware"]["status"] == "fail"
+    # the boards are not tried through a bus that is not there: one failure, said once
+    assert "hardware" not in checks
+    assert checks["boards"]["status"] == "warn" and "i2c bus failed" in checks["boards"]["detail"]
+    assert sum(c["status"] == "fail" for c in checks.values()) == 2
+
+
+def test_the_report_names_the_role_it_checked() -> None:
+    out = subprocess.run(
+        flexbridge("doctor", "--hardware", "sim"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.stdout.splitlines()[0] == "flexbridge doctor: this machine as the slave (--role)"
 
 
 def test_tls_files_missing_or_readable_by_others(tmp_path: Path) -> None:
