@@ -144,12 +144,14 @@ def test_console_script_as_the_readme_shows() -> None:
     assert json.loads(proc.stdout)["delta_l_mm"] == 3.0
 
 
+TABLE = [sys.executable, "-m", "flexbridge.tools", "kinematics", "table"]
+
+
 def test_a_long_table_into_a_reader_that_leaves_early_ends_quietly() -> None:
     """``flexbridge kinematics table ... | head -2``: no ``Broken pipe`` error, exit 0."""
     head = subprocess.Popen(["head", "-2"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     proc = subprocess.run(
-        [sys.executable, "-m", "flexbridge.tools", "kinematics", "table"]
-        + ["--from", "0", "--to", "10", "--step", "0.001"],
+        [*TABLE, "--from", "0", "--to", "10", "--step", "0.001"],
         stdout=head.stdin,
         stderr=subprocess.PIPE,
         text=True,
