@@ -25,7 +25,9 @@ unplugged = true        # reads fail and the device cannot be opened
 While any axis is non-zero a split device sends ID 1 and ID 2 alternately every 8 ms; a
 13-byte device sends ID 1 every 16 ms. After the last non-zero sample it sends three
 all-zero rounds and goes silent. Button changes send an ID 3 report. After the last
-segment the device stays at rest.
+segment the device stays at rest, and the master with it keeps running (publishing
+zeros, the deadman released) until it is stopped: the device logs one line when its
+script has ended.
 
 A recording (``flexbridge spacemouse record``) is JSON lines ``{"t": s, "data": "hex"}``;
 replayed, each report is delivered at its recorded time.
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import collections
 import json
+import logging
 import math
 import time
 import tomllib
@@ -45,6 +48,8 @@ from typing import Any
 
 from flexbridge.common.errors import ConfigError
 from flexbridge.master.spacemouse import AT_REST, AXES, Axes, Format, encode_buttons, encode_motion
+
+log = logging.getLogger("flexbridge.master")
 
 RING = 64
 SPLIT_PERIOD_S = 0.008
@@ -265,6 +270,7 @@ class ScriptedSpaceMouse:
         self._ring = _Ring()
         self._emitter = _Emitter(script)
         self.closed = False
+        self._ended = False
 
     @property
     def dropped(self) -> int:
@@ -277,6 +283,13 @@ class ScriptedSpaceMouse:
 
     def _generate(self) -> None:
         now = self._clock() - self.t0
+        if not self._ended and now >= self.script.seconds:
+            self._ended = True
+            log.info(
+                "the simulated SpaceMouse's script ended after %.1f s: the puck rests and the "
+                "master keeps running until it is stopped (Ctrl-C)",
+                self.script.seconds,
+            )
         while self._next_slot * self._period <= now:
             t = self._next_slot * self._period
             self._next_slot += 1

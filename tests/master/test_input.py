@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 
 from flexbridge.common.errors import ConfigError
@@ -105,6 +107,22 @@ def test_release_zeros_arrive_and_then_the_device_is_silent() -> None:
     reports = rig.input.counters.reports
     rig.at(0.6)
     assert rig.input.counters.reports == reports  # silent at rest
+
+
+def test_the_end_of_a_script_is_said_once_and_the_device_stays_at_rest(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    text = "[[segment]]\nseconds = 0.2\ntx = 0.5\n[[segment]]\nseconds = 0.3\n"
+    rig = Rig(text)
+    with caplog.at_level(logging.INFO, logger="flexbridge.master"):
+        rig.at(0.4)
+        assert "script ended" not in caplog.text
+        rig.at(0.6)
+        rig.at(2.0)
+    ended = [r for r in caplog.records if "script ended after 0.5 s" in r.getMessage()]
+    assert len(ended) == 1
+    assert "keeps running until it is stopped" in ended[0].getMessage()
+    assert rig.input.axes()[0] == 0.0
 
 
 def test_the_kernel_ring_drops_the_newest_when_not_drained() -> None:
