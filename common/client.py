@@ -50,7 +50,7 @@ def request_state(
     replies = session.get(
         key, payload=request.encode(), encoding=payload_encoding(StateCommand), timeout=timeout_s
     )
-    return StateCommandReply.decode(_first_payload(replies, f"state_command {command}"))
+    return StateCommandReply.decode(_first_payload(replies, f"{command} on {key}"))
 
 
 def request_info(session: Any, keys: Keys, timeout_s: float = 2.0) -> Info:

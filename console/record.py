@@ -514,7 +514,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         if not any(t != ALIVE for t in rec.counts):
             for path in rec.paths:  # an empty recording is no recording
                 path.unlink(missing_ok=True)
-    print(summary(rec))
     if not any(t != ALIVE for t in rec.counts):
         where = ", ".join(settings.connect or settings.listen) or "the default endpoint"
         print(
@@ -524,6 +523,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
             file=sys.stderr,
         )
         return 1
+    print(summary(rec))
     if rec.error:
         return error(prog, f"{rec.error}", 1)
     return 0

@@ -104,6 +104,9 @@ def test_ctl_status_estop_reset_and_refusals(slave: Proc, loopback_endpoint: str
     absent = run("ctl", "reset", "--instrument", "ghost", "--timeout", "0.5", *ep)
     assert absent.returncode == 3
     assert "no reply from the slave" in absent.stderr
+    unanswered = run("ctl", "estop", "--instrument", "ghost", "--timeout", "0.5", *ep)
+    assert unanswered.returncode == 3  # named by the key it went to, not as a state_command
+    assert "estop on flexbridge/ghost/safety/estop/" in unanswered.stderr
 
 
 def test_the_recorder_writes_every_topic_without_gaps(
@@ -226,6 +229,27 @@ def _mcap_reads(path: Path) -> int:
         for _ in NonSeekingReader(f).iter_messages():
             n += 1
     return n
+
+
+def test_a_recording_of_a_wrong_instrument_says_only_that_it_heard_nothing(
+    slave: Proc, loopback_endpoint: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "y.mcap"
+    r = run(
+        "record",
+        str(out),
+        "--duration",
+        "2",
+        "--instrument",
+        "nosuch",
+        "--connect",
+        loopback_endpoint,
+    )
+    assert r.returncode == 1
+    assert "wrote" not in r.stdout  # no summary of a file that is not there
+    assert "nothing recorded: no message from flexbridge/nosuch" in r.stderr
+    assert "instrument id right?" in r.stderr
+    assert not out.exists()
 
 
 def test_recover_refuses_what_is_not_a_recording(tmp_path: Path) -> None:
