@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -273,6 +274,73 @@ def _check_exposure(conf: zenoh.Config, r: Role, security: Profile | None) -> No
         )
 
 
+def effective_endpoints(
+    settings: ZenohSettings, role: str = "console", security: Profile | None = None
+) -> tuple[list[str], list[str]]:
+    """(listen, connect): where a session of ``role`` would listen and connect.
+
+    The role's defaults and the Zenoh file included: what a start-up line should name.
+
+    Raises:
+        ConfigError: as :func:`build_config`.
+    """
+    conf = build_config(settings, role, security)
+    return _endpoints(conf, "listen"), _endpoints(conf, "connect")
+
+
+_IN_USE = re.compile(r"bound to ((?:tcp|tls|udp|quic)/\S+?:(\d+))")
+
+
+def port_taken(text: str, listen: list[str]) -> str | None:
+    """Zenoh's "address in use" error as one line: the endpoint, who holds it, the way out.
+
+    None when ``text`` is another error.
+    """
+    if "Address already in use" not in text and "os error 98" not in text:
+        return None
+    found = _IN_USE.search(text)
+    endpoint = found.group(1) if found else (listen[0] if listen else "the endpoint")
+    port = int(found.group(2)) if found else None
+    holder = who_listens(port) if port is not None else None
+    who = f"{holder} holds it" if holder else "another process holds it (a slave, a router?)"
+    other = f" (e.g. --listen {endpoint.rsplit(':', 1)[0]}:{port + 1})" if port else ""
+    return (
+        f"cannot listen on {endpoint}: the port is taken; {who}. Stop it, or listen "
+        f"elsewhere with --listen{other}"
+    )
+
+
+def who_listens(port: int) -> str | None:
+    """``pid N (command line)`` of a process listening on TCP ``port`` here.
+
+    From Linux's /proc, as far as this user may see; None elsewhere or when it cannot be told.
+    """
+    inodes = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            with open(table, encoding="ascii") as f:
+                rows = f.read().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            cols = row.split()
+            if len(cols) > 9 and cols[3] == "0A" and int(cols[1].rsplit(":", 1)[1], 16) == port:
+                inodes.add(f"socket:[{cols[9]}]")
+    if not inodes:
+        return None
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+            if not any(os.readlink(f"/proc/{pid}/fd/{fd}") in inodes for fd in fds):
+                continue
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:
+            continue
+        return f"pid {pid} ({cmd[:120]})"
+    return None
+
+
 @contextmanager
 def open_session(
     settings: ZenohSettings, role: str = "console", security: Profile | None = None
@@ -290,7 +358,8 @@ def open_session(
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
-        raise SessionError(f"cannot open a Zenoh session: {e}") from None
+        taken = port_taken(str(e), _endpoints(conf, "listen"))
+        raise SessionError(taken or f"cannot open a Zenoh session: {e}") from None
     try:
         yield session
     finally:

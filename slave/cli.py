@@ -24,7 +24,7 @@ from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.security import key_holders, profile_for
-from flexbridge.common.session import open_session
+from flexbridge.common.session import effective_endpoints, open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.common.states import Command
 from flexbridge.slave.config import SlaveConfig
@@ -141,11 +141,16 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
                             list(r.monitors),
                             list(r.routers),
                         )
+                    listen, connect = effective_endpoints(cfg.zenoh, "slave", profile)
+                    where = ", ".join(
+                        [f"listening on {e}" for e in listen]
+                        + [f"connecting to {e}" for e in connect]
+                    )
                     logging.getLogger("flexbridge.slave").info(
-                        "slave %s up: %s on %s, loop %g Hz",
+                        "slave %s up: %s, %s, loop %g Hz",
                         cfg.instrument.id,
                         args.hardware,
-                        ", ".join(cfg.zenoh.listen or cfg.zenoh.connect) or "(no endpoint)",
+                        where or "no endpoint (multicast scouting only)",
                         cfg.loop.rate_hz,
                     )
                     slave.run(stop)

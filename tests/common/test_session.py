@@ -24,8 +24,10 @@ from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import (
     build_config,
     command_qos,
+    effective_endpoints,
     latest_only,
     open_session,
+    port_taken,
     state_qos,
 )
 from flexbridge.common.states import JOINT_NAMES
@@ -295,7 +297,7 @@ def test_router_reports_a_listen_endpoint_in_use() -> None:
             timeout=30,
         )
     assert proc.returncode == 1
-    assert "cannot open a Zenoh session" in proc.stderr and "in use" in proc.stderr
+    assert "cannot listen on" in proc.stderr and "the port is taken" in proc.stderr
 
 
 def test_open_session_failure_is_a_session_error() -> None:
@@ -303,7 +305,10 @@ def test_open_session_failure_is_a_session_error() -> None:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
-        with pytest.raises(SessionError, match="in use"), open_session(listener(endpoint)):
+        with (
+            pytest.raises(SessionError, match="the port is taken"),
+            open_session(listener(endpoint)),
+        ):
             pass
 
 
@@ -335,3 +340,31 @@ def test_reconnect_settings_reach_zenoh() -> None:
     assert retry["period_max_ms"] == 800
     assert retry["period_init_ms"] == 200
     assert json.loads(conf.get_json("transport/unicast/open_timeout")) == 800
+
+
+def test_a_taken_port_is_one_line_naming_it_who_holds_it_and_the_way_out(
+    loopback_endpoint: str,
+) -> None:
+    port = int(loopback_endpoint.rsplit(":", 1)[1])
+    with (
+        open_session(listener(loopback_endpoint), "router"),
+        pytest.raises(SessionError) as caught,
+        open_session(listener(loopback_endpoint)),
+    ):
+        pass
+    text = str(caught.value)
+    assert text.startswith(f"cannot listen on {loopback_endpoint}: the port is taken; ")
+    assert f"pid {os.getpid()} (" in text  # this very process holds it
+    assert "--listen" in text
+    assert ".rs:" not in text and "zenoh-link" not in text  # none of Zenoh's build paths
+    assert effective_endpoints(listener(f"tcp/127.0.0.1:{port}"), "slave")[0] == [
+        f"tcp/127.0.0.1:{port}"
+    ]
+
+
+def test_the_effective_endpoints_are_the_roles_defaults_when_none_is_given() -> None:
+    listen, connect = effective_endpoints(ZenohSettings(), "slave")
+    assert listen == ["tcp/127.0.0.1:7447"]  # what the slave's up line names
+    assert connect == []
+    assert effective_endpoints(ZenohSettings(), "console")[0] == []  # a console never listens
+    assert port_taken("some other failure", ["tcp/127.0.0.1:1"]) is None
