@@ -122,6 +122,8 @@ class Slave:
         self.notifier = notifier or Notifier()
         """systemd's notify socket: READY once up, WATCHDOG from every loop cycle."""
         self.trace: Trace | None = Trace() if trace else None
+        self.realtime = False
+        """Whether the loop runs under SCHED_FIFO (set by :meth:`run`): a stall's advice."""
         """Every period, command latency and publication, for ``--trace`` (benchmarks)."""
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.stats = LoopStats()
@@ -233,6 +235,7 @@ class Slave:
     def run(self, stop: threading.Event) -> None:
         """Run the loop until ``stop`` is set; the motors are stopped on the way out."""
         outcome = make_realtime(self.cfg.loop.realtime_priority)
+        self.realtime = outcome.granted
         (log.info if outcome.granted or outcome.priority <= 0 else log.warning)(
             "%s", outcome.describe()
         )
@@ -285,7 +288,7 @@ class Slave:
             overrun_s = self.cfg.loop.overrun_fault_ms / 1000.0
             if tick.late_s > overrun_s:
                 lost = now - before if now and before else None
-                cause = watchdog.stall_cause(lost, tick.period_s, cpu.cpus)
+                cause = watchdog.stall_cause(lost, tick.period_s, cpu.cpus, realtime=self.realtime)
                 self.supervisor.late(tick.late_s, overrun_s, cause)
         return now
 

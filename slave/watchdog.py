@@ -154,12 +154,24 @@ def explain_silence(
 # --- slave stall ---
 
 
-def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int) -> str:
-    """Who took the time a late tick lost, from the CPU accounting over its window.
+MACHINE_PAUSED = (
+    "not a fault of flexbridge or the instrument: the machine stopped running it; run again"
+)
+"""Said after a stall that the hypervisor or the host caused."""
+NOT_REALTIME = (
+    "the slave runs without realtime priority: start it with --realtime-priority 20 "
+    "(docs/slave.md, Realtime scheduling) and other programs cannot hold it back"
+)
+"""Said after a stall that other programs caused, when the slave is not under SCHED_FIFO."""
+
+
+def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int, *, realtime: bool = True) -> str:
+    """Who took the time a late tick lost, from the CPU accounting, and what to do about it.
 
     ``lost`` is the machine's CPU time between the previous tick and this one (summed over
     ``cpus`` CPUs), ``window_s`` that interval. The accounting counts in 10 ms steps, so
-    only shares of a long window mean something.
+    only shares of a long window mean something. ``realtime``: whether the slave runs
+    under SCHED_FIFO (if not, the way out of other programs' load is to ask for it).
     """
     if lost is None or window_s <= 0:
         return "no CPU accounting to tell who took the time"
@@ -169,14 +181,15 @@ def stall_cause(lost: CpuTimes | None, window_s: float, cpus: int) -> str:
     capacity = accounted if accounted > 0 else window_s * cpus
     others = max(0.0, lost.busy - lost.own)
     if lost.steal >= 0.3 * capacity:
-        return f"the hypervisor took the CPUs (steal {lost.steal * 1000:.0f} ms)"
+        return f"the hypervisor took the CPUs (steal {lost.steal * 1000:.0f} ms); {MACHINE_PAUSED}"
     if lost.idle >= 0.5 * capacity:
         return (
             f"the machine paused: its CPUs were idle {lost.idle / capacity:.0%} of the "
-            "time while the slave was due (the host or hypervisor held it back)"
+            f"time while the slave was due (the host or hypervisor held it back); {MACHINE_PAUSED}"
         )
     if others >= 0.5 * capacity:
-        return f"other programs kept the CPUs busy ({others / capacity:.0%} of them)"
+        advice = "" if realtime else f"; {NOT_REALTIME}"
+        return f"other programs kept the CPUs busy ({others / capacity:.0%} of them){advice}"
     if lost.own >= 0.5 * window_s:
         # a pause of the whole machine is booked to whichever thread was on the CPU
         return (

@@ -318,6 +318,17 @@ def test_a_stall_is_blamed_on_whoever_took_the_time() -> None:
     # the accounting lags: only half the window counted yet, all of it busy elsewhere
     assert "other programs kept the CPUs busy (97%" in cause(0.098, 0.0, 0.0, 0.003)
     assert watchdog.stall_cause(None, window, cpus).startswith("no CPU accounting")
+    # the way out: the machine's pause is the machine's; others' load, realtime priority
+    assert cause(0.01, 0.19, 0.0, 0.005).endswith(watchdog.MACHINE_PAUSED)
+    assert cause(0.05, 0.05, 0.10, 0.0).endswith(watchdog.MACHINE_PAUSED)
+    assert "--realtime-priority" not in cause(0.195, 0.005, 0.0, 0.01)  # it has it already
+    unprioritized = watchdog.stall_cause(
+        CpuTimes(0.195, 0.005, 0.0, 0.01), window, cpus, realtime=False
+    )
+    assert unprioritized.endswith(
+        "start it with --realtime-priority 20 (docs/slave.md, "
+        "Realtime scheduling) and other programs cannot hold it back"
+    )
     v = watchdog.overrun_verdict(0.08, 0.05, FsmState.TELEOP, "the machine paused")
     assert v is not None
     assert v.detail.endswith("(bound 50 ms): the machine paused")
