@@ -120,10 +120,10 @@ seconds = positive_float(7 * 24 * 3600.0)
 
 
 CONSOLE_NOTE = (
-    "Without --connect, --listen or a Zenoh file (--zenoh-config, ZENOH_CONFIG) it connects "
+    "Without --connect, {listen} or a Zenoh file (--zenoh-config, ZENOH_CONFIG) it connects "
     "to tcp/127.0.0.1:7447, a slave on this machine; told to listen, it listens only."
 )
-"""The console commands' default, said in their help."""
+"""The console commands' default, said in their help (``{listen}``: their listen flag)."""
 
 
 def add_zenoh_arguments(
@@ -280,7 +280,9 @@ def add_instrument_arguments(parser: argparse.ArgumentParser, *, every: bool = F
 
 def add_console_arguments(parser: argparse.ArgumentParser, listen_flag: str = "--listen") -> None:
     """A console command's network flags: Zenoh's (its default said in the help) and security's."""
-    add_zenoh_arguments(parser, listen_flag=listen_flag, note=CONSOLE_NOTE)
+    add_zenoh_arguments(
+        parser, listen_flag=listen_flag, note=CONSOLE_NOTE.format(listen=listen_flag)
+    )
     add_security_arguments(parser)
 
 

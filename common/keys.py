@@ -17,6 +17,8 @@ from flexbridge.common.states import CRTK_COMMANDS, ID_PATTERN, Command
 
 DEFAULT_PREFIX = "flexbridge"
 DEFAULT_INSTRUMENT = "lap1"
+DEFAULT_MASTER = "master1"
+"""A master's id when its configuration names none (``[master] id``)."""
 ROLES = ("slave", "master", "monitor")
 """The roles that declare a liveliness token (``alive/<role>/<id>``)."""
 

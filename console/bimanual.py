@@ -144,7 +144,7 @@ class _Run:
                 self.views.by[inst],
             )
 
-    def kill_one(self, inst: str, report: list[str]) -> None:
+    def kill_one(self, inst: str, report: procs.Report) -> None:
         """SIGKILL ``inst``'s master: only ``inst`` faults, in time, with its motors stopped."""
         self.masters[inst].p.send_signal(signal.SIGKILL)
         killed = time.monotonic()
@@ -176,7 +176,7 @@ class _Run:
                 report.append(f"{other} stayed in TELEOP: " + " -> ".join(v.path()))
 
 
-def run_bimanual(out: Path, report: list[str], realtime_priority: int = 0) -> None:
+def run_bimanual(out: Path, report: procs.Report, realtime_priority: int = 0) -> None:
     """The bimanual steps; raises procs.DemoError at the first that misbehaves."""
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "bimanual.mcap"
@@ -199,7 +199,7 @@ def run_bimanual(out: Path, report: list[str], realtime_priority: int = 0) -> No
     _check_recording(recording, report)
 
 
-def _check_hand(inst: str, hand: str, positions: list[list[float]], report: list[str]) -> None:
+def _check_hand(inst: str, hand: str, positions: list[list[float]], report: procs.Report) -> None:
     """The joint this hand drove moved; every other joint of its instrument stayed still.
 
     ``positions``: the instrument's measured_js positions, in order.
@@ -224,7 +224,7 @@ def _check_hand(inst: str, hand: str, positions: list[list[float]], report: list
         )
 
 
-def _check_recording(recording: Path, report: list[str]) -> None:
+def _check_recording(recording: Path, report: procs.Report) -> None:
     """Both instruments recorded, each hand's joint moved, and its commands were its own.
 
     From the slaves' measured_js, first to last: the joint a hand drove moved and every

@@ -34,6 +34,7 @@ from flexbridge.console.procs import (
     Child,
     DemoError,
     Observed,
+    Report,
     bench_speeds,
     follow,
     free_port,
@@ -86,7 +87,7 @@ def session_script() -> str:
 
 
 def run(  # noqa: PLR0915 - the demo's steps, in order
-    out: Path, report: list[str], motion_s: float = 1.5, realtime_priority: int = 0
+    out: Path, report: Report, motion_s: float = 1.5, realtime_priority: int = 0
 ) -> None:
     """The demo's steps; raises DemoError at the first that misbehaves."""
     out.mkdir(parents=True, exist_ok=True)
@@ -112,11 +113,13 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         return child
 
     try:
+        report.doing = "starting the slave on the simulated bench (its boards' checks)"
         slave = start("slave", ["slave", "--listen", endpoint, "--sim-socket", str(sock), *rt])
         if not slave.wait_line("INIT -> IDLE", 20):
             raise DemoError("the slave did not reach IDLE (see slave.log)")
         report.append(f"slave on the simulated bench, listening on {endpoint}: IDLE")
         report.append("slave's " + _realtime_line(out / "slave.log"))
+        report.doing = "starting the recorder and the monitor"
         recorder = start(
             "record", ["record", str(recording), *connect, "--listen", record_endpoint]
         )
@@ -126,6 +129,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             raise DemoError("the recorder did not start (see record.log)")
         wait_until(lambda: observed.states, 20, "the monitor's first state")
         time.sleep(0.3)
+        report.doing = "starting the master and its scripted SpaceMouse"
         master = start(
             "master",
             [
@@ -139,15 +143,18 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
                 record_endpoint,
             ],
         )
+        report.doing = "waiting for the scripted enable (the master's first commands)"
         wait_until(
             lambda: observed.state() == "TELEOP", 20, "TELEOP after the enable button", observed
         )
         report.append("master (scripted SpaceMouse): enable accepted, TELEOP")
         report.append("master's " + _realtime_line(out / "master.log"))
+        report.doing = "the scripted session: bend, turn the head, open and close the jaws"
         wait_until(
             lambda: "IDLE" in observed.path()[2:], 60, "the disable button (back to IDLE)", observed
         )
-        motion_at = len(report)  # the first session's motion, judged from the recording
+        report.append("first session done: the disable button, IDLE (judged at the end)")
+        report.doing = "the second enable"
         wait_until(
             lambda: observed.path()[-1] == "TELEOP" and observed.path().count("TELEOP") >= 2,
             20,
@@ -192,16 +199,17 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
                 child.stop(signal.SIGINT if child.name == "record" else signal.SIGTERM)
     # judged after the fact, from what the slave published and the recorder kept whole: the
     # live monitor only paces the steps, since at a console's priority it can lag seconds
-    _judge_recording(recording, killed, report, motion_at)
+    report.doing = "judging the recording and drawing its plot"
+    _judge_recording(recording, killed, report)
     _summarize_recording(recording, image, report)
 
 
-def _judge_recording(recording: Path, killed: float, report: list[str], motion_at: int) -> None:
+def _judge_recording(recording: Path, killed: float, report: Report) -> None:
     """The motion, the states and the final joints, from the slave's own messages.
 
     The first session (its first TELEOP to the IDLE after it) must bend about
     ``BEND_DEG`` and open the jaws about ``OPEN_DEG`` and close them again; no FAULT may come
-    before ``killed``. Its lines go in at ``motion_at``, the rest at the end of ``report``.
+    before ``killed``.
     """
     states: list[dict[str, Any]] = []
     measured: list[tuple[float, list[float]]] = []
@@ -227,12 +235,14 @@ def _judge_recording(recording: Path, killed: float, report: list[str], motion_a
     bend_max = max(math.degrees(p[0]) for p in first)
     head_max = max(math.degrees(p[1]) for p in first)
     jaw_max, jaw_end = max(jaws), jaws[-1]
-    report[motion_at:motion_at] = [
-        f"bend reached {bend_max:.1f} deg (asked about {BEND_DEG:g}); "
-        f"head turned {head_max:.1f} deg",
+    report.append(
+        f"first session, from the recording: bend reached {bend_max:.1f} deg (asked about "
+        f"{BEND_DEG:g}); head turned {head_max:.1f} deg"
+    )
+    report.append(
         f"jaws opened to {jaw_max:.1f} deg (asked about {OPEN_DEG:g}) "
-        f"and closed to {jaw_end:.1f} deg",
-    ]
+        f"and closed to {jaw_end:.1f} deg"
+    )
     if abs(bend_max - BEND_DEG) > 0.2 * BEND_DEG:
         raise DemoError(f"bending reached {bend_max:.1f} deg, not about {BEND_DEG:g}")
     if abs(jaw_max - OPEN_DEG) > 0.2 * OPEN_DEG or jaw_end > 5.0:
@@ -275,7 +285,7 @@ def _realtime_line(log: Path) -> str:
     return "scheduling: not reported"
 
 
-def _summarize_recording(recording: Path, image: Path, report: list[str]) -> None:
+def _summarize_recording(recording: Path, image: Path, report: Report) -> None:
     counts: dict[str, int] = {}
     sent: dict[tuple[str, int], int] = {}
     echo: list[float] = []
@@ -346,30 +356,71 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge demo") -> in
     if Path(args.out).exists() and not Path(args.out).is_dir():
         return error(prog, f"--out {args.out}: exists and is not a directory", 2)
     out = Path(args.out)
-    report: list[str] = []
+    report = Report()
     started = time.monotonic()
     # SIGTERM and SIGHUP end the demo like Ctrl-C: through run()'s cleanup, which stops
     # every child process (without it they would outlive the demo)
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _interrupted)
-    try:
-        if args.bimanual:
-            run_bimanual(out, report, args.realtime_priority)
-        else:
-            run(out, report, args.duration, args.realtime_priority)
-    except DemoError as e:
-        for line in report:
-            print(f"  {line}")
-        print(f"{prog}: FAILED: {e} (logs in {out}/)", file=sys.stderr)
-        return 1
-    print(
+    report.say(
         "flexbridge demo --bimanual: two slaves, two masters, a router, a recorder and a "
         "monitor as processes over Zenoh on loopback"
         if args.bimanual
         else "flexbridge demo: slave, master, recorder and monitor as processes over Zenoh "
         "on loopback"
     )
-    for line in report:
-        print(f"  {line}")
-    print(f"  every step behaved ({time.monotonic() - started:.1f} s)")
+    try:
+        if args.bimanual:
+            run_bimanual(out, report, args.realtime_priority)
+        else:
+            run(out, report, args.duration, args.realtime_priority)
+    except DemoError as e:
+        report.close()
+        print(f"{prog}: FAILED: {e} (logs in {out}/)", file=sys.stderr, flush=True)
+        hint = failure_hint(str(e))
+        if hint:
+            print(f"{prog}: {hint}", file=sys.stderr, flush=True)
+        return 1
+    finally:
+        report.close()
+    report.say(f"  every step behaved ({time.monotonic() - started:.1f} s)")
+    report.say(next_steps(out, args.bimanual))
     return 0
+
+
+PAUSED = ("the machine paused", "the hypervisor took the CPUs", "machine stopped running it")
+
+
+def failure_hint(why: str) -> str:
+    """What to do after a failure the demo did not cause (a machine pause, a busy machine)."""
+    if any(p in why for p in PAUSED):
+        return (
+            "this machine (or its host) paused the demo's processes: that is the machine's "
+            "doing, not flexbridge's or the instrument's. Run it again (make demo); on a VM "
+            "that pauses often, give it dedicated CPUs"
+        )
+    if "other programs kept the CPUs busy" in why:
+        return (
+            "other programs kept this machine's CPUs busy. Run it again when they are done, "
+            "or grant realtime priority (docs/slave.md, Realtime scheduling)"
+        )
+    return ""
+
+
+def next_steps(out: Path, bimanual: bool) -> str:
+    """The three things to try after a demo that behaved."""
+    recording = out / ("bimanual.mcap" if bimanual else "demo.mcap")
+    lines = [
+        "next:",
+        "  1. run the parts yourself, each in its own terminal:",
+        "       flexbridge slave --realtime-priority 20",
+        "       flexbridge monitor",
+        "       flexbridge master --input sim:docs/examples/spacemouse_demo.toml "
+        "--realtime-priority 20",
+        f"  2. open the recording {recording} in Foxglove (Open local file), with the layout "
+        f"from flexbridge foxglove --layout {out}/layout.json; or draw it again: "
+        f"flexbridge plot {recording} -o {out}/again.png",
+        "  3. the real thing: docs/network.md (two machines, TLS and access rules) and "
+        "deploy/README.md (the slave on a Raspberry Pi under systemd)",
+    ]
+    return "\n".join(lines)

@@ -38,7 +38,7 @@ from flexbridge.common.args import (
     split_host_port,
 )
 from flexbridge.common.errors import ConfigError, MissingExtraError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_MASTER, DEFAULT_PREFIX
 from flexbridge.common.messages import LinkQuality, Message, OperatingState, ServoJv, SetpointJs
 from flexbridge.common.security import endpoint_is_loopback
 from flexbridge.common.session import open_session
@@ -159,7 +159,7 @@ JOINT_LABELS = ("q1 bend [rad]", "q2 head [rad]", "q3 slider [m]", "q4 rod [rad]
 
 
 def layout(
-    prefix: str = DEFAULT_PREFIX, instrument: str = DEFAULT_INSTRUMENT, master: str = "m1"
+    prefix: str = DEFAULT_PREFIX, instrument: str = DEFAULT_INSTRUMENT, master: str = DEFAULT_MASTER
 ) -> str:
     """The Foxglove layout for one instrument (JSON), built with foxglove-sdk's layout types.
 
@@ -235,6 +235,12 @@ def parse_listen(text: str) -> tuple[str, int]:
     Raises:
         ConfigError: not a host and a port 0-65535.
     """
+    if "/" in text:  # a Zenoh endpoint (tcp/HOST:PORT) where the WebSocket's HOST:PORT goes
+        raise ConfigError(
+            f"--listen {text}: the Foxglove WebSocket's HOST:PORT (for example "
+            f"{DEFAULT_LISTEN}), not a Zenoh endpoint; Zenoh's own listener is "
+            "--zenoh-listen ENDPOINT"
+        )
     found = split_host_port(text)
     if found is None:
         raise ConfigError(f"--listen {text}: must be HOST:PORT, for example {DEFAULT_LISTEN}")
@@ -262,7 +268,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         action="store_true",
         help="print the Foxglove layout for --instrument (and --master) and exit",
     )
-    parser.add_argument("--master", default="m1", help="the master the layout plots (default m1)")
+    parser.add_argument(
+        "--master",
+        default=DEFAULT_MASTER,
+        help=f"the master the layout plots (default {DEFAULT_MASTER}, a master's default id)",
+    )
     add_console_arguments(parser, listen_flag="--zenoh-listen")
     return parser
 

@@ -12,9 +12,11 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from flexbridge.common.args import error, image_path
 from flexbridge.common.states import JOINT_NAMES
@@ -85,8 +87,53 @@ def load_series(path: str | Path, instrument: str | None = None) -> Series:  # n
     return s
 
 
-def plot(series: Series, out: str | Path, title: str = "") -> None:
-    """Draw the four panels into ``out``.
+NO_COMMANDS = (
+    "no servo_jv in this recording: peer to peer a recorder hears a master only if that "
+    "master connects to it too (flexbridge record --listen EP, flexbridge master --connect "
+    "EP), or through a router"
+)
+NO_ECHO = "no setpoint_js echoed the seq of a recorded servo_jv"
+
+
+def empty_panels(series: Series) -> dict[str, str]:
+    """Why a panel is empty, by panel (``velocities``, ``echo``): said on the plot itself."""
+    why: dict[str, str] = {}
+    if not series.commanded:
+        why["velocities"] = "commanded: " + NO_COMMANDS
+        why["echo"] = NO_COMMANDS
+    elif not series.echo:
+        why["echo"] = NO_ECHO
+    return why
+
+
+def _explain(fig: Any, axes: Any, series: Series) -> dict[str, str]:
+    """The legend of the states' colours, and why an empty panel is empty, on the figure."""
+    empty = empty_panels(series)
+    for panel, ax in (("velocities", axes[2]), ("echo", axes[3])):
+        if panel in empty:
+            ax.text(
+                0.5,
+                0.5,
+                textwrap.fill(empty[panel], 90),
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="#555555",
+            )
+    from matplotlib.lines import Line2D  # noqa: PLC0415 - with matplotlib, above
+    from matplotlib.patches import Patch  # noqa: PLC0415
+
+    handles: list[Any] = [Patch(color=c, label=name) for name, c in STATE_COLOURS.items()]
+    handles.append(Line2D([], [], color="red", lw=1, label="a FAULT, its cause beside it"))
+    fig.legend(handles=handles, loc="upper right", ncol=5, fontsize=8, title="FSM state")
+    return empty
+
+
+def plot(series: Series, out: str | Path, title: str = "") -> dict[str, str]:
+    """Draw the four panels into ``out``, with a legend of the FSM states' colours.
+
+    Returns :func:`empty_panels`: what the plot says about its empty panels.
 
     Raises:
         PlotError: matplotlib is missing.
@@ -148,10 +195,12 @@ def plot(series: Series, out: str | Path, title: str = "") -> None:
         ax.plot([t for t, _ in series.echo], [e for _, e in series.echo], ".", ms=2)
     ax.set_ylabel("command -> echo [ms]")
     ax.set_xlabel("time [s]")
-    fig.suptitle(title or "flexbridge recording")
-    fig.tight_layout()
+    empty = _explain(fig, axes, series)
+    fig.suptitle(title or "flexbridge recording", x=0.02, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(out, dpi=110)
     plt.close(fig)
+    return empty
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
@@ -173,10 +222,12 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge plot") -> in
     try:
         check_recording(args.recording)
         series = load_series(args.recording, args.instrument)
-        plot(series, args.out, title=Path(args.recording).name)
+        empty = plot(series, args.out, title=Path(args.recording).name)
     except (PlotError, RecordError) as e:
         return error(prog, e, 2)
     except OSError as e:
         return error(prog, f"{args.out}: {e.strerror}", 1)
     print(f"wrote {args.out}")
+    for panel, why in empty.items():
+        print(f"  {panel} panel empty: {why}")
     return 0

@@ -3,7 +3,8 @@
 The demos import neither master nor slave code: they run them as ``flexbridge``
 processes and read what they publish, as any user would. :class:`Child` is one such
 process, its output lines in a queue and a log file; :class:`Observed` is what a monitor's
-JSON stream showed; :func:`bench_speeds` reads a simulated bench's board speeds.
+JSON stream showed; :func:`bench_speeds` reads a simulated bench's board speeds;
+:class:`Report` prints each line of a demo's report as it happens.
 """
 
 from __future__ import annotations
@@ -21,6 +22,58 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+HEARTBEAT_S = 4.0
+"""A demo that has said nothing for this long says what it is doing."""
+
+
+class Report:
+    """A demo's report: each line printed (flushed) as it is added, and a heartbeat.
+
+    While the demo waits, a line at least every :data:`HEARTBEAT_S` says what for
+    (:attr:`doing`), so nobody stares at a silent terminal.
+    """
+
+    def __init__(self, out: Any = None) -> None:
+        self.lines: list[str] = []
+        self.doing = ""
+        """What the demo is waiting for now (the heartbeat's words)."""
+        self._out = out
+        self._lock = threading.Lock()
+        self._last = time.monotonic()
+        self._stop = threading.Event()
+        self._beat = threading.Thread(target=self._heartbeat, name="report", daemon=True)
+        self._beat.start()
+
+    def _print(self, text: str) -> None:
+        with self._lock:
+            print(text, file=self._out or sys.stdout, flush=True)
+            self._last = time.monotonic()
+
+    def say(self, text: str) -> None:
+        """A line that is not part of the report (the header, the next steps)."""
+        self._print(text)
+
+    def append(self, line: str) -> None:
+        """A line of the report, printed now."""
+        self.lines.append(line)
+        self._print(f"  {line}")
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(0.5):
+            if time.monotonic() - self._last >= HEARTBEAT_S:
+                self._print(f"  ... {self.doing or 'working'}")
+
+    def close(self) -> None:
+        """No more heartbeats."""
+        self._stop.set()
+        self._beat.join(timeout=2)
+
+    def __iter__(self) -> Any:
+        return iter(self.lines)
+
+    def __len__(self) -> int:
+        return len(self.lines)
 
 
 def free_port() -> int:

@@ -17,6 +17,7 @@ from flexbridge.common.config import (
     section,
     setting,
 )
+from flexbridge.common.keys import DEFAULT_MASTER
 from flexbridge.common.security import SecuritySettings
 
 AXIS_CHOICES = ("tx", "ty", "tz", "rx", "ry", "rz", "")
@@ -46,7 +47,7 @@ class MasterSettings:
     """Who this master is, and how often it sends commands."""
 
     id: str = setting(
-        "master1", "master id, in every command and in its liveliness token", check=id_problem
+        DEFAULT_MASTER, "master id, in every command and in its liveliness token", check=id_problem
     )
     publish_rate_hz: float = setting(
         100.0, "command rate when no new HID report arrives", unit="Hz", range=(20, 1000)

@@ -97,6 +97,23 @@ def test_ros2_refuses_a_namespace_that_would_share_the_native_keys() -> None:
     assert "must not share the native msgpack keys" in done.stderr
 
 
+def test_foxglove_names_the_flag_a_zenoh_endpoint_belongs_to() -> None:
+    done = subprocess.run(
+        flexbridge("foxglove", "--listen", "tcp/127.0.0.1:7451", "--seconds", "1"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "HOST:PORT (for example 127.0.0.1:8765), not a Zenoh endpoint" in done.stderr
+    assert "--zenoh-listen ENDPOINT" in done.stderr
+    assert "beyond loopback" not in done.stderr  # it is loopback: the form was wrong
+    helped = subprocess.run(
+        flexbridge("foxglove", "--help"), capture_output=True, text=True, timeout=60
+    )
+    assert "Without --connect, --zenoh-listen or" in " ".join(helped.stdout.split())
+
+
 def _frames(
     ws: Any,
     until: Callable[[dict[int, list[dict[str, Any]]]], bool],
@@ -216,12 +233,15 @@ def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_make
 
     walk(json.loads(shipped))
     served = {f"/flexbridge/lap1/{t}" for t in TOPICS if t not in ("servo_jv", "link/quality")}
-    served |= {"/flexbridge/lap1/servo_jv/m1", "/flexbridge/lap1/state", "/flexbridge/lap1/rtt"}
-    served |= {"/flexbridge/lap1/link/quality/slave", "/flexbridge/lap1/link/quality/m1"}
+    # the master a default configuration runs as: its panels must not stay empty
+    m = "master1"
+    served |= {f"/flexbridge/lap1/servo_jv/{m}", "/flexbridge/lap1/state", "/flexbridge/lap1/rtt"}
+    served |= {"/flexbridge/lap1/link/quality/slave", f"/flexbridge/lap1/link/quality/{m}"}
     topics = {v.split(".", 1)[0] for v in values}
     assert topics <= served, topics - served
     assert {
         "/flexbridge/lap1/rtt",
         "/flexbridge/lap1/state",
         "/flexbridge/lap1/setpoint_js",
+        "/flexbridge/lap1/servo_jv/master1",
     } <= topics

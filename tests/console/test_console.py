@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
+import io
 import json
 import math
 import signal
@@ -19,7 +20,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from flexbridge.common.messages import JawScissor, MeasuredJs, OperatingState
 from flexbridge.common.states import JOINT_NAMES, CrtkState, FaultCause, FsmState
-from flexbridge.console.procs import DemoError
+from flexbridge.console.procs import DemoError, Report
 from flexbridge.console.record import Recorder, read_messages
 from flexbridge.console.topics import TOPICS, from_json, parse_channel
 from tests.bridges.foxglove_schema import problems
@@ -360,6 +361,9 @@ def test_plot_draws_a_recording(slave: Proc, loopback_endpoint: str, tmp_path: P
     done = run("plot", str(out), "-o", str(tmp_path / "run.png"))
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "run.png").stat().st_size > 10_000
+    # no master here: the empty panels say why, on the plot and on stdout
+    assert "echo panel empty: no servo_jv in this recording: peer to peer" in done.stdout
+    assert "velocities panel empty" in done.stdout
     assert run("plot", str(tmp_path / "none.mcap"), "-o", "x.png").returncode == 2
 
 
@@ -485,11 +489,16 @@ def test_the_demo_judges_the_motion_from_the_recording(tmp_path: Path) -> None:
         rec.finish()
         return path
 
-    report = ["first", "last"]
-    _judge_recording(recording(45.0), killed=10.0, report=report, motion_at=1)
-    assert report[1].startswith("bend reached 45.0 deg") and report[2].startswith("jaws opened")
-    assert "states passed through: IDLE -> TELEOP -> IDLE" in report
+    printed = io.StringIO()
+    report = Report(printed)
+    _judge_recording(recording(45.0), killed=10.0, report=report)
+    lines = list(report)
+    assert lines[0].startswith("first session, from the recording: bend reached 45.0 deg")
+    assert lines[1].startswith("jaws opened")
+    assert "states passed through: IDLE -> TELEOP -> IDLE" in lines
+    assert printed.getvalue().splitlines() == [f"  {line}" for line in lines]  # as they came
     with pytest.raises(DemoError, match=r"bending reached 10\.0 deg"):
-        _judge_recording(recording(10.0), killed=10.0, report=[], motion_at=0)
+        _judge_recording(recording(10.0), killed=10.0, report=Report(io.StringIO()))
     with pytest.raises(DemoError, match="unexpected FAULT before the kill: encoder_stuck"):
-        _judge_recording(recording(45.0, fault_at=6.0), killed=10.0, report=[], motion_at=0)
+        _judge_recording(recording(45.0, fault_at=6.0), killed=10.0, report=Report(io.StringIO()))
+    report.close()
