@@ -87,17 +87,28 @@ def _listen_note(beyond: bool) -> str:
     return "# it listens on loopback only"
 
 
-def slave_unit(cfg: SlaveConfig, venv: Path, config_path: str, allow: Sequence[str] = ()) -> str:
-    """The slave's systemd unit for this config and this venv."""
+def slave_unit(
+    cfg: SlaveConfig, venv: Path, config_path: str, allow: Sequence[str] = (), source: str = ""
+) -> str:
+    """The slave's systemd unit for this config and this venv.
+
+    ``source``: the file ``cfg`` was read from, for the header (the built-in defaults when
+    empty: the header then says to regenerate once ``config_path`` exists).
+    """
     exe = venv / "bin" / "flexbridge"
     docs = venv / "share" / "flexbridge" / "docs" / "slave.md"
     i2c = f"/dev/i2c-{cfg.boards.bus}"
     chip = cfg.encoders.chip
     listens_beyond = any(not endpoint_is_loopback(e) for e in cfg.zenoh.listen)
     allowed = " ".join(ip_allow(cfg, allow))
+    made_from = source or (
+        f"the built-in defaults ({config_path} was not there; regenerate once it is)"
+    )
     return f"""\
-# systemd unit for the flexbridge slave, made by `flexbridge deploy unit slave` for
-# {config_path} (I2C bus {cfg.boards.bus}, GPIO chip {chip}). Regenerate it when they change.
+# systemd unit for the flexbridge slave, made by `flexbridge deploy unit slave`
+# from {made_from}:
+# I2C bus {cfg.boards.bus}, GPIO chip {chip}, addresses allowed: {allowed}.
+# It runs the slave with {config_path}; regenerate it when that file changes.
 [Unit]
 Description=flexbridge slave (4-DOF flexible laparoscopic instrument)
 Documentation=file://{docs}
@@ -218,7 +229,12 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="what", required=True, metavar="FILE")
     unit = sub.add_parser("unit", help="a systemd unit: slave (system) or master (user)")
     unit.add_argument("role", choices=("slave", "master"))
-    unit.add_argument("--config", metavar="FILE", help="the role's TOML (default: built-in)")
+    unit.add_argument(
+        "--config",
+        metavar="FILE",
+        help="the role's TOML the unit is made from (default: the --config-path file where it "
+        "exists, else the built-in defaults)",
+    )
     unit.add_argument(
         "--config-path",
         help="where the unit reads the TOML (default /etc/flexbridge/slave.toml, "
@@ -255,9 +271,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge deploy") -> 
         elif args.role == "slave":
             for net in args.allow:
                 ipaddress.ip_network(net, strict=False)
-            cfg = load(SlaveConfig, args.config)
             path = args.config_path or "/etc/flexbridge/slave.toml"
-            sys.stdout.write(slave_unit(cfg, Path(args.venv), path, args.allow))
+            # the unit follows the file it will run with, where that file is already there
+            source = args.config or (path if Path(path).is_file() else "")
+            cfg = load(SlaveConfig, source or None)
+            sys.stdout.write(slave_unit(cfg, Path(args.venv), path, args.allow, source))
         else:
             path = args.config_path or "%h/.config/flexbridge/master.toml"
             sys.stdout.write(master_unit(Path(args.venv), path))

@@ -170,6 +170,31 @@ def test_the_unit_follows_the_configured_bus_and_chip() -> None:
     assert ip_allow(wide, ["192.168.1.0/24"]) == ["localhost", "192.168.1.0/24"]
 
 
+def test_without_config_the_unit_follows_the_file_it_will_run_with(tmp_path: Path) -> None:
+    def unit(*argv: str) -> str:
+        done = subprocess.run(
+            [sys.executable, "-m", "flexbridge.tools", "deploy", "unit", "slave", *argv],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 0, done.stderr
+        return done.stdout
+
+    toml = tmp_path / "slave.toml"
+    toml.write_text(
+        '[boards]\nbus = 3\n[zenoh]\nlisten = ["tls/0.0.0.0:7447"]\n'
+        '[security]\nenabled = true\ncerts_dir = "/c"\n'
+    )
+    there = unit("--venv", "/opt/fb", "--config-path", str(toml))
+    assert f"# from {toml}:" in there
+    assert "DeviceAllow=/dev/i2c-3 rw" in there
+    assert "IPAddressAllow=localhost any" in there  # a Pi listening on tls/0.0.0.0 is reachable
+    assert f"--config {toml}" in there
+    absent = unit("--venv", "/opt/fb", "--config-path", str(tmp_path / "none.toml"))
+    assert "from the built-in defaults" in absent and "regenerate once it is" in absent
+
+
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
 def test_systemd_accepts_the_unit_and_rates_it_well(tmp_path: Path) -> None:
     unit = tmp_path / "flexbridge-slave.service"
