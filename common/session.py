@@ -19,7 +19,8 @@ import contextlib
 import json
 import os
 import re
-from collections.abc import Iterator
+import socket
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -339,6 +340,45 @@ def who_listens(port: int) -> str | None:
             continue
         return f"pid {pid} ({cmd[:120]})"
     return None
+
+
+def unreached(session: zenoh.Session, connect: Sequence[str]) -> str | None:
+    """Why nothing is heard, when no Zenoh peer or router is connected.
+
+    Per endpoint: whether anything listens there (a TCP connect), and what a listener that
+    opened no session means.
+
+    None while a peer or a router is connected (then the silence is the instrument's id,
+    or a slave that is not there behind a router).
+    """
+    info = session.info
+    if list(info.peers_zid()) or list(info.routers_zid()):
+        return None
+    said = []
+    for endpoint in connect:
+        proto, _, rest = endpoint.partition("/")
+        host, _, port_text = rest.split("#", 1)[0].rpartition(":")
+        if proto not in ("tcp", "tls") or not port_text.isdigit():
+            continue
+        host, port = host.strip("[]"), int(port_text)
+        try:
+            with socket.create_connection((host, port), timeout=0.5):
+                pass
+        except OSError:
+            said.append(f"nothing listens at {endpoint} (is the slave running, at that address?)")
+            continue
+        if proto == "tcp":
+            said.append(
+                f"something listens at {endpoint} but no Zenoh session opened: a slave under "
+                "the security profile speaks TLS only (--certs DIR and tls/HOST:PORT)"
+            )
+        else:
+            said.append(
+                f"something listens at {endpoint} but the TLS session failed: check the "
+                "certificates (--certs DIR: the same CA, this machine's own certificate) and "
+                "that the peer speaks TLS"
+            )
+    return "; ".join(said) or "no Zenoh peer or router connected"
 
 
 @contextmanager

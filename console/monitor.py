@@ -37,7 +37,7 @@ from flexbridge.common.messages import (
     OperatingState,
     SetpointJs,
 )
-from flexbridge.common.session import open_session
+from flexbridge.common.session import effective_endpoints, open_session, unreached
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.topics import STATE_TOPICS, as_json
@@ -191,6 +191,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                 done.set()
 
     deadline = time.monotonic() + args.seconds if args.seconds else math.inf
+    unheard = _Unheard(effective_endpoints(settings, "console", profile)[1])
     with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
         watch = Watch(
             session,
@@ -219,8 +220,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                             fetch.start()
                             fetchers.append(fetch)
                     texts = [render(i, v, now) for i, v in sorted(views.items())]
+                why = unheard.check(session, now, views)
                 if args.json:
-                    status = _status(views, now, instrument)
+                    status = _status(views, now, instrument) + (f": {why}" if why else "")
                     if status != said:
                         print(status, file=sys.stderr, flush=True)
                         said = status
@@ -228,6 +230,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
                 screen = "\n\n".join(texts) or (
                     "waiting for the slave" + (f" of {instrument}" if instrument else "s")
                 )
+                if why:
+                    screen += f"\n{why}"
                 if tty:
                     out.write("\x1b[H\x1b[2J" + screen + "\n")
                 else:
@@ -237,7 +241,35 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
             watch.close()
             for fetch in fetchers:  # before the session closes under them
                 fetch.join(timeout=3.0)
+        if args.seconds and not unheard.heard and not stop.is_set():
+            why = unheard.check(session, math.inf, {}) or "no operating_state arrived"
+            return error(prog, f"heard no slave in {args.seconds:g} s: {why}", 1)
     return 0
+
+
+class _Unheard:
+    """Why no slave is heard, once it has been quiet a while (rated: it probes the network)."""
+
+    AFTER_S = 3.0
+    EVERY_S = 2.0
+
+    def __init__(self, connect: Sequence[str]) -> None:
+        self.connect = connect
+        self.heard = False
+        self.start = time.monotonic()
+        self._next = self.start + self.AFTER_S
+        self._why = ""
+
+    def check(self, session: Any, now: float, views: dict[str, InstrumentView]) -> str:
+        """The reason while nothing has been heard (empty once a slave is)."""
+        if any("operating_state" in v.latest for v in views.values()):
+            self.heard = True
+        if self.heard:
+            return ""
+        if now >= self._next:
+            self._next = time.monotonic() + self.EVERY_S
+            self._why = unreached(session, self.connect) or ""
+        return self._why
 
 
 def _status(views: dict[str, InstrumentView], now: float, instrument: str | None) -> str:

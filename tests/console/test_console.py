@@ -502,3 +502,22 @@ def test_the_demo_judges_the_motion_from_the_recording(tmp_path: Path) -> None:
     with pytest.raises(DemoError, match="unexpected FAULT before the kill: encoder_stuck"):
         _judge_recording(recording(45.0, fault_at=6.0), killed=10.0, report=Report(io.StringIO()))
     report.close()
+
+
+def test_a_monitor_that_hears_no_slave_says_why(
+    procs: Callable[[list[str]], Proc], tmp_path: Path
+) -> None:
+    certs = tmp_path / "certs"
+    for argv in (("init",), ("issue", "slave", "lap1")):
+        assert run("certs", argv[0], "--dir", str(certs), *argv[1:]).returncode == 0
+    port = free_port()
+    secure = procs(flexbridge("slave", "--certs", str(certs), "--listen", f"tls/127.0.0.1:{port}"))
+    secure.expect("INIT -> IDLE")
+    plain = run("monitor", "--json", "--seconds", "5", "--connect", f"tcp/127.0.0.1:{port}")
+    assert plain.returncode == 1
+    assert f"heard no slave in 5 s: something listens at tcp/127.0.0.1:{port}" in plain.stderr
+    assert "speaks TLS only (--certs DIR and tls/HOST:PORT)" in plain.stderr
+    nobody = free_port()
+    absent = run("monitor", "--json", "--seconds", "4", "--connect", f"tcp/127.0.0.1:{nobody}")
+    assert absent.returncode == 1
+    assert f"nothing listens at tcp/127.0.0.1:{nobody}" in absent.stderr
