@@ -94,9 +94,9 @@ class RosterSettings:
         check=id_problem,
     )
     routers: tuple[str, ...] = setting(
-        ("router",),
+        (),
         "routers that relay for this instrument (certificate router.<name>); they enforce "
-        "the same rules, so the slave lets them carry its keys",
+        "the same rules, so the slave lets them carry its keys (none unless named)",
         check=id_problem,
     )
 
@@ -309,6 +309,20 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
         carrier(cert_name("router", r))
     if slave_behind:
         carrier(cert_name("slave", keys.instrument))
+    else:
+        # a second slave with this instrument's certificate, peer to peer: its presence
+        # only (the slave tokens, both ways), so that the twin check sees it and it sees
+        # this one; nothing it could command or publish
+        presence = [f"{b}/alive/slave/**"]
+        tokens = ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+        grant(
+            "twin",
+            cert_name("slave", keys.instrument),
+            [
+                _rule("presence_in", "ingress", tokens, presence),
+                _rule("presence_out", "egress", [*tokens, "reply"], presence),
+            ],
+        )
     return {
         "enabled": True,
         "default_permission": "deny",

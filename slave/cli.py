@@ -23,7 +23,7 @@ from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
-from flexbridge.common.security import key_holders, profile_for
+from flexbridge.common.security import SlaveSecuritySettings, key_holders, profile_for
 from flexbridge.common.session import effective_endpoints, open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.common.states import Command
@@ -54,6 +54,10 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
         description="Run the instrument: the state machine, the watchdog and the control "
         "loop, on the Motoron boards or on the simulated bench. SIGINT or SIGTERM stops "
         "the motors, then closes the session.",
+        epilog="Under the security profile (--certs DIR) who may do what comes only from the "
+        "[security.roster] table of the --config TOML (masters, operators, monitors, "
+        "stop_buttons, routers; docs/network.md): a slave whose roster names no master and "
+        "no operator refuses to start, since nobody could command it.",
     )
     parser.add_argument("--config", metavar="FILE", help="slave.toml (default: built-in defaults)")
     parser.add_argument(
@@ -84,6 +88,19 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
+def nobody_may_command(sec: SlaveSecuritySettings) -> str | None:
+    """Why a secure slave would be useless (a roster with no master and no operator)."""
+    r = sec.roster
+    if not sec.enabled or r.masters or r.operators:
+        return None
+    return (
+        "the security profile is on, but its roster names no master and no operator: every "
+        "command would be refused unanswered. Name them in the slave's TOML (--config): "
+        '[security.roster] masters = ["m1"], operators = ["or1"], monitors = [...] '
+        "(docs/network.md, The security profile)"
+    )
+
+
 def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave") -> int:
     """Entry point of ``flexbridge slave``."""
     args = build_slave_parser(prog).parse_args(argv)
@@ -100,6 +117,9 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
         cfg = dataclasses.replace(
             cfg, loop=dataclasses.replace(cfg.loop, realtime_priority=args.realtime_priority)
         )
+    unreachable = nobody_may_command(cfg.security)
+    if unreachable:
+        return error(prog, unreachable, 2)
     from flexbridge.slave.node import Slave  # noqa: PLC0415 - after argument checks
 
     try:

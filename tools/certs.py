@@ -145,7 +145,7 @@ def _load_ca(folder: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey
 
 def _san(hosts: Sequence[str]) -> x509.SubjectAlternativeName:
     names: list[x509.GeneralName] = []
-    for h in hosts:
+    for h in dict.fromkeys(hosts):  # each once, in order
         try:
             names.append(x509.IPAddress(ipaddress.ip_address(h)))
         except ValueError:
@@ -224,9 +224,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     iss.add_argument(
         "--host",
         action="append",
-        help="a host name or address the certificate answers for (repeatable; default "
-        "localhost, 127.0.0.1, ::1); a slave's or router's must include the one others "
-        "connect to",
+        help="a host name or address the certificate answers for, beside localhost, "
+        "127.0.0.1 and ::1, which it always names (repeatable); a slave's or router's must "
+        "include the one others connect to",
     )
     lst = sub.add_parser("list", help="the certificates in a folder")
     lst.add_argument("--dir", required=True)
@@ -241,7 +241,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge certs") -> i
         if args.action == "init":
             print(f"CA: {init_ca(folder, args.name)} (keep {folder / CA_KEY_FILE} offline)")
         elif args.action == "issue":
-            path = issue(folder, args.role, args.id, args.host or DEFAULT_HOSTS)
+            # the loopback names are kept beside any --host: a tool on the machine itself
+            # (ctl, monitor, doctor) connects to tls/127.0.0.1 and checks them too
+            path = issue(folder, args.role, args.id, [*DEFAULT_HOSTS, *(args.host or ())])
             print(f"{cert_name(args.role, args.id)}: {path} and {path.with_suffix('.key')}")
         else:
             if not folder.is_dir():

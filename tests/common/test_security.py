@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import stat
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +65,23 @@ def test_certs_makes_a_ca_and_leaves_with_private_keys_0600(tmp_path: Path) -> N
     with pytest.raises(certs.CertError, match="no CA here"):
         certs.issue(tmp_path / "elsewhere", "master", "m1")
     assert any("slave.lap1; hosts 127.0.0.1, pi.local" in line for line in certs.describe(tmp_path))
+
+
+def test_a_slaves_certificate_keeps_the_loopback_names_beside_its_hosts(tmp_path: Path) -> None:
+    """The step-1 certificate of docs/network.md still lets a tool on the Pi use 127.0.0.1."""
+    cli = [sys.executable, "-m", "flexbridge.tools", "certs"]
+    run = functools.partial(subprocess.run, capture_output=True, text=True, timeout=60)
+    assert run([*cli, "init", "--dir", str(tmp_path)]).returncode == 0
+    hosts = ["--host", "pi.local", "--host", "192.168.1.20"]
+    assert run([*cli, "issue", "--dir", str(tmp_path), "slave", "lap1", *hosts]).returncode == 0
+    cert = x509.load_pem_x509_certificate((tmp_path / "slave.lap1.pem").read_bytes())
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert san.get_values_for_type(x509.DNSName) == ["localhost", "pi.local"]
+    assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == [
+        "127.0.0.1",
+        "::1",
+        "192.168.1.20",
+    ]
 
 
 def test_the_tls_section_names_the_three_files_and_turns_mtls_on(tmp_path: Path) -> None:

@@ -511,13 +511,28 @@ def test_a_monitor_that_hears_no_slave_says_why(
     for argv in (("init",), ("issue", "slave", "lap1")):
         assert run("certs", argv[0], "--dir", str(certs), *argv[1:]).returncode == 0
     port = free_port()
-    secure = procs(flexbridge("slave", "--certs", str(certs), "--listen", f"tls/127.0.0.1:{port}"))
+    config = tmp_path / "slave.toml"
+    config.write_text('[security.roster]\nmasters = ["m1"]\n')
+    secure = procs(
+        flexbridge(
+            "slave",
+            "--config",
+            str(config),
+            "--certs",
+            str(certs),
+            "--listen",
+            f"tls/127.0.0.1:{port}",
+        )
+    )
     secure.expect("INIT -> IDLE")
+    nobody = run("slave", "--certs", str(certs), "--listen", f"tls/127.0.0.1:{free_port()}")
+    assert nobody.returncode == 2  # a roster that names no master and no operator
+    assert "its roster names no master and no operator" in nobody.stderr
     plain = run("monitor", "--json", "--seconds", "5", "--connect", f"tcp/127.0.0.1:{port}")
     assert plain.returncode == 1
     assert f"heard no slave in 5 s: something listens at tcp/127.0.0.1:{port}" in plain.stderr
     assert "speaks TLS only (--certs DIR and tls/HOST:PORT)" in plain.stderr
-    nobody = free_port()
-    absent = run("monitor", "--json", "--seconds", "4", "--connect", f"tcp/127.0.0.1:{nobody}")
+    gone = free_port()
+    absent = run("monitor", "--json", "--seconds", "4", "--connect", f"tcp/127.0.0.1:{gone}")
     assert absent.returncode == 1
-    assert f"nothing listens at tcp/127.0.0.1:{nobody}" in absent.stderr
+    assert f"nothing listens at tcp/127.0.0.1:{gone}" in absent.stderr

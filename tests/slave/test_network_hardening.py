@@ -221,6 +221,7 @@ enabled = true
 certs_dir = "{certs}"
 
 [security.roster]
+routers = ["router"]
 {roster}
 """
 

@@ -333,3 +333,29 @@ def test_a_slave_beyond_loopback_without_tls_refuses_to_start(tmp_path: Path) ->
     assert "without TLS" in done.stderr and "flexbridge certs" in done.stderr
     assert "--insecure" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_twin_slave_with_the_slave_certificate_is_refused_under_the_profile(
+    secure_slave: tuple[str, RemoteBench], pki: Path, tmp_path: Path
+) -> None:
+    endpoint, _bench = secure_slave
+    config = tmp_path / "twin.toml"
+    config.write_text(
+        f"""
+[zenoh]
+connect = ["{endpoint}"]
+listen = ["tls/127.0.0.1:{free_port()}"]
+
+[security]
+enabled = true
+certs_dir = "{pki / "good"}"
+
+[security.roster]
+masters = ["m1"]
+"""
+    )
+    twin = subprocess.run(
+        flexbridge("slave", "--config", str(config)), capture_output=True, text=True, timeout=60
+    )
+    assert twin.returncode == 2, twin.stdout + twin.stderr
+    assert "instrument 'lap1' already has a live slave" in twin.stderr
