@@ -31,9 +31,12 @@ $(BIN)/python:
 venv: $(BIN)/python
 	@find common master slave console tools -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
 	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ]; then \
-		echo "installing flexbridge[dev,plot,bridges,master,slave] into $(VENV) (the first time: a minute or two)"; \
-		$(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,master,slave]' --config-settings editable_mode=strict \
-		&& mv $(PKG_LIST).new $(PKG_LIST) && touch $(STAMP); \
+		echo "installing flexbridge[dev,plot,bridges,master,slave] into $(VENV) (the first time: a minute or two, about 500 MB)"; \
+		start=$$(date +%s); \
+		if $(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,master,slave]' --config-settings editable_mode=strict > $(VENV)/install.log 2>&1; then \
+			mv $(PKG_LIST).new $(PKG_LIST) && touch $(STAMP); \
+			echo "installed in $$(( $$(date +%s) - start )) s; $(VENV) holds $$(du -sm $(VENV) | cut -f1) MB (pip's output: $(VENV)/install.log)"; \
+		else cat $(VENV)/install.log; echo "the install failed (above; also in $(VENV)/install.log)"; exit 1; fi; \
 	else rm -f $(PKG_LIST).new; fi
 
 test: venv

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import shlex
 import shutil
+import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -191,3 +194,215 @@ def test_the_architectures_module_map_matches_the_tree() -> None:
     }
     assert sorted(tree - mentioned) == [], "modules the map does not name"
     assert sorted(mapped - tree) == [], "modules the map names that do not exist"
+
+
+# --- the docs' shell and Python snippets, run ---
+
+MARK = re.compile(r"^\s*<!-- doc-test: (.+?) -->\s*$")
+FENCE = re.compile(r"^(\s*)```(sh|python)\s*$")
+KINDS = ("run", "each line", "each line beside a slave", "run with run.mcap")
+"""What a snippet's mark may say, beside ``not here: <why>``:
+
+* ``run``: the block runs as one bash script (``set -e``) and exits 0;
+* ``each line``: each line runs and exits 0; a command that runs until it is stopped
+  (:data:`UNTIL_STOPPED`) gets :data:`WATCH_S` seconds, then SIGINT (Ctrl-C), as its reader
+  would, and must then end cleanly (exit 0);
+* ``... beside a slave``: the same, with a simulated slave on the default endpoint;
+* ``run with run.mcap``: a Python block, in a folder holding a ros2-profile recording.
+
+Every snippet runs in a fresh folder holding a copy of ``docs/`` and ``deploy/``, with
+this install's ``flexbridge`` first on the PATH, and must print no traceback.
+"""
+
+
+@dataclasses.dataclass(frozen=True)
+class Snippet:
+    page: str
+    line: int
+    lang: str
+    mark: str
+    body: str
+
+    def __str__(self) -> str:
+        return f"{self.page}:{self.line}"
+
+
+def snippets() -> list[Snippet]:
+    """Every sh and python block of README.md, deploy/README.md and docs/, with its mark."""
+    pages = [
+        ROOT / "README.md",
+        ROOT / "deploy" / "README.md",
+        *sorted((ROOT / "docs").glob("*.md")),
+    ]
+    found = []
+    for page in pages:
+        lines = page.read_text().split("\n")
+        for i, line in enumerate(lines):
+            fence = FENCE.match(line)
+            if fence is None:
+                continue
+            end = next(j for j in range(i + 1, len(lines)) if lines[j].strip().startswith("```"))
+            mark = MARK.match(lines[i - 1]) if i > 0 else None
+            body = "\n".join(x[len(fence.group(1)) :] for x in lines[i + 1 : end])
+            name = str(page.relative_to(ROOT))
+            found.append(Snippet(name, i + 1, fence.group(2), mark.group(1) if mark else "", body))
+    return found
+
+
+def test_every_snippet_says_whether_it_runs_here() -> None:
+    unmarked = [str(s) for s in snippets() if not s.mark]
+    assert not unmarked, f"mark these (<!-- doc-test: ... --> above the fence): {unmarked}"
+    for s in snippets():
+        if s.mark.startswith("not here: "):
+            assert len(s.mark) > len("not here: ") + 10, f"{s}: say why it cannot run here"
+        else:
+            assert s.mark in KINDS, f"{s}: {s.mark!r} is none of {KINDS}"
+    assert sum(s.mark in KINDS for s in snippets()) >= 7  # the docs keep runnable examples
+
+
+def _folder(tmp_path: Path) -> tuple[Path, dict[str, str]]:
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    shutil.copytree(ROOT / "deploy", tmp_path / "deploy")
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}"}
+    env["PYTHONUNBUFFERED"] = "1"
+    return tmp_path, env
+
+
+def _lines(body: str) -> list[str]:
+    """The commands of a block: its non-empty lines, comments dropped, continuations joined."""
+    out: list[str] = []
+    for raw in body.replace("\\\n", " ").split("\n"):
+        line = raw.strip()
+        if line and not line.startswith("#"):
+            out.append(line)
+    return out
+
+
+def _slave(cwd: Path, env: dict[str, str]) -> subprocess.Popen[str]:
+    with socket.socket() as s:
+        if s.connect_ex(("127.0.0.1", 7447)) == 0:
+            pytest.fail("something already listens on 127.0.0.1:7447, the docs' default endpoint")
+    slave = subprocess.Popen(
+        [sys.executable, "-m", "flexbridge.tools", "slave"],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    assert slave.stdout is not None
+    for line in slave.stdout:
+        if "INIT -> IDLE" in line:
+            return slave
+    pytest.fail("the slave the snippet runs beside did not start")
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+UNTIL_STOPPED = ("slave", "master", "monitor", "record", "foxglove", "ros2", "router", "netem")
+"""The commands that run until Ctrl-C (unless told --duration, --seconds or --layout)."""
+WATCH_S = 5.0
+
+
+def _until_stopped(line: str) -> bool:
+    words = line.split()
+    bounded = {"--duration", "--seconds", "--layout", "--recover"} & set(words)
+    return len(words) > 1 and words[0] == "flexbridge" and words[1] in UNTIL_STOPPED and not bounded
+
+
+def _each_line(s: Snippet, cwd: Path, env: dict[str, str]) -> None:
+    for line in _lines(s.body):
+        proc = subprocess.Popen(
+            ["bash", "-c", f"exec {line}"],
+            cwd=cwd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        try:
+            out, _ = proc.communicate(timeout=WATCH_S if _until_stopped(line) else 90)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGINT)  # Ctrl-C, as the reader would
+            out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, f"{s}: {line}: exit {proc.returncode}\n{out[-2000:]}"
+        assert "Traceback" not in out, f"{s}: {line}\n{out[-2000:]}"
+
+
+RECORD = [sys.executable, "-m", "flexbridge.tools", "record", "run.mcap"]
+
+
+def _recording(cwd: Path, env: dict[str, str]) -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    slave = subprocess.Popen(
+        [sys.executable, "-m", "flexbridge.tools", "slave", "--listen", endpoint],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        done = subprocess.run(
+            [*RECORD, "--profile", "ros2", "--duration", "2", "--connect", endpoint],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 0, done.stdout + done.stderr
+    finally:
+        slave.send_signal(signal.SIGINT)
+        slave.wait(timeout=15)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.parametrize("snippet", [s for s in snippets() if s.mark in KINDS], ids=str)
+def test_the_docs_snippets_run(snippet: Snippet, tmp_path: Path) -> None:
+    cwd, env = _folder(tmp_path)
+    if snippet.mark == "run":
+        done = subprocess.run(
+            ["bash", "-e", "-c", snippet.body],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        out = done.stdout + done.stderr
+        assert done.returncode == 0, f"{snippet}: exit {done.returncode}\n{out[-2000:]}"
+        assert "Traceback" not in out, out[-2000:]
+    elif snippet.mark == "run with run.mcap":
+        _recording(cwd, env)
+        done = subprocess.run(
+            [sys.executable, "-c", snippet.body],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 0, f"{snippet}:\n{done.stderr[-2000:]}"
+        assert "/flexbridge/lap1/measured_js" in done.stdout
+        assert "np.float64" not in done.stdout  # plain numbers, as a reader expects
+    elif snippet.mark.endswith("beside a slave"):
+        slave = _slave(cwd, env)
+        try:
+            _each_line(snippet, cwd, env)
+        finally:
+            _stop(slave)
+    else:
+        _each_line(snippet, cwd, env)

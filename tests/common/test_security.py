@@ -143,7 +143,13 @@ def test_the_rules_give_each_identity_its_own_keys_and_nothing_else() -> None:
     assert f"{b}/link/pong/m1" not in _allowed(acl, "monitor.nurse", "egress", "put")
     assert f"{b}/link/quality/*" in _allowed(acl, "monitor.nurse", "egress", "put")
     assert f"{b}/link/ping" in _allowed(acl, "master.m1", "egress", "put")
-    assert _rules_of(acl, "slave.lap1") == []  # on the slave itself its traffic is local
+    # on the slave itself its own traffic is local; a peer with its certificate (a twin)
+    # may exchange the slave tokens only, so that the twin check sees it
+    presence = {f"{b}/alive/slave/**"}
+    assert _allowed(acl, "slave.lap1", "ingress", "liveliness_token") == presence
+    assert _allowed(acl, "slave.lap1", "egress", "liveliness_token") == presence
+    for message in ("put", "query", "declare_subscriber", "declare_queryable"):
+        assert _allowed(acl, "slave.lap1", "ingress", message) == set()
     behind = acl_section(keys, ROSTER, slave_behind=True)
     assert _allowed(behind, "slave.lap1", "ingress", "put") == {f"{b}/**"}
 
