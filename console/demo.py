@@ -161,6 +161,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
             "the second enable",
             observed,
         )
+        report.doing = "the second session, moving: the master is killed mid-motion"
         until = time.monotonic() + motion_s  # mid-motion; a FAULT before the kill is named
         wait_until(
             lambda: time.monotonic() >= until, motion_s + 1, "the kill, mid-motion", observed
@@ -177,6 +178,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         )
         if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 2 * 0.005:
             raise DemoError(f"FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
+        report.doing = "the motors' speeds, then the reset"
         speeds = bench_speeds(sock)
         report.append(f"every motor stopped: board speeds {speeds}")
         if any(speeds):
@@ -417,8 +419,8 @@ def next_steps(out: Path, bimanual: bool) -> str:
         "       flexbridge monitor",
         "       flexbridge master --input sim:docs/examples/spacemouse_demo.toml "
         "--realtime-priority 20",
-        f"  2. open the recording {recording} in Foxglove (Open local file), with the layout "
-        f"from flexbridge foxglove --layout {out}/layout.json; or draw it again: "
+        f"  2. open the recording {recording} in Foxglove (Open local file) with the layout "
+        f"that flexbridge foxglove --layout > {out}/layout.json writes; or draw it again: "
         f"flexbridge plot {recording} -o {out}/again.png",
         "  3. the real thing: docs/network.md (two machines, TLS and access rules) and "
         "deploy/README.md (the slave on a Raspberry Pi under systemd)",
