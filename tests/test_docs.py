@@ -406,3 +406,14 @@ def test_the_docs_snippets_run(snippet: Snippet, tmp_path: Path) -> None:
             _stop(slave)
     else:
         _each_line(snippet, cwd, env)
+
+
+def test_the_readme_synopsis_names_every_command() -> None:
+    from flexbridge.tools.cli import SUBCOMMANDS
+
+    synopsis = README[README.index("## Every command") :]
+    synopsis = synopsis[: synopsis.index("\n## ", 1)]
+    missing = [name for name in SUBCOMMANDS if f"flexbridge {name}" not in synopsis]
+    assert not missing, f"add to README.md's synopsis: {missing}"
+    first_screen = "\n".join(README.splitlines()[:12])
+    assert "flexbridge teleoperates" in first_screen and "make demo" in first_screen

@@ -374,6 +374,10 @@ def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert "FAULT master_lost" in done.stdout or "FAULT command_timeout" in done.stdout
     assert (tmp_path / "demo" / "demo.png").is_file()
     assert "slave's SCHED_FIFO priority 20" in done.stdout  # asked for, granted or not
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("flexbridge demo: slave, master, recorder and monitor")
+    assert lines[1].startswith("  slave on the simulated bench")  # each step as it came
+    assert "next:" in lines and "flexbridge slave --realtime-priority 20" in done.stdout
     # the recording opens in Foxglove (its parser's constraints) and in the official reader
     with (tmp_path / "demo" / "demo.mcap").open("rb") as f:
         reader = make_reader(f)
@@ -445,6 +449,35 @@ def test_the_monitor_view_shows_state_limits_and_boards(
     assert "state IDLE (CRTK DISABLED)" in last
     assert "limits       q1 0..90 deg, q2 -180..180 deg, q3 0.00..8.03 mm, q4 -180..180 deg" in last
     assert "boards       0x10 12.0 V" in last
+
+
+def test_a_demo_that_waits_says_what_for_at_least_every_few_seconds() -> None:
+    from flexbridge.console.procs import HEARTBEAT_S
+
+    printed = io.StringIO()
+    report = Report(printed)
+    report.say("header")
+    report.doing = "the scripted enable"
+    time.sleep(HEARTBEAT_S + 1.5)
+    report.append("done")
+    report.close()
+    lines = printed.getvalue().splitlines()
+    assert lines[0] == "header"  # first, before anything is waited for
+    assert lines[1] == "  ... the scripted enable"
+    assert lines[-1] == "  done"
+
+
+def test_a_failure_the_machine_caused_says_so_and_to_run_again() -> None:
+    from flexbridge.console.demo import failure_hint
+
+    paused = failure_hint(
+        "unexpected FAULT loop_overrun (the slave stalled: a cycle ran 98.7 ms late (bound "
+        "50 ms): the hypervisor took the CPUs (steal 200 ms); not a fault of flexbridge or "
+        "the instrument: the machine stopped running it; run again)"
+    )
+    assert "not flexbridge's" in paused and "Run it again (make demo)" in paused
+    assert "realtime" in failure_hint("other programs kept the CPUs busy (92% of them)")
+    assert failure_hint("the jaws went to 10.0 deg") == ""  # the instrument's: no excuse
 
 
 def test_the_demo_judges_the_motion_from_the_recording(tmp_path: Path) -> None:
