@@ -44,3 +44,18 @@ def spread(values: list[float], fmt: str, scale: float = 1.0) -> str:
     if format(lo, fmt) == format(hi, fmt):
         return format(mid, fmt)
     return f"{mid:{fmt}} ({lo:{fmt}}-{hi:{fmt}})"
+
+
+VERDICTS: list[tuple[str, bool, str]] = []
+"""(target, met, the figure) of every target a benchmark checked in this run."""
+
+
+def verdict(target: str, met: bool, figure: str) -> None:
+    """Record whether ``target`` was met in this run, with the figure that says so."""
+    VERDICTS.append((target, met, figure))
+
+
+def verdict_table() -> str:
+    """Every recorded verdict, as a table (``make bench`` ends with it)."""
+    rows = [[t, "met" if ok else "**not met**", f] for t, ok, f in VERDICTS]
+    return table(["target", "verdict", "this run"], rows) if rows else "(no target checked)"

@@ -23,7 +23,7 @@ import os
 import subprocess
 import sys
 
-from bench._timing import spread, table
+from bench._timing import spread, table, verdict
 
 MINUTES = 15.0
 WARMUP_MIN = 5.0
@@ -127,6 +127,13 @@ def run(minutes: float = MINUTES) -> str:
             r = one(minutes, write, split_s)
             grown[kind].append((r["end"] - r["warm"]) / 1e6 / hours)
             size[kind].append(r["bytes"] / 1e6 / (minutes / 60.0))
+    split = sorted(grown["recorder, split every 5 min"])[ROUNDS // 2]
+    verdict(
+        "recorder memory bounded over any length (split every 5 min: <= 1 MB/h)",
+        split <= 1.0,
+        f"{split:.2f} MB/h split, {sorted(grown['recorder, one file'])[ROUNDS // 2]:.2f} MB/h "
+        "one file (MCAP's chunk index, until it closes)",
+    )
     per_s = sum(RATES.values())
     rows = [
         [kind, spread(grown[kind], ".2f"), spread(size[kind], ".0f") if kinds[kind][0] else "-"]

@@ -35,7 +35,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from bench._timing import spread, table
+from bench._timing import spread, table, verdict
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.control import tendon_slopes
 from flexbridge.slave.drive import Drive
@@ -250,6 +250,24 @@ def run() -> str:
                 spread([x.peak_x for x in uneven], ".2f"),
             ]
         )
+    every = [(name, f, x) for (name, f), figs in results.items() for x, _, _ in figs]
+    zeros = [x.zeros for *_, x in every]
+    verdict("no zero sample while a joint moves", max(zeros) == 0, f"worst {max(zeros):.0%}")
+    above = [x.rms_pct for _, f, x in every if f > 0.05]
+    verdict(
+        "rms <= 3 % of the rate above 5 % of full speed",
+        max(above) <= 3.0,
+        f"worst {max(above):.1f} %",
+    )
+    peaks = [x.peak_x for *_, x in every]
+    verdict("no sample over 1.2x the true peak", max(peaks) <= 1.2, f"worst {max(peaks):.2f}x")
+    lags = [(x.lag_ms, name, f) for name, f, x in every]
+    worst = max(lags)
+    verdict(
+        "lag to 90 % of a step <= 20 ms",
+        worst[0] <= 20.0,
+        f"worst {worst[0]:.0f} ms ({worst[1]} at {worst[2]:.0%}: one count takes longer)",
+    )
     headers = [
         "joint",
         "speed",

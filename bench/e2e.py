@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from bench._procs import flex, wait_line
-from bench._timing import pct, spread, table
+from bench._timing import pct, spread, table, verdict
 from flexbridge.master.sim import SPLIT_PERIOD_S
 
 SCRIPT = """format = "split"
@@ -430,6 +430,12 @@ def run() -> str:
                             f"{p99 / pipe_p99:.2f}x",
                         ]
                     )
+                if rate == 200.0 and n == 0:
+                    verdict(
+                        f"report -> frame p99 <= 1.5x (zenoh floor + frame), {where}",
+                        p99 <= 1.5 * floor_p99,
+                        f"{p99 * 1e3:.2f} ms = {p99 / floor_p99:.2f}x",
+                    )
                 periods = doc["periods_s"]
                 cpu_cycle = doc["cpu_s"] / max(1, len(periods))  # from the loop's start
                 base_cpu = base_cpu or cpu_cycle
@@ -440,6 +446,18 @@ def run() -> str:
                     lo, hi = o["window"]
                     expected = sum(1 for t in sent if lo <= t <= hi)
                     missing += max(0, expected - o["measured"])
+                if n == 32 and routed:
+                    verdict(
+                        f"slave CPU with 32 observers through a router <= 1.2x none, {where}",
+                        cpu_cycle <= 1.2 * base_cpu,
+                        f"{cpu_cycle / base_cpu:.2f}x",
+                    )
+                if n:
+                    verdict(
+                        f"0 missed samples, {n} observers, {where}",
+                        missing == 0,
+                        f"{missing} measured_js missed, {gaps} operating_state gaps",
+                    )
                 scale.append(
                     [
                         where,
@@ -575,6 +593,12 @@ def axis_table(seconds: float, rounds: int = 3) -> str:
 
     rows = []
     for (joint, moving), runs in results.items():
+        ratio = sorted(f[2] for f, _ in runs)[len(runs) // 2]
+        verdict(
+            f"p99 <= 1.5x (zenoh floor + frame), {joint} {'moving' if moving else 'held'}",
+            ratio <= 1.5,
+            f"{ratio:.2f}x (median of {len(runs)} rounds)",
+        )
         c = runs[0][1]
         rows.append(
             [
