@@ -44,7 +44,7 @@ from flexbridge.common.security import endpoint_is_loopback
 from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.console.topics import TOPICS, as_json, json_schema
-from flexbridge.console.watch import Watch, presence_name
+from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
 
 DEFAULT_LISTEN = "127.0.0.1:8765"
 
@@ -312,6 +312,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
                 view.message,
                 topics=dict(TOPICS),
                 presence=presence_name("foxglove", profile.identity),
+                backlog=LIVE_BACKLOG,
             )
             print(
                 f"foxglove: serving {args.prefix}/{instrument or '*'} on ws://{host}:"

@@ -41,7 +41,7 @@ from flexbridge.common.session import effective_endpoints, open_session, unreach
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.topics import STATE_TOPICS, as_json
-from flexbridge.console.watch import InstrumentView, Watch, presence_name
+from flexbridge.console.watch import LIVE_BACKLOG, InstrumentView, Watch, presence_name
 
 LOST_AFTER_S = 2.0
 """No operating_state for this long (it comes at 10 Hz) and the slave counts as lost."""
@@ -199,6 +199,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge monitor") ->
             instrument,
             on_message,
             presence=presence_name("monitor", profile.identity),
+            backlog=LIVE_BACKLOG,
         )
         said = ""
         fetchers: list[threading.Thread] = []

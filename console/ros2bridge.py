@@ -32,7 +32,7 @@ from flexbridge.common.signals import stop_on_signals
 from flexbridge.console.ros2types import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
 from flexbridge.console.ros2types import typestore as ros_typestore
 from flexbridge.console.topics import STATE_TOPICS
-from flexbridge.console.watch import Watch, presence_name
+from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
 
 
 class Republisher:
@@ -122,6 +122,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
             lambda _i, topic, _now, msg: rep.message(topic, msg),
             topics=topics,
             presence=presence_name("ros2", profile.identity),
+            backlog=LIVE_BACKLOG,
         )
         for where in rep.topics.values():
             print(f"ros2: {where.topic} ({where.ros_type}) on {where.key}", file=sys.stderr)

@@ -10,9 +10,12 @@ queue it; one thread of the watch's own decodes, updates the views and calls the
 callback, in arrival order. Zenoh's threads are never held by a slow consumer (a recorder
 writing and compressing its file), and the decoding's allocations stay in one thread: a
 recorder whose every Zenoh thread decoded and wrote (each with its own allocator arena)
-took about 15 MB more memory. If the consumer falls behind by more than
-:data:`MAX_BACKLOG` messages the newest are dropped and counted (:attr:`Watch.dropped`),
-so memory stays bounded; a recorder reports them.
+took about 15 MB more memory. The arrivals that wait are bounded (``backlog``): once the
+consumer is that far behind, the oldest waiting one is dropped for each that arrives and
+counted (:attr:`Watch.dropped`), so memory stays bounded and what is handed on is never
+older than the backlog. A live view keeps little (:data:`LIVE_BACKLOG`: what it shows is
+at most about a second old, as Zenoh's own dropping kept it before); a recorder keeps
+:data:`MAX_BACKLOG` and reports what it dropped.
 
 Figures a watcher can measure on its own clock:
 
@@ -27,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import queue
 import re
 import socket
 import threading
@@ -55,8 +57,11 @@ OnMessage = Callable[[str, str, float, Any], None]
 CLOSE_S = 5.0
 """How long :meth:`Watch.close` waits for the messages that had arrived to be handed on."""
 MAX_BACKLOG = 20_000
-"""Messages a watch holds for a consumer that falls behind: about 38 s of one
-instrument's whole traffic (530 messages a second); beyond it the newest are dropped."""
+"""Messages a recorder's watch holds for a consumer that falls behind: about 38 s of one
+instrument's whole traffic (530 messages a second); beyond it the oldest are dropped."""
+LIVE_BACKLOG = 500
+"""What a live view (a monitor, the Foxglove and ROS 2 bridges) lets wait: under a second
+of one instrument's traffic, so what it shows is never seconds late."""
 
 
 def presence_name(command: str, identity: str = "") -> str:
@@ -151,9 +156,10 @@ class Watch:
         """Messages dropped because the consumer was ``backlog`` behind."""
         self.backlog_peak = 0
         """The most messages that waited for the consumer at once."""
-        self._arrivals: queue.SimpleQueue[
-            tuple[Callable[[str, Any, float], None], str, Any, float] | None
-        ] = queue.SimpleQueue()
+        self._arrivals: deque[tuple[Callable[[str, Any, float], None], str, Any, float] | None]
+        self._arrivals = deque(maxlen=backlog)
+        self._ready = threading.Event()
+        self._queue_lock = threading.Lock()
         self._worker = threading.Thread(target=self._deliver, name="watch", daemon=True)
         self._worker.start()
         self._subs: list[Any] = []
@@ -179,25 +185,36 @@ class Watch:
         self, handle: Callable[[str, Any, float], None], *, payload: bool
     ) -> Callable[[Any], None]:
         """Zenoh's callback: the arrival, queued for :meth:`_deliver` (payload or put/delete)."""
-        arrivals = self._arrivals
 
         def on_sample(sample: Any) -> None:
             now = self.clock()
-            waiting = arrivals.qsize()
-            if waiting >= self.backlog:
-                self.dropped += 1
-                return
-            self.backlog_peak = max(self.backlog_peak, waiting + 1)
             data = bytes(sample.payload.to_bytes()) if payload else is_put(sample)
-            arrivals.put((handle, str(sample.key_expr), data, now))
+            self._put((handle, str(sample.key_expr), data, now))
 
         return on_sample
 
+    def _put(self, item: tuple[Callable[[str, Any, float], None], str, Any, float] | None) -> None:
+        """Queue one arrival (the oldest waiting one dropped and counted when full)."""
+        arrivals = self._arrivals
+        with self._queue_lock:
+            if len(arrivals) == arrivals.maxlen:
+                self.dropped += 1  # append drops the oldest
+            arrivals.append(item)
+            self.backlog_peak = max(self.backlog_peak, len(arrivals))
+        self._ready.set()
+
     def _deliver(self) -> None:
         """The watch's thread: each arrival decoded and handed on, in order, until closed."""
-        while (item := self._arrivals.get()) is not None:
-            handle, key, data, now = item
-            handle(key, data, now)
+        arrivals = self._arrivals
+        while True:
+            self._ready.wait()
+            self._ready.clear()
+            while arrivals:
+                item = arrivals.popleft()
+                if item is None:
+                    return
+                handle, key, data, now = item
+                handle(key, data, now)
 
     def view(self, instrument: str) -> InstrumentView:
         """The view of one instrument (created empty on first use)."""
@@ -264,12 +281,12 @@ class Watch:
                 sub.undeclare()
         self._subs = []
         if self._worker.is_alive():
-            self._arrivals.put(None)
+            self._put(None)
             if threading.current_thread() is not self._worker:  # closed from its own callback
                 self._worker.join(timeout=CLOSE_S)
 
     def drain(self, timeout: float = CLOSE_S) -> bool:
         """Wait until every arrival so far has been handed on (tests, summaries)."""
         done = threading.Event()
-        self._arrivals.put((lambda *_: done.set(), "", None, 0.0))
+        self._put((lambda *_: done.set(), "", None, 0.0))
         return done.wait(timeout)

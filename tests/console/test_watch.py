@@ -54,7 +54,7 @@ def test_messages_reach_the_callback_in_order_on_the_watchs_own_thread(
     assert watch.dropped == 0
 
 
-def test_a_consumer_that_falls_behind_costs_the_newest_messages_counted_not_memory(
+def test_a_consumer_that_falls_behind_costs_the_oldest_messages_counted_not_memory(
     loopback_endpoint: str,
 ) -> None:
     release = threading.Event()
@@ -62,7 +62,7 @@ def test_a_consumer_that_falls_behind_costs_the_newest_messages_counted_not_memo
 
     def on(_instrument: str, topic: str, _now: float, msg: Any) -> None:
         if topic == "measured_js":
-            release.wait(20.0)  # a recorder stuck on its disk
+            release.wait(20.0)  # a recorder stuck on its disk, a monitor on its terminal
             got.append(msg.stamp_mono)
 
     pub_ctx, sub_ctx = _sessions(loopback_endpoint)
@@ -76,13 +76,13 @@ def test_a_consumer_that_falls_behind_costs_the_newest_messages_counted_not_memo
         time.sleep(0.2)  # any still on their way
         assert watch.backlog_peak == 10
         release.set()
-        assert watch.drain()
+        wait_for(lambda: len(got) == 11, 10.0, "the first and the ten kept")
         watch.close()
-    # the first waited in the callback, ten queued behind it; the rest were dropped
+    # the first waited in the callback; of the rest only the newest ten were kept, in order
     assert len(got) + watch.dropped == 100
-    assert 10 <= len(got) <= 11
-    assert got == sorted(got)
     assert got[0] == 0.0
+    assert got[-10:] == [float(i) for i in range(90, 100)]
+    assert got == sorted(got)
 
 
 def test_closing_hands_on_everything_that_had_arrived(loopback_endpoint: str) -> None:
