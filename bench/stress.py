@@ -165,16 +165,20 @@ REVERSALS = 12
 """Full-speed rod reversals per run of the reversal scenario (one every 0.4 s)."""
 
 
+ENABLE = (
+    'format = "split"',
+    "logical_max = 350",
+    "[[segment]]\nseconds = 1.0",
+    '[[segment]]\nseconds = 0.2\nbuttons = ["left"]',
+    "[[segment]]\nseconds = 0.5",
+)
+"""A scripted SpaceMouse's start: at rest, the enable button, at rest again."""
+
+
 def reversal_script(path: Path) -> Path:
     """A scripted SpaceMouse: enable, then the rod at full speed, reversed every 0.4 s
     (the master's low-pass off for the rod's axis: each reversal a step)."""
-    lines = [
-        'format = "split"',
-        "logical_max = 350",
-        "[[segment]]\nseconds = 1.0",
-        '[[segment]]\nseconds = 0.2\nbuttons = ["left"]',
-        "[[segment]]\nseconds = 0.5",
-    ]
+    lines = list(ENABLE)
     for i in range(REVERSALS):
         lines.append(f"[[segment]]\nseconds = 0.4\nrx = {1.0 if i % 2 == 0 else -1.0}")
     lines.append("[[segment]]\nseconds = 0.5")
@@ -243,13 +247,7 @@ def soak_script(path: Path, seconds: float) -> Path:
     """A scripted SpaceMouse: enable, then each axis in turn back and forth (0.5 s each
     way, at 60 %), for ``seconds``: every joint moves and comes back, so none reaches a
     limit however long the soak."""
-    lines = [
-        'format = "split"',
-        "logical_max = 350",
-        "[[segment]]\nseconds = 1.0",
-        '[[segment]]\nseconds = 0.2\nbuttons = ["left"]',
-        "[[segment]]\nseconds = 0.5",
-    ]
+    lines = list(ENABLE)
     axes = ("rx", "ry", "rz", "tz")
     for i in range(int(seconds / 0.5) + 1):
         axis = axes[(i // 2) % len(axes)]

@@ -551,7 +551,8 @@ def _until_done(
         if time.monotonic() >= next_progress:
             next_progress += PROGRESS_S
             total = sum(rec.counts.values())
-            behind = f", {watch.dropped} dropped (the recorder fell behind)" if watch.dropped else ""
+            lost = watch.dropped
+            behind = f", {lost} dropped (the recorder fell behind)" if lost else ""
             print(f"recording: {total} messages so far{behind}", file=sys.stderr, flush=True)
 
 

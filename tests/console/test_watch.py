@@ -3,9 +3,11 @@ thread in order, bounded for a consumer that falls behind, and delivered whole o
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 from flexbridge.common.keys import Keys
@@ -25,8 +27,14 @@ def _measured(i: int) -> bytes:
     return dataclasses.replace(example, stamp_mono=float(i)).encode()
 
 
-def _sessions(endpoint: str) -> tuple[Any, Any]:
-    return open_session(listener(endpoint)), open_session(connector(endpoint))
+@contextlib.contextmanager
+def _watched(endpoint: str, on: Any, **kw: Any) -> Iterator[tuple[Watch, Any]]:
+    """A watch of lap1 with ``on``, and a publisher of measured_js that it hears."""
+    with open_session(listener(endpoint)) as pub_session, open_session(connector(endpoint)) as sub:
+        watch = Watch(sub, "flexbridge", "lap1", on, **kw)
+        pub = pub_session.declare_publisher(KEYS.measured_js)
+        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+        yield watch, pub
 
 
 def test_messages_reach_the_callback_in_order_on_the_watchs_own_thread(
@@ -40,11 +48,7 @@ def test_messages_reach_the_callback_in_order_on_the_watchs_own_thread(
         if topic == "measured_js":
             got.append((topic, msg.stamp_mono))
 
-    pub_ctx, sub_ctx = _sessions(loopback_endpoint)
-    with pub_ctx as pub_session, sub_ctx as sub_session:
-        watch = Watch(sub_session, "flexbridge", "lap1", on)
-        pub = pub_session.declare_publisher(KEYS.measured_js)
-        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+    with _watched(loopback_endpoint, on) as (watch, pub):
         for i in range(200):
             pub.put(_measured(i))
         wait_for(lambda: len(got) == 200, 10.0, "200 measured_js")
@@ -65,11 +69,7 @@ def test_a_consumer_that_falls_behind_costs_the_oldest_messages_counted_not_memo
             release.wait(20.0)  # a recorder stuck on its disk, a monitor on its terminal
             got.append(msg.stamp_mono)
 
-    pub_ctx, sub_ctx = _sessions(loopback_endpoint)
-    with pub_ctx as pub_session, sub_ctx as sub_session:
-        watch = Watch(sub_session, "flexbridge", "lap1", on, backlog=10)
-        pub = pub_session.declare_publisher(KEYS.measured_js)
-        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+    with _watched(loopback_endpoint, on, backlog=10) as (watch, pub):
         for i in range(100):
             pub.put(_measured(i))
         wait_for(lambda: watch.dropped >= 89, 10.0, "the arrivals beyond the backlog")
@@ -93,11 +93,7 @@ def test_closing_hands_on_everything_that_had_arrived(loopback_endpoint: str) ->
             time.sleep(0.002)  # slower than they come: a backlog when close is called
             got.append(msg.stamp_mono)
 
-    pub_ctx, sub_ctx = _sessions(loopback_endpoint)
-    with pub_ctx as pub_session, sub_ctx as sub_session:
-        watch = Watch(sub_session, "flexbridge", "lap1", on)
-        pub = pub_session.declare_publisher(KEYS.measured_js)
-        wait_for(lambda: has_subscribers(pub), 10.0, "the watch's subscriber")
+    with _watched(loopback_endpoint, on) as (watch, pub):
         for i in range(300):
             pub.put(_measured(i))
         wait_for(lambda: watch.backlog_peak > 0 and len(got) > 0, 10.0, "a backlog")
