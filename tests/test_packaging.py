@@ -139,3 +139,18 @@ def test_top_level_help_and_unknown_command(capsys: pytest.CaptureFixture[str]) 
             function(["--help"], f"flexbridge {name}")
         assert done.value.code == 0, name
         assert f"usage: flexbridge {name}" in capsys.readouterr().out
+
+
+def test_the_first_install_keeps_pips_output_aside_and_says_its_time_and_size() -> None:
+    """``make venv`` prints two lines of its own; pip's and setuptools' go to a log."""
+    done = subprocess.run(
+        ["make", "-n", "venv", "VENV=/nonexistent/venv"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    recipe = done.stdout
+    assert "> /nonexistent/venv/install.log 2>&1" in recipe
+    assert "installed in" in recipe and "du -sm /nonexistent/venv" in recipe
+    assert "cat /nonexistent/venv/install.log" in recipe  # a failed install shows it all

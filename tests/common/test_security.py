@@ -84,6 +84,18 @@ def test_a_slaves_certificate_keeps_the_loopback_names_beside_its_hosts(tmp_path
     ]
 
 
+def test_no_router_is_granted_the_instruments_keys_unless_the_roster_names_it() -> None:
+    keys = Keys()
+    names = [
+        c
+        for s in acl_section(keys, RosterSettings(), slave_behind=False)["subjects"]
+        for c in s["cert_common_names"]
+    ]
+    assert not any(n.startswith("router.") for n in names)
+    named = acl_section(keys, RosterSettings(routers=("edge",)), slave_behind=False)
+    assert _allowed(named, "router.edge", "ingress", "put") == {f"{keys.base}/**"}
+
+
 def test_the_tls_section_names_the_three_files_and_turns_mtls_on(tmp_path: Path) -> None:
     certs.init_ca(tmp_path)
     certs.issue(tmp_path, "master", "m1")

@@ -38,6 +38,7 @@ def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
 @pytest.fixture
 def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> Proc:
     proc = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    proc.expect(f"slave lap1 up: sim, listening on {loopback_endpoint}, loop 200 Hz")
     proc.expect("INIT -> IDLE")
     return proc
 
