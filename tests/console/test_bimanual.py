@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import pytest
 from flexbridge.common.messages import MeasuredJs, ServoJv
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.bimanual import _check_hand, _check_recording
-from flexbridge.console.procs import DemoError
+from flexbridge.console.procs import DemoError, Report
 from flexbridge.console.record import Recorder
 
 
@@ -36,7 +37,7 @@ def _observed(*positions: tuple[float, float, float, float]) -> list[list[float]
 
 
 def test_a_hand_that_moved_the_wrong_joint_fails_the_demo() -> None:
-    report: list[str] = []
+    report = Report(io.StringIO())
     bent = _observed((0, 0, 0, 0), (math.radians(30), 0, 0, 0))
     _check_hand("lap1", "left", bent, report)  # lap1's hand bends it: fine
     with pytest.raises(DemoError, match="head moved"):
@@ -74,8 +75,8 @@ def _recording(path: Path, lap1_bend_deg: float) -> Path:
 
 
 def test_the_hands_are_judged_from_the_recording_the_slaves_published(tmp_path: Path) -> None:
-    report: list[str] = []
+    report = Report(io.StringIO())
     _check_recording(_recording(tmp_path / "moved.mcap", 20.0), report)
     assert any("left hand -> lap1: bend +20.0 deg" in line for line in report)
     with pytest.raises(DemoError, match=r"lap1: bend moved \+0\.0 deg"):
-        _check_recording(_recording(tmp_path / "still.mcap", 0.0), [])
+        _check_recording(_recording(tmp_path / "still.mcap", 0.0), Report(io.StringIO()))
