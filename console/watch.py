@@ -156,6 +156,8 @@ class Watch:
         """Messages dropped because the consumer was ``backlog`` behind."""
         self.backlog_peak = 0
         """The most messages that waited for the consumer at once."""
+        self.arrived = 0
+        """Every message Zenoh handed this watch (delivered, waiting or dropped)."""
         self._arrivals: deque[tuple[Callable[[str, Any, float], None], str, Any, float] | None]
         self._arrivals = deque(maxlen=backlog)
         self._ready = threading.Event()
@@ -189,6 +191,7 @@ class Watch:
         def on_sample(sample: Any) -> None:
             now = self.clock()
             data = bytes(sample.payload.to_bytes()) if payload else is_put(sample)
+            self.arrived += 1
             self._put((handle, str(sample.key_expr), data, now))
 
         return on_sample

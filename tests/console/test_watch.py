@@ -61,16 +61,19 @@ def test_messages_reach_the_callback_in_order_on_the_watchs_own_thread(
 def test_a_consumer_that_falls_behind_costs_the_oldest_messages_counted_not_memory(
     loopback_endpoint: str,
 ) -> None:
-    release = threading.Event()
+    release, stuck = threading.Event(), threading.Event()
     got: list[float] = []
 
     def on(_instrument: str, topic: str, _now: float, msg: Any) -> None:
         if topic == "measured_js":
+            stuck.set()
             release.wait(20.0)  # a recorder stuck on its disk, a monitor on its terminal
             got.append(msg.stamp_mono)
 
     with _watched(loopback_endpoint, on, backlog=10) as (watch, pub):
-        for i in range(100):
+        pub.put(_measured(0))
+        assert stuck.wait(10.0)  # the consumer holds the first
+        for i in range(1, 100):
             pub.put(_measured(i))
         wait_for(lambda: watch.dropped >= 89, 10.0, "the arrivals beyond the backlog")
         time.sleep(0.2)  # any still on their way
@@ -78,11 +81,9 @@ def test_a_consumer_that_falls_behind_costs_the_oldest_messages_counted_not_memo
         release.set()
         wait_for(lambda: len(got) == 11, 10.0, "the first and the ten kept")
         watch.close()
-    # the first waited in the callback; of the rest only the newest ten were kept, in order
-    assert len(got) + watch.dropped == 100
-    assert got[0] == 0.0
-    assert got[-10:] == [float(i) for i in range(90, 100)]
-    assert got == sorted(got)
+    # of those that waited only the newest ten were kept, in order; the rest were counted
+    assert got == [0.0] + [float(i) for i in range(90, 100)]
+    assert watch.dropped == 89
 
 
 def test_closing_hands_on_everything_that_had_arrived(loopback_endpoint: str) -> None:
@@ -96,7 +97,6 @@ def test_closing_hands_on_everything_that_had_arrived(loopback_endpoint: str) ->
     with _watched(loopback_endpoint, on) as (watch, pub):
         for i in range(300):
             pub.put(_measured(i))
-        wait_for(lambda: watch.backlog_peak > 0 and len(got) > 0, 10.0, "a backlog")
-        time.sleep(0.2)  # let Zenoh deliver the rest to the queue
+        wait_for(lambda: watch.arrived == 300, 10.0, "every put handed to the watch")
         watch.close()
         assert len(got) == 300  # close waited for the queue, not only the first
