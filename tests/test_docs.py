@@ -11,6 +11,8 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -318,6 +320,30 @@ def _until_stopped(line: str) -> bool:
     return len(words) > 1 and words[0] == "flexbridge" and words[1] in UNTIL_STOPPED and not bounded
 
 
+def _up_then_interrupted(proc: subprocess.Popen[str]) -> str:
+    """A command that runs until stopped: once it has said something (it is up) and run a
+    second more, or after :data:`WATCH_S`, Ctrl-C; what it printed."""
+    assert proc.stdout is not None
+    said: list[str] = []
+    first = threading.Event()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            said.append(line)
+            first.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    if first.wait(WATCH_S):
+        time.sleep(1.0)  # running, not merely started
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)  # Ctrl-C, as the reader would
+    proc.wait(timeout=20)
+    reader.join(timeout=5)
+    return "".join(said)
+
+
 def _each_line(s: Snippet, cwd: Path, env: dict[str, str]) -> None:
     for line in _lines(s.body):
         proc = subprocess.Popen(
@@ -328,11 +354,10 @@ def _each_line(s: Snippet, cwd: Path, env: dict[str, str]) -> None:
             stderr=subprocess.STDOUT,
             text=True,
         )
-        try:
-            out, _ = proc.communicate(timeout=WATCH_S if _until_stopped(line) else 90)
-        except subprocess.TimeoutExpired:
-            proc.send_signal(signal.SIGINT)  # Ctrl-C, as the reader would
-            out, _ = proc.communicate(timeout=20)
+        if _until_stopped(line):
+            out = _up_then_interrupted(proc)
+        else:
+            out, _ = proc.communicate(timeout=90)
         assert proc.returncode == 0, f"{s}: {line}: exit {proc.returncode}\n{out[-2000:]}"
         assert "Traceback" not in out, f"{s}: {line}\n{out[-2000:]}"
 
