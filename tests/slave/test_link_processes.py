@@ -24,12 +24,24 @@ TIMEOUT_S = 0.100  # the slave's default watchdog.command_timeout_ms
 
 
 def _set(ctl: Path, *changes: str) -> float:
+    """Change the proxy; the time it returned (the change took effect before that)."""
+    return _set_between(ctl, *changes)[1]
+
+
+def _set_between(ctl: Path, *changes: str) -> tuple[float, float]:
+    """Change the proxy: (before, after), the times between which the change took effect.
+
+    The change is made while ``flexbridge netem set`` runs, which takes its start-up and
+    its exit (a second or more on a busy machine): a fault that follows the change can
+    come before the command returns.
+    """
+    before = time.time()
     subprocess.run(
         flexbridge("netem", "set", "--control", str(ctl), *changes),
         check=True,
         capture_output=True,
     )
-    return time.time()
+    return before, time.time()
 
 
 def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
@@ -60,7 +72,7 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
     for delay in (20, 40, 60, 80, 100, 120, 140, 160, 180, 200):  # ms each way
         steps[delay] = _set(ctl, f"delay_ms={delay}")
         time.sleep(0.6 if delay not in (40, 100, 200) else 3.0)  # settle at 40, 100, 200
-    cut = _set(ctl, "blackhole=true")
+    cut_from, cut = _set_between(ctl, "blackhole=true")
     time.sleep(1.5)
     recorder.kill(signal.SIGINT)
     assert recorder.p.wait(timeout=20) == 0
@@ -80,7 +92,7 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
 
     # no FAULT while the commands arrived, however slow the link (its cause named if one came)
     enabled = next(t for t, d in states if d["fsm_state"] == "TELEOP")
-    early = [d for t, d in states if enabled <= t < cut and d["fsm_state"] != "TELEOP"]
+    early = [d for t, d in states if enabled <= t < cut_from and d["fsm_state"] != "TELEOP"]
     assert not early, (early[0]["fault"], early[0]["fault_detail"])
 
     def scale_at(t0: float, t1: float) -> list[float]:
@@ -98,10 +110,10 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
     assert rod_peak(steps[60] - 1.0, steps[60]) < 3.0 * max(at_40) + 0.05
     at_100 = scale_at(steps[120] - 1.0, steps[120])  # rtt ~200 ms: the floor, 25 %
     assert max(at_100) == 0.25
-    at_200 = scale_at(cut - 1.5, cut)  # rtt ~400 ms > 300 ms: held
+    at_200 = scale_at(cut_from - 1.5, cut_from)  # rtt ~400 ms > 300 ms: held
     assert max(at_200) == 0.0
-    assert rod_peak(cut - 1.0, cut) == 0.0
-    held = [d for t, d in link if cut - 1.5 <= t <= cut]
+    assert rod_peak(cut_from - 1.0, cut_from) == 0.0
+    held = [d for t, d in link if cut_from - 1.5 <= t <= cut_from]
     assert all(d["reason"].startswith("hold: rtt") for d in held)
     # the blackhole: the commands stop, and the slave faults on silence within its timeout
     # (after the last command in flight, 200 ms behind, has arrived)
