@@ -5,7 +5,6 @@ from __future__ import annotations
 import itertools
 import json
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +18,7 @@ from flexbridge.master.node import Master
 from flexbridge.master.sim import ScriptedSpaceMouse, parse_script
 from flexbridge.tools.cli import main as flexbridge
 from tests.conftest import connector, listener
+from tests.processes import wait_for
 from tests.slave.rig import FakeClock
 
 
@@ -153,9 +153,11 @@ def test_without_a_device_the_master_publishes_zero_released(loopback_endpoint: 
         with master.attached(a):
             loop = threading.Thread(target=master.run, args=(stop,))
             loop.start()
-            time.sleep(0.5)
+            # 100 Hz, device or not: the slave's watchdog stays fed (counted, not timed: on a
+            # busy machine the subscription takes a while to reach the master)
+            wait_for(lambda: len(received) > 20, 10.0, "the master's zeros without a device")
             stop.set()
             loop.join(timeout=5)
-    assert len(received) > 20  # 100 Hz, device or not: the slave's watchdog stays fed
+    assert len(received) > 20
     assert all(c.velocity == (0.0,) * 4 and not c.deadman for c in received)
     assert "no such device" in master.source.problem
