@@ -191,15 +191,20 @@ class Watch:
         def on_sample(sample: Any) -> None:
             now = self.clock()
             data = bytes(sample.payload.to_bytes()) if payload else is_put(sample)
-            self.arrived += 1
-            self._put((handle, str(sample.key_expr), data, now))
+            self._put((handle, str(sample.key_expr), data, now), arrival=True)
 
         return on_sample
 
-    def _put(self, item: tuple[Callable[[str, Any, float], None], str, Any, float] | None) -> None:
+    def _put(
+        self,
+        item: tuple[Callable[[str, Any, float], None], str, Any, float] | None,
+        *,
+        arrival: bool = False,
+    ) -> None:
         """Queue one arrival (the oldest waiting one dropped and counted when full)."""
         arrivals = self._arrivals
-        with self._queue_lock:
+        with self._queue_lock:  # Zenoh calls from several threads: the counts under it
+            self.arrived += arrival
             if len(arrivals) == arrivals.maxlen:
                 self.dropped += 1  # append drops the oldest
             arrivals.append(item)
