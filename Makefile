@@ -12,7 +12,14 @@ OUT    ?= out
 PKG_LIST   := $(VENV)/.package-files
 STAMP      := $(VENV)/.installed
 
-.PHONY: help venv test lint format bench stress demo wheelhouse clean
+# LeRobot's own environment, the judge of the LeRobot integration (docs/lerobot.md): lerobot
+# 0.4.4 with torch 2.14.1 and torchvision 0.29.1 (about 5.5 GB), flexbridge and its plugin.
+LEROBOT_VENV  ?= .venv-lerobot
+LR_BIN        := $(LEROBOT_VENV)/bin
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+LEROBOT_REQS  := integrations/lerobot/requirements.txt
+
+.PHONY: help venv test lint format bench stress demo wheelhouse clean lerobot lerobot-venv
 
 help:
 	@echo "make demo    the end-to-end demo on this machine"
@@ -22,6 +29,7 @@ help:
 	@echo "make stress  the demo and an idle slave beside CPU hogs (long: see bench/stress.py)"
 	@echo "make format  ruff format"
 	@echo "make wheelhouse  one archive for an offline install (Pi and workstation), verified"
+	@echo "make lerobot the LeRobot integration judged by LeRobot itself (its own venv, ~5.5 GB)"
 
 $(BIN)/python:
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "flexbridge needs Python >= 3.11; set PYTHON=python3.11")'
@@ -31,9 +39,9 @@ $(BIN)/python:
 venv: $(BIN)/python
 	@find common master slave console tools -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
 	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ]; then \
-		echo "installing flexbridge[dev,plot,bridges,master,slave] into $(VENV) (the first time: a minute or two, about 500 MB)"; \
+		echo "installing flexbridge[dev,plot,bridges,dataset,master,slave] into $(VENV) (the first time: a minute or two, about 500 MB)"; \
 		start=$$(date +%s); \
-		if $(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,master,slave]' --config-settings editable_mode=strict > $(VENV)/install.log 2>&1; then \
+		if $(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,dataset,master,slave]' --config-settings editable_mode=strict > $(VENV)/install.log 2>&1; then \
 			mv $(PKG_LIST).new $(PKG_LIST) && touch $(STAMP); \
 			echo "installed in $$(( $$(date +%s) - start )) s; $(VENV) holds $$(du -sm $(VENV) | cut -f1) MB (pip's output: $(VENV)/install.log)"; \
 		else cat $(VENV)/install.log; echo "the install failed (above; also in $(VENV)/install.log)"; exit 1; fi; \
@@ -64,8 +72,30 @@ stress: venv
 wheelhouse: venv
 	$(BIN)/python deploy/wheelhouse.py
 
+# --no-compile: torch's thousands of modules are compiled when first imported instead (the
+# install takes half the time). The plugin is installed as a wheel, not in editable mode:
+# LeRobot may not find an editable plugin (lerobot issue 2400).
+$(LEROBOT_STAMP): $(LEROBOT_REQS) pyproject.toml integrations/lerobot/pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else "make lerobot needs Python 3.11 (lerobot 0.4.4); set PYTHON=python3.11")'
+	@echo "installing lerobot 0.4.4, torch 2.14.1 and torchvision 0.29.1 into $(LEROBOT_VENV) (the first time: two to three minutes, about 5.5 GB)"
+	@start=$$(date +%s); log=$(LEROBOT_VENV)/install.log; mkdir -p $(LEROBOT_VENV); rm -f $(LEROBOT_STAMP); \
+	{ [ -x $(LR_BIN)/python ] || $(PYTHON) -m venv $(LEROBOT_VENV); } > $$log 2>&1 && \
+	$(LR_BIN)/python -m pip install --no-compile torch==2.14.1 torchvision==0.29.1 >> $$log 2>&1 && \
+	$(LR_BIN)/python -m pip install --no-compile --no-deps lerobot==0.4.4 >> $$log 2>&1 && \
+	$(LR_BIN)/python -m pip install --no-compile -r $(LEROBOT_REQS) >> $$log 2>&1 && \
+	$(LR_BIN)/python -m pip install --no-compile '.[slave,master,dataset]' >> $$log 2>&1 && \
+	touch $(LEROBOT_STAMP) && \
+	echo "installed in $$(( $$(date +%s) - start )) s; $(LEROBOT_VENV) holds $$(du -sm $(LEROBOT_VENV) | cut -f1) MB (pip's output: $$log)" || \
+	{ grep -v '^WARNING: Location' $$log | tail -30; echo "the LeRobot install failed (above; all of it in $$log)"; exit 1; }
+
+lerobot-venv: $(LEROBOT_STAMP)
+	@$(LR_BIN)/python -m pip install --quiet --no-compile --no-deps --no-build-isolation --force-reinstall . integrations/lerobot > $(LEROBOT_VENV)/plugin.log 2>&1 || { cat $(LEROBOT_VENV)/plugin.log; exit 1; }
+
+lerobot: lerobot-venv
+	HF_HUB_OFFLINE=1 $(LR_BIN)/python -m pytest -p no:cacheprovider tests/lerobot
+
 demo: venv
 	$(BIN)/flexbridge demo --out $(OUT)/demo
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache $(OUT)
+	rm -rf $(VENV) $(LEROBOT_VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache $(OUT)

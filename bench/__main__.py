@@ -14,6 +14,7 @@ from bench import (
     bench_loop,
     bench_master,
     bench_messages,
+    bench_policy,
     bench_recorder,
     bench_velocity,
     e2e,
@@ -45,6 +46,7 @@ def main() -> int:
         bench_master,
         bench_bridges,
         bench_recorder,
+        bench_policy,
         e2e,
         link,
     ):

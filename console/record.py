@@ -426,6 +426,15 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="json (default): every topic, for Foxglove; ros2: the state as ROS 2 messages "
         "(JointState, CRTK OperatingState) for ros2 bag and rosbags",
     )
+    parser.add_argument(
+        "--dataset",
+        metavar="DIR",
+        help="also make a LeRobot dataset of the session in DIR once the recording ends "
+        "(flexbridge dataset; the --dataset-* options below are its options)",
+    )
+    from flexbridge.console.dataset import add_dataset_arguments  # noqa: PLC0415 - a cycle
+
+    add_dataset_arguments(parser.add_argument_group("dataset (with --dataset)"), "dataset-")
     add_console_arguments(parser)
     return parser
 
@@ -473,10 +482,36 @@ def _refused(args: argparse.Namespace) -> str | None:
     for flag, value in (("--duration", args.duration), ("--split-minutes", args.split_minutes)):
         if value is not None and value <= 0:
             return f"{flag} {value}: must be > 0"
+    if args.dataset is not None:
+        if args.profile != "json":
+            return "--dataset needs --profile json (the dataset is made from the JSON messages)"
+        if Path(args.dataset).exists():
+            return f"--dataset {args.dataset}: exists already (a dataset is never overwritten)"
     return None
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:
+def _dataset(prog: str, rec: Recorder, args: argparse.Namespace) -> int:
+    """Make the dataset of what was recorded (``--dataset``)."""
+    from flexbridge.console.dataset import DatasetError, describe, write_dataset  # noqa: PLC0415
+
+    try:
+        path, episodes = write_dataset(
+            rec.paths,
+            args.dataset,
+            fps=args.dataset_fps,
+            task=args.dataset_task,
+            action=args.dataset_action,
+            camera=args.dataset_camera,
+            segments=args.dataset_segment,
+            instrument=None if args.all else args.instrument,
+        )
+    except (DatasetError, RecordError, FileExistsError) as e:
+        return error(prog, f"the recording is whole, but no dataset was made: {e}", 1)
+    print(describe(path, episodes))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:  # noqa: PLR0911 - one exit per outcome
     """Entry point of ``flexbridge record``."""
     args = build_parser(prog).parse_args(argv)
     if args.recover is not None:
@@ -526,6 +561,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
     print(summary(rec))
     if rec.error:
         return error(prog, f"{rec.error}", 1)
+    if args.dataset is not None:
+        return _dataset(prog, rec, args)
     return 0
 
 

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import sys
 import threading
 import time
@@ -29,6 +30,7 @@ from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.security import profile_for
 from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.master.actions import DEFAULT_DRIVE_ID, DEFAULT_MAX_AGE_MS
 from flexbridge.master.config import MasterConfig
 from flexbridge.master.device import (
     UDEV_HINT,
@@ -112,20 +114,18 @@ def build_master_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
-def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge master") -> int:
-    """Entry point of ``flexbridge master``."""
-    args = build_master_parser(prog).parse_args(argv)
-    setup_logging(args.log_level)
+def configured(args: argparse.Namespace) -> MasterConfig:
+    """The master's config: the file, then the network, security, id and priority options.
+
+    Raises:
+        ConfigError: a bad file, value or id.
+    """
     cfg = load(MasterConfig, args.config)
     cfg = dataclasses.replace(
         cfg,
         zenoh=settings_from_args(args, cfg.zenoh),
         security=security_from_args(args, cfg.security),
     )
-    if args.device is not None:
-        cfg = dataclasses.replace(
-            cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
-        )
     if args.id is not None:
         from flexbridge.common.config import id_problem  # noqa: PLC0415
 
@@ -137,6 +137,18 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
         cfg = dataclasses.replace(
             cfg,
             master=dataclasses.replace(cfg.master, realtime_priority=args.realtime_priority),
+        )
+    return cfg
+
+
+def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge master") -> int:
+    """Entry point of ``flexbridge master``."""
+    args = build_master_parser(prog).parse_args(argv)
+    setup_logging(args.log_level)
+    cfg = configured(args)
+    if args.device is not None:
+        cfg = dataclasses.replace(
+            cfg, spacemouse=dataclasses.replace(cfg.spacemouse, device=args.device)
         )
     source = _source(args.input, cfg)
     from flexbridge.master.node import Master  # noqa: PLC0415
@@ -177,6 +189,177 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
         source.close()
         if tty:
             sys.stderr.write("\n")
+    return 0
+
+
+# --- flexbridge drive ---
+
+
+def build_drive_parser(prog: str) -> argparse.ArgumentParser:
+    """The command line of ``flexbridge drive``."""
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Command the slave from a program (a policy), as a master of its own. "
+        'Each line on stdin is one action, {"velocity": [q1, q2, q3, q4]} in rad/s, rad/s, '
+        'm/s, rad/s; {"end": true} ends cleanly (zeros, disable). The last action is '
+        "streamed at the command rate, and zeros with the deadman released once it is "
+        "older than --max-age-ms. If stdin closes without end, the drive sends zeros and "
+        "goes silent, so the slave faults. Events go to stdout as JSON lines.",
+    )
+    parser.add_argument("--config", metavar="FILE", help="master.toml (network, security)")
+    parser.add_argument(
+        "--id", default=DEFAULT_DRIVE_ID, help=f"this master's id (default {DEFAULT_DRIVE_ID})"
+    )
+    parser.add_argument(
+        "--max-age-ms",
+        type=float,
+        default=DEFAULT_MAX_AGE_MS,
+        help="an action older than this is replaced by zeros, deadman released (default "
+        f"{DEFAULT_MAX_AGE_MS:g}; must be below the slave's command timeout)",
+    )
+    parser.add_argument(
+        "--enable", action="store_true", help="ask the slave to enable once it is IDLE"
+    )
+    parser.add_argument(
+        "--policy-pid",
+        type=int,
+        metavar="PID",
+        help="the policy's process: once it begins to exit without end, act as if stdin "
+        "closed (noticed within 10 ms, before the kernel closes a big process's pipes)",
+    )
+    parser.add_argument(
+        "--enable-timeout",
+        type=seconds,
+        default=10.0,
+        help="how long to wait for an IDLE slave to enable (default 10 s)",
+    )
+    add_realtime_argument(parser)
+    add_log_argument(parser)
+    add_zenoh_arguments(parser)
+    add_security_arguments(parser)
+    return parser
+
+
+class Events:
+    """The drive's events, one JSON object per line on stdout (the policy's side reads them)."""
+
+    def __init__(self, out: Any = None) -> None:
+        """Events to ``out`` (default stdout)."""
+        self.out = out if out is not None else sys.stdout
+        self._lock = threading.Lock()
+
+    def emit(self, event: str, **fields: Any) -> None:
+        """One event."""
+        with self._lock:
+            try:
+                self.out.write(json.dumps({"event": event, **fields}) + "\n")
+                self.out.flush()
+            except (OSError, ValueError):  # the reader is gone: the feed's end says so
+                pass
+
+
+def slave_command_timeout_ms(session: Any, cfg: MasterConfig) -> float | None:
+    """The slave's watchdog timeout from its ``info``, or None when it does not answer."""
+    from flexbridge.common.client import NoReplyError, request_info  # noqa: PLC0415
+    from flexbridge.common.errors import ProtocolError  # noqa: PLC0415
+
+    try:
+        info = request_info(session, cfg.instrument.keys, timeout_s=2.0)
+    except (NoReplyError, ProtocolError):
+        return None
+    value = info.config.get("watchdog", {}).get("command_timeout_ms")
+    return float(value) if isinstance(value, int | float) else None
+
+
+def _enable_when_idle(
+    master: Any, session: Any, events: Events, timeout_s: float, stop: threading.Event
+) -> None:
+    """Ask ``enable`` once the slave is IDLE and this master's stream has begun."""
+    from flexbridge.common.client import NoReplyError, request_state  # noqa: PLC0415
+    from flexbridge.common.errors import ProtocolError  # noqa: PLC0415
+    from flexbridge.common.states import Command  # noqa: PLC0415
+
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set() and (master.slave.state != "IDLE" or master.seq < 3):
+        if time.monotonic() > deadline:
+            heard = master.slave.state not in ("?", "", None)
+            reason = (
+                f"the slave is {master.slave.state} after {timeout_s:g} s; enable needs IDLE"
+                if heard
+                else f"no state heard from the slave in {timeout_s:g} s: not running, not "
+                f"reachable, or (under the security profile) master.{master.id} is not in "
+                "its roster"
+            )
+            events.emit("enable", accepted=False, reason=reason)
+            return
+        time.sleep(0.02)
+    if stop.is_set():
+        return
+    try:
+        reply = request_state(session, master.keys, Command.ENABLE, master.id, timeout_s=2.0)
+    except (NoReplyError, ProtocolError) as e:
+        events.emit("enable", accepted=False, reason=str(e))
+        return
+    events.emit("enable", accepted=reply.accepted, reason=reply.reason)
+
+
+def drive_main(argv: Sequence[str] | None = None, prog: str = "flexbridge drive") -> int:
+    """Entry point of ``flexbridge drive``."""
+    args = build_drive_parser(prog).parse_args(argv)
+    setup_logging(args.log_level)
+    if not (math.isfinite(args.max_age_ms) and args.max_age_ms > 0):
+        return error(prog, f"--max-age-ms {args.max_age_ms:g}: must be > 0", 2)
+    cfg = configured(args)
+    from flexbridge.master.actions import ActionFeed, ActionMaster  # noqa: PLC0415
+
+    feed = ActionFeed(sys.stdin)
+    master = ActionMaster(cfg, feed, args.max_age_ms / 1000.0)
+    events = Events()
+    with (
+        stop_on_signals() as stop,
+        open_session(
+            cfg.zenoh, "master", profile_for(cfg.security, "master", cfg.master.id)
+        ) as session,
+        master.attached(session),
+    ):
+        timeout_ms = slave_command_timeout_ms(session, cfg)
+        if timeout_ms is not None and args.max_age_ms >= timeout_ms:
+            message = (
+                f"--max-age-ms {args.max_age_ms:g} must be below the slave's command timeout "
+                f"({timeout_ms:g} ms): a stalled policy must be held still before the slave "
+                "would fault"
+            )
+            events.emit("error", message=message)
+            return error(prog, message, 2)
+        feed.start()
+        if args.policy_pid is not None:
+            feed.watch(args.policy_pid)
+        events.emit(
+            "ready", id=master.id, max_age_ms=args.max_age_ms, command_timeout_ms=timeout_ms
+        )
+
+        def end_with_feed() -> None:
+            feed.done.wait()
+            stop.set()
+
+        threading.Thread(target=end_with_feed, name="drive-end", daemon=True).start()
+        if args.enable:
+            threading.Thread(
+                target=_enable_when_idle,
+                args=(master, session, events, args.enable_timeout, stop),
+                name="drive-enable",
+                daemon=True,
+            ).start()
+        master.run(stop)
+    how = feed.ended or "signal"
+    events.emit(
+        "end",
+        how=how,
+        actions=feed.actions,
+        malformed=feed.malformed,
+        moved=master.moved,
+        held=master.held,
+    )
     return 0
 
 

@@ -272,11 +272,17 @@ class Master:
         finally:
             for _ in range(3):
                 self.publish(ZERO, False)
-            if self.slave.state == "TELEOP" and self.slave.owner == self.id:
+            owner = self.slave.state == "TELEOP" and self.slave.owner == self.id
+            if owner and self.disable_on_exit:
                 self.slave.last_reply = self._ask(Command.DISABLE)
             worker_stop.set()
             self._wake.set()
             worker.join(timeout=3)
+
+    @property
+    def disable_on_exit(self) -> bool:
+        """Whether :meth:`run` ends with ``disable`` when this master owns the slave."""
+        return True
 
     def status_line(self) -> str:
         """One line for the terminal: slave state, fault, the link, input."""

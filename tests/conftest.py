@@ -69,3 +69,12 @@ def procs() -> Iterator[Callable[[list[str]], Proc]]:
     for proc in started:
         proc.kill()
         proc.p.wait(timeout=10)
+
+
+def pytest_ignore_collect(collection_path: Any, config: pytest.Config) -> bool | None:
+    """``tests/lerobot`` runs in LeRobot's own environment only (``make lerobot``)."""
+    if collection_path.name == "lerobot" and collection_path.parent.name == "tests":
+        import importlib.util
+
+        return importlib.util.find_spec("lerobot") is None
+    return None

@@ -136,6 +136,12 @@ def _plot(argv: Sequence[str], prog: str) -> int:
     return plot.main(argv, prog)
 
 
+def _dataset(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.console import dataset
+
+    return dataset.main(argv, prog)
+
+
 def _replay(argv: Sequence[str], prog: str) -> int:
     from flexbridge.console import replay
 
@@ -146,6 +152,12 @@ def _demo(argv: Sequence[str], prog: str) -> int:
     from flexbridge.console import demo
 
     return demo.main(argv, prog)
+
+
+def _drive(argv: Sequence[str], prog: str) -> int:
+    from flexbridge.master import cli as master_cli
+
+    return master_cli.drive_main(argv, prog)
 
 
 def _spacemouse(argv: Sequence[str], prog: str) -> int:
@@ -170,12 +182,14 @@ SUBCOMMANDS: dict[str, tuple[Command, str]] = {
     "motoron": (_motoron, "scan the I2C bus for Motoron boards"),
     "sim": (_sim, "serve, inspect or inject faults into the sim bench"),
     "master": (_master, "read the SpaceMouse, command the slave"),
+    "drive": (_drive, "command the slave from a program (a policy): JSON actions on stdin"),
     "monitor": (_monitor, "watch instruments live (never publishes)"),
     "ctl": (_ctl, "enable, disable, reset, estop, status"),
     "record": (_record, "record every topic as MCAP"),
     "foxglove": (_foxglove, "serve the instrument live to Foxglove (WebSocket)"),
     "ros2": (_ros2, "republish the state as ROS 2 messages for zenoh-bridge-ros2dds"),
     "plot": (_plot, "plot a recording"),
+    "dataset": (_dataset, "turn a recording into a LeRobot dataset, to train a policy"),
     "replay": (_replay, "republish a recording's state topics"),
     "demo": (_demo, "the whole system on this machine, end to end"),
     "spacemouse": (_spacemouse, "list, decode, watch or record SpaceMouse reports"),
@@ -193,6 +207,7 @@ EXTRAS = {
     "rosbags": "bridges",
     "mcap_ros2": "bridges",
     "matplotlib": "plot",
+    "pyarrow": "dataset",
 }
 """An optional dependency's module -> the extra that installs it."""
 

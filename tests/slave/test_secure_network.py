@@ -359,3 +359,44 @@ masters = ["m1"]
     )
     assert twin.returncode == 2, twin.stdout + twin.stderr
     assert "instrument 'lap1' already has a live slave" in twin.stderr
+
+
+def test_a_policy_drives_only_as_a_rostered_master_over_mutual_tls(
+    secure_slave: tuple[str, RemoteBench], pki: Path
+) -> None:
+    from flexbridge.console.policy import (
+        DriveLink,
+        DriveSettings,
+        Observer,
+        PolicyLinkError,
+        Where,
+    )
+
+    endpoint, bench = secure_slave
+    where = Where((endpoint,), certs=str(pki / "good"), identity="monitor.nurse")
+    observer = Observer(where, camera=False)
+    observer.open(wait_s=10)  # a monitor's certificate sees the state
+    try:
+        link = DriveLink(where, DriveSettings(master_id="m2", certs=str(pki / "good")))
+        link.start()  # master.m2's certificate, rostered: enable accepted
+        try:
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                link.send(OPEN)
+                time.sleep(1 / 30)
+            assert bench.snapshot()["motors"]["gripper"]["travel"] > 0.05
+            state = observer.state()
+            assert state is not None and state.owner == "m2"
+        finally:
+            link.stop()
+        time.sleep(0.5)  # the motors coast to rest
+        before = _counts(bench)
+        # a certificate from the right CA, but not in the roster: it may not even enable
+        stranger = DriveLink(
+            where, DriveSettings(master_id="intruder", certs=str(pki / "good"), enable_timeout_s=2)
+        )
+        with pytest.raises(PolicyLinkError, match="not in its roster"):
+            stranger.start()
+        assert _counts(bench) == before and not any(_speeds(bench))
+    finally:
+        observer.close()
