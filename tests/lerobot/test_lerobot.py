@@ -395,7 +395,33 @@ def test_a_replayed_episode_follows_the_recorded_path_and_a_killed_one_faults(
     )
     assert (span[[0, 1, 3]] > 0.1).all() and span[2] > 1e-4  # it moved every joint
     assert inside.sum() > 2 * FPS  # seconds of motion compared
-    assert (error.max(axis=0) <= 0.1 * span + np.array([0.005, 0.005, 2e-5, 0.005])).all()
+    # how close depends on lerobot-replay's own frame timing: a late frame holds the last
+    # action longer (measured: 12 % of the rod's travel at worst on a quiet machine, 26 %
+    # beside the whole suite); this bound says it is the recorded motion, nothing else
+    assert (error.max(axis=0) <= 0.4 * span + np.array([0.005, 0.005, 2e-5, 0.005])).all()
+    # what moved the instrument was the recorded actions and nothing else: every moving
+    # setpoint the slave applied (within its limits) is one of the episode's actions, and
+    # most of the episode's actions up to the kill were applied
+    actions = np.array(data.column("action").to_pylist())
+    applied = [
+        np.array(sp.velocity)
+        for _, sp in watched.setpoints
+        if any(sp.velocity) and not any(sp.limited) and sp.stamp_mono < killed
+    ]
+    scale4 = np.abs(actions).max(axis=0) + 1e-12
+
+    def recorded(v: np.ndarray) -> int | None:
+        close = np.abs((actions - v) / scale4).max(axis=1) < 1e-5
+        return int(np.argmax(close)) if close.any() else None
+
+    matched = [recorded(v) for v in applied]
+    assert applied and all(m is not None for m in matched), "a setpoint no action explains"
+    last = max(m for m in matched if m is not None)
+    # each distinct action by its first frame (a steady motion repeats one action)
+    wanted_frames = {recorded(actions[i]) for i in range(last + 1) if np.abs(actions[i]).max()}
+    got = {m for m in matched if m is not None}
+    print(f"actions applied: {len(got & wanted_frames)} of the {len(wanted_frames)} moving ones")
+    assert len(got & wanted_frames) >= 0.8 * len(wanted_frames)
 
 
 def test_the_plugin_refuses_a_bad_configuration_before_it_connects() -> None:
