@@ -40,8 +40,7 @@ from flexbridge.common.args import error
 from flexbridge.common.errors import FlexbridgeError
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.camera import render
-from flexbridge.console.record import Recorded, RecordError, read_messages
-from flexbridge.console.topics import parse_channel
+from flexbridge.console.record import Recorded, RecordError, of_instrument, read_messages
 
 STATE_NAMES: tuple[str, ...] = (
     *(f"{j}.pos" for j in JOINT_NAMES),
@@ -111,17 +110,9 @@ class Streams:
 def streams_from(records: Iterable[Recorded], instrument: str | None = None) -> Streams:
     """Sort a recording's messages into :class:`Streams` (the first instrument if None)."""
     s = Streams()
-    for rec in records:
-        where = parse_channel(rec.topic)
-        if where is None:
-            continue
-        inst, topic = where
-        if instrument is None:
-            instrument = inst
-        if inst != instrument:
-            continue
+    for inst, topic, rec in of_instrument(records, instrument):
+        s.instrument = inst
         add(s, topic, rec.data)
-    s.instrument = instrument or ""
     return s
 
 
@@ -402,6 +393,20 @@ def add_dataset_arguments(parser: Any, prefix: str = "") -> None:
     )
 
 
+def options(args: argparse.Namespace, prefix: str = "") -> dict[str, Any]:
+    """:func:`write_dataset`'s options from those of :func:`add_dataset_arguments`.
+
+    ``prefix``: of their destinations, ``dataset_`` for ``record --dataset-*``.
+    """
+    return {
+        "fps": getattr(args, f"{prefix}fps"),
+        "task": getattr(args, f"{prefix}task"),
+        "action": getattr(args, f"{prefix}action"),
+        "camera": getattr(args, f"{prefix}camera"),
+        "segments": getattr(args, f"{prefix}segment"),
+    }
+
+
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """The command line of ``flexbridge dataset``."""
     parser = argparse.ArgumentParser(
@@ -485,14 +490,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge dataset") ->
     args = build_parser(prog).parse_args(argv)
     try:
         path, episodes = write_dataset(
-            args.recording,
-            args.out,
-            fps=args.fps,
-            task=args.task,
-            action=args.action,
-            camera=args.camera,
-            segments=args.segment,
-            instrument=args.instrument,
+            args.recording, args.out, instrument=args.instrument, **options(args)
         )
     except (DatasetError, RecordError) as e:
         return error(prog, str(e), 1)

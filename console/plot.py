@@ -20,8 +20,7 @@ from typing import Any
 
 from flexbridge.common.args import error, image_path
 from flexbridge.common.states import JOINT_NAMES
-from flexbridge.console.record import RecordError, check_recording, read_messages
-from flexbridge.console.topics import parse_channel
+from flexbridge.console.record import RecordError, check_recording, of_instrument, read_messages
 
 STATE_COLOURS = {"INIT": "#dddddd", "IDLE": "#e8f0fe", "TELEOP": "#e6f4ea", "FAULT": "#fce8e6"}
 DEG = 180 / math.pi
@@ -45,21 +44,13 @@ class Series:
     end: float = 0.0
 
 
-def load_series(path: str | Path, instrument: str | None = None) -> Series:  # noqa: PLR0912 - one branch per topic
+def load_series(path: str | Path, instrument: str | None = None) -> Series:
     """The series of one instrument (the first one seen when None)."""
     s = Series()
     t0: int | None = None
     sent: dict[tuple[str, int], float] = {}
     last_state = ""
-    for rec in read_messages(path):
-        where = parse_channel(rec.topic)
-        if where is None:
-            continue
-        inst, topic = where
-        if instrument is None:
-            instrument = inst
-        if inst != instrument:
-            continue
+    for _, topic, rec in of_instrument(read_messages(path), instrument):
         if t0 is None:
             t0 = rec.log_time_ns
         t = (rec.log_time_ns - t0) / 1e9

@@ -26,7 +26,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -50,7 +50,7 @@ from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.console.recover import RecoverError, default_output, recover
 from flexbridge.console.ros2types import RosTopic, msgdef, ros_topics, to_cdr, typestore
-from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema
+from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema, parse_channel
 from flexbridge.console.watch import Watch, presence_name
 
 FLUSH_S = 1.0
@@ -390,6 +390,21 @@ def read_messages(path: str | Path) -> Iterator[Recorded]:
             return
 
 
+def of_instrument(
+    records: Iterable[Recorded], instrument: str | None = None
+) -> Iterator[tuple[str, str, Recorded]]:
+    """(instrument, topic, message) of one instrument's messages (the first seen if None)."""
+    for rec in records:
+        where = parse_channel(rec.topic)
+        if where is None:
+            continue
+        inst, topic = where
+        if instrument is None:
+            instrument = inst
+        if inst == instrument:
+            yield inst, topic, rec
+
+
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """The command line of ``flexbridge record``."""
     parser = argparse.ArgumentParser(
@@ -492,18 +507,19 @@ def _refused(args: argparse.Namespace) -> str | None:
 
 def _dataset(prog: str, rec: Recorder, args: argparse.Namespace) -> int:
     """Make the dataset of what was recorded (``--dataset``)."""
-    from flexbridge.console.dataset import DatasetError, describe, write_dataset  # noqa: PLC0415
+    from flexbridge.console.dataset import (  # noqa: PLC0415 - it imports this module
+        DatasetError,
+        describe,
+        options,
+        write_dataset,
+    )
 
     try:
         path, episodes = write_dataset(
             rec.paths,
             args.dataset,
-            fps=args.dataset_fps,
-            task=args.dataset_task,
-            action=args.dataset_action,
-            camera=args.dataset_camera,
-            segments=args.dataset_segment,
             instrument=None if args.all else args.instrument,
+            **options(args, "dataset_"),
         )
     except (DatasetError, RecordError, FileExistsError) as e:
         return error(prog, f"the recording is whole, but no dataset was made: {e}", 1)

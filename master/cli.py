@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import logging
@@ -10,7 +11,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -141,6 +142,22 @@ def configured(args: argparse.Namespace) -> MasterConfig:
     return cfg
 
 
+@contextlib.contextmanager
+def running(cfg: MasterConfig, master: Any) -> Iterator[tuple[threading.Event, Any]]:
+    """A master attached to its session under its own profile, with the stop signals.
+
+    Yields (the stop event, the session).
+    """
+    with (
+        stop_on_signals() as stop,
+        open_session(
+            cfg.zenoh, "master", profile_for(cfg.security, "master", cfg.master.id)
+        ) as session,
+        master.attached(session),
+    ):
+        yield stop, session
+
+
 def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge master") -> int:
     """Entry point of ``flexbridge master``."""
     args = build_master_parser(prog).parse_args(argv)
@@ -170,13 +187,7 @@ def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge maste
         shown["t"], shown["line"] = now, line
 
     try:
-        with (
-            stop_on_signals() as stop,
-            open_session(
-                cfg.zenoh, "master", profile_for(cfg.security, "master", cfg.master.id)
-            ) as session,
-            master.attached(session),
-        ):
+        with running(cfg, master) as (stop, _):
             logging.getLogger("flexbridge.master").info(
                 "master %s up: input %s, %g Hz, to %s",
                 master.id,
@@ -315,13 +326,7 @@ def drive_main(argv: Sequence[str] | None = None, prog: str = "flexbridge drive"
     feed = ActionFeed(sys.stdin)
     master = ActionMaster(cfg, feed, args.max_age_ms / 1000.0)
     events = Events()
-    with (
-        stop_on_signals() as stop,
-        open_session(
-            cfg.zenoh, "master", profile_for(cfg.security, "master", cfg.master.id)
-        ) as session,
-        master.attached(session),
-    ):
+    with running(cfg, master) as (stop, session):
         timeout_ms = slave_command_timeout_ms(session, cfg)
         if timeout_ms is not None and args.max_age_ms >= timeout_ms:
             message = (

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import pytest
 import zenoh
 
 from flexbridge.common.client import request_info, request_state
@@ -399,8 +400,12 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # each applied once, in order
     for stamp, arrival, applied, _, _ in commands:
         assert stamp <= arrival <= applied < stamp + 1.0  # one clock across the processes
-    # the window starts at the loop, so the periods fill it at 200 Hz
-    assert abs(len(doc["periods_s"]) - doc["wall_s"] * 200) < 0.1 * doc["wall_s"] * 200
+    # the window starts at the loop, so its periods fill it (less the shutdown after the
+    # last tick); counting them against 200 Hz failed on a busy machine, where the
+    # schedule skips the slots a late tick missed instead of bursting to catch up
+    periods = doc["periods_s"]
+    assert abs(sum(periods) - doc["wall_s"]) < 0.1 * doc["wall_s"]
+    assert sorted(periods)[len(periods) // 2] == pytest.approx(0.005, abs=0.0015)
     assert doc["wall_s"] > 2.0
     assert doc["simulation_cpu_s"] > 0.0  # the bench stepped, and was counted apart
     assert 0.0 < doc["cpu_s"] < doc["wall_s"] * 2
