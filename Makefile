@@ -92,7 +92,7 @@ lerobot-venv: $(LEROBOT_STAMP)
 	@$(LR_BIN)/python -m pip install --quiet --no-compile --no-deps --no-build-isolation --force-reinstall . integrations/lerobot > $(LEROBOT_VENV)/plugin.log 2>&1 || { cat $(LEROBOT_VENV)/plugin.log; exit 1; }
 
 lerobot: lerobot-venv
-	HF_HUB_OFFLINE=1 $(LR_BIN)/python -m pytest -p no:cacheprovider tests/lerobot
+	HF_HUB_OFFLINE=1 $(LR_BIN)/python -m pytest -p no:cacheprovider -rP tests/lerobot
 
 demo: venv
 	$(BIN)/flexbridge demo --out $(OUT)/demo
