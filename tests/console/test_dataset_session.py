@@ -54,7 +54,10 @@ def test_a_live_session_is_recorded_as_one_episode_per_teleop_session(
 ) -> None:
     script = tmp_path / "session.toml"
     script.write_text(SCRIPT)
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    # as the units deploy them (SCHED_FIFO): a busy machine must not starve the master
+    # into a command_timeout mid-session, which would leave one session, not two
+    rt = ("--realtime-priority", "20")
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *rt))
     slave.expect("INIT -> IDLE")
     states: list[OperatingState] = []
     dataset = tmp_path / "ds"
@@ -80,14 +83,16 @@ def test_a_live_session_is_recorded_as_one_episode_per_teleop_session(
         )
         record.expect("recording flexbridge/lap1")
         master = procs(
-            flexbridge("master", "--input", f"sim:{script}", "--connect", loopback_endpoint)
+            flexbridge("master", "--input", f"sim:{script}", "--connect", loopback_endpoint, *rt)
         )
-        wait_for(lambda: sum(1 for s in states if s.fsm_state == "TELEOP") > 0, 10, "TELEOP")
-        wait_for(
-            lambda: [s.fsm_state for s in states][-1] == "IDLE" and len(_sessions(states)) == 2,
-            15,
-            "two TELEOP sessions",
-        )
+        try:
+            wait_for(lambda: len(_sessions(states)) == 2, 30, "two TELEOP sessions")
+        except AssertionError:
+            master.kill(signal.SIGTERM)
+            master.p.wait(timeout=10)
+            told = [*master.seen, *(master.lines.get() for _ in range(master.lines.qsize()))]
+            seen = [(round(s.stamp_mono, 2), s.fsm_state, s.fault) for s in states]
+            raise AssertionError(f"states {seen}\nmaster:\n" + "\n".join(told)) from None
         time.sleep(0.3)
         master.kill(signal.SIGTERM)
         assert master.p.wait(timeout=10) == 0

@@ -58,7 +58,11 @@ rx = -0.5              # turn the rod
 [[segment]]
 seconds = 0.4
 """
-pytestmark = pytest.mark.timeout(300)
+pytestmark = pytest.mark.timeout(900)  # a first import of torch compiles it: minutes when busy
+STARTUP_S = 400.0
+"""How long a LeRobot command may take to start (torch's first import compiles it)."""
+RT = ("--realtime-priority", "20")
+"""The slave and the master as the units deploy them: a busy machine must not starve them."""
 
 
 class Child:
@@ -160,7 +164,7 @@ def session(tmp_path_factory: pytest.TempPathFactory, hf_home: dict[str, str]) -
     children: list[Child] = []
     watched = Watched()
     try:
-        slave = Child(flexbridge("slave", "--listen", endpoint))
+        slave = Child(flexbridge("slave", "--listen", endpoint, *RT))
         children.append(slave)
         slave.wait_for("INIT -> IDLE", 30)
         with open_session(connector(endpoint)) as zs:
@@ -203,12 +207,14 @@ def session(tmp_path_factory: pytest.TempPathFactory, hf_home: dict[str, str]) -
                 env=hf_home,
             )
             children.append(lerobot)
-            lerobot.wait_for("Recording episode 0", 120)
+            lerobot.wait_for("Recording episode 0", STARTUP_S)
             master = Child(
-                flexbridge("master", "--input", f"sim:{script}", "--connect", endpoint, "--quiet")
+                flexbridge(
+                    "master", "--input", f"sim:{script}", "--connect", endpoint, "--quiet", *RT
+                )
             )
             children.append(master)
-            assert lerobot.p.wait(timeout=120) == 0, lerobot.text()
+            assert lerobot.p.wait(timeout=STARTUP_S) == 0, lerobot.text()
             assert master.stop() == 0, master.text()  # zero, disable: the session ends
             deadline = time.monotonic() + 10
             while not any(s.fsm_state == "IDLE" for _, s in watched.states[-3:]):
@@ -287,7 +293,7 @@ def test_two_act_training_steps_run_on_the_cpu_offline(
         ],
         env=hf_home,
     )
-    assert train.p.wait(timeout=240) == 0, train.text()
+    assert train.p.wait(timeout=2 * STARTUP_S) == 0, train.text()
     assert "End of training" in train.text()
 
 
@@ -323,7 +329,7 @@ def test_a_replayed_episode_follows_the_recorded_path_and_a_killed_one_faults(
     ``time.monotonic()``), not when this busy process got the messages.
     """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    slave = Child(flexbridge("slave", "--listen", endpoint))
+    slave = Child(flexbridge("slave", "--listen", endpoint, *RT))
     watched = Watched()
     try:
         slave.wait_for("INIT -> IDLE", 30)
@@ -332,7 +338,7 @@ def test_a_replayed_episode_follows_the_recorded_path_and_a_killed_one_faults(
             zs.declare_subscriber(Keys().setpoint_js, watched.on_setpoint)
             zs.declare_subscriber(Keys().measured_js, watched.on_joints)
             replay = _replay(endpoint, session.flexbridge_root, hf_home)
-            replay.wait_for("Replaying episode", 120)
+            replay.wait_for("Replaying episode", STARTUP_S)
             deadline = time.monotonic() + 30
             while not [sp for _, sp in watched.setpoints[-3:] if abs(sp.velocity[3]) > 0.05]:
                 assert time.monotonic() < deadline, "the replay never turned the rod"
