@@ -15,7 +15,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import json
-import math
 import os
 import queue
 import subprocess
@@ -25,9 +24,6 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import IO, Any
-
-import numpy as np
-import numpy.typing as npt
 
 from flexbridge.common.args import CONSOLE_DEFAULT_CONNECT
 from flexbridge.common.config import ZenohSettings
@@ -42,11 +38,11 @@ from flexbridge.common.messages import (
 )
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import open_session
-from flexbridge.common.states import JOINTS, Vector
+from flexbridge.common.states import Vector
 from flexbridge.console.camera import render
 from flexbridge.console.dataset import ACTION_NAMES, CAMERA, IMAGE_SIZE, state_names
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
-from flexbridge.master.actions import DEFAULT_DRIVE_ID, DEFAULT_MAX_AGE_MS
+from flexbridge.master.actions import DEFAULT_DRIVE_ID, DEFAULT_MAX_AGE_MS, checked_velocity
 
 STALE_S = 0.5
 """An observation older than this is refused: a policy never acts on a state this old."""
@@ -107,18 +103,18 @@ def action_vector(action: dict[str, Any]) -> Vector:
         PolicyLinkError: a name is missing, or a value is not a finite number within the
             joint's wire bound.
     """
-    out: list[float] = []
-    for name, joint in zip(ACTION_NAMES, JOINTS, strict=True):
+    values: list[object] = []
+    for name in ACTION_NAMES:
         if name not in action:
             raise PolicyLinkError(f"the action has no {name!r} (it needs {list(ACTION_NAMES)})")
         try:
-            x = float(action[name])
+            values.append(float(action[name]))
         except (TypeError, ValueError):
             raise PolicyLinkError(f"{name} = {action[name]!r}: not a number") from None
-        if not math.isfinite(x) or abs(x) > joint.velocity_max:
-            raise PolicyLinkError(f"{name} = {x!r}: beyond +-{joint.velocity_max:g}")
-        out.append(x)
-    return (out[0], out[1], out[2], out[3])
+    velocity, problem = checked_velocity(values)
+    if velocity is None:
+        raise PolicyLinkError(problem)
+    return velocity
 
 
 class Observer:
@@ -249,12 +245,6 @@ class Observer:
             stack.close()
 
 
-def image(obs: dict[str, Any]) -> npt.NDArray[np.uint8] | None:
-    """The camera's frame of an observation, if it has one."""
-    frame = obs.get(CAMERA)
-    return frame if isinstance(frame, np.ndarray) else None
-
-
 @dataclass(frozen=True, slots=True)
 class DriveSettings:
     """How the drive child runs: its identity, its bound, its network."""
@@ -320,12 +310,11 @@ class DriveLink:
         assert self.proc.stdout is not None and self.proc.stderr is not None
         threading.Thread(target=self._events, args=(self.proc.stdout,), daemon=True).start()
         threading.Thread(target=self._errors, args=(self.proc.stderr,), daemon=True).start()
-        ready = self._wait("ready", self.settings.start_timeout_s)
+        self._wait("ready", self.settings.start_timeout_s)
         enabled = self._wait("enable", self.settings.enable_timeout_s + 5.0)
         if not enabled.get("accepted"):
             self.stop()
             raise PolicyLinkError(f"the slave refused enable: {enabled.get('reason')}")
-        del ready
 
     def _events(self, stream: IO[str]) -> None:
         for line in stream:

@@ -12,7 +12,8 @@ The master streams the last action at its command rate. Once the last action is 
 than ``max_age`` (a bound below the slave's command timeout), it streams zeros with the
 deadman released: a stalled policy holds the instrument still, and a fresh action moves
 it again. When its input closes without ``end`` (the policy died), it sends zeros at once
-and goes silent without ``disable``, so the slave faults (``command_timeout``) and a
+and goes silent without ``disable``, so the slave faults (``master_lost`` as its token
+goes, else ``command_timeout``) and a
 person must ``reset`` before anything moves again. A line that is not a valid action is
 dropped and counted; it never moves the instrument and never refreshes the last action.
 
@@ -47,7 +48,7 @@ END = "end"
 EOF = "eof"
 
 
-def parse_action(line: str) -> Vector | str | None:  # noqa: PLR0911 - one return per rule
+def parse_action(line: str) -> Vector | str | None:
     """One input line: a velocity vector, :data:`END`, or None where it is not valid.
 
     A vector needs four finite numbers within the joints' wire bounds
@@ -64,14 +65,24 @@ def parse_action(line: str) -> Vector | str | None:  # noqa: PLR0911 - one retur
     v = obj.get("velocity")
     if len(obj) != 1 or not isinstance(v, list) or len(v) != len(JOINTS):
         return None
+    velocity, _ = checked_velocity(v)
+    return velocity
+
+
+def checked_velocity(values: list[object]) -> tuple[Vector | None, str]:
+    """(the four velocities, "") or (None, why): finite numbers within the wire bounds.
+
+    The one check of a program's action, on the drive's input and on the policy's side
+    (:func:`flexbridge.console.policy.action_vector`); the slave's tighter limits apply after.
+    """
     out: list[float] = []
-    for x, joint in zip(v, JOINTS, strict=True):
+    for x, joint in zip(values, JOINTS, strict=True):
         if isinstance(x, bool) or not isinstance(x, int | float):
-            return None
+            return None, f"{joint.name}.vel = {x!r}: not a number"
         if not math.isfinite(x) or abs(x) > joint.velocity_max:
-            return None
+            return None, f"{joint.name}.vel = {x!r}: beyond +-{joint.velocity_max:g}"
         out.append(float(x))
-    return (out[0], out[1], out[2], out[3])
+    return (out[0], out[1], out[2], out[3]), ""
 
 
 PF_EXITING = 0x4
@@ -198,10 +209,6 @@ class ActionFeed:
         if ended is not None or at is None or now - at > max_age_s:
             return ZERO, False
         return latest, True
-
-    def axes(self, now: float) -> tuple[float, ...]:  # pragma: no cover - never called
-        """Not a SpaceMouse: no axes."""
-        return (0.0,) * 6
 
     def close(self) -> None:
         """Nothing to release: the stream belongs to the caller."""
