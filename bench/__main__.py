@@ -16,6 +16,7 @@ from bench import (
     bench_messages,
     bench_policy,
     bench_recorder,
+    bench_ros2,
     bench_velocity,
     e2e,
     link,
@@ -47,6 +48,7 @@ def main() -> int:
         bench_bridges,
         bench_recorder,
         bench_policy,
+        bench_ros2,
         e2e,
         link,
     ):

@@ -16,7 +16,15 @@ from typing import Any
 
 from flexbridge.common.errors import FlexbridgeError, ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Info, LinkPing, LinkPong, StateCommand, StateCommandReply
+from flexbridge.common.messages import (
+    Info,
+    LinkPing,
+    LinkPong,
+    SetScale,
+    SetScaleReply,
+    StateCommand,
+    StateCommandReply,
+)
 from flexbridge.common.session import Declarations, command_qos, payload_encoding
 from flexbridge.common.states import Command
 
@@ -51,6 +59,23 @@ def request_state(
         key, payload=request.encode(), encoding=payload_encoding(StateCommand), timeout=timeout_s
     )
     return StateCommandReply.decode(_first_payload(replies, f"{command} on {key}"))
+
+
+def request_scale(
+    session: Any, keys: Keys, scale: float, sender: str, timeout_s: float = 2.0
+) -> SetScaleReply:
+    """Ask the slave for a new motion scale (only TELEOP's owner may; within its bounds).
+
+    Raises:
+        NoReplyError: no slave answered within ``timeout_s``.
+        ProtocolError: ``scale`` is beyond what the wire carries, or the answer is invalid.
+    """
+    request = SetScale(scale=scale, sender=sender, stamp_epoch=time.time())
+    key = keys.set_scale(sender)
+    replies = session.get(
+        key, payload=request.encode(), encoding=payload_encoding(SetScale), timeout=timeout_s
+    )
+    return SetScaleReply.decode(_first_payload(replies, f"set_scale on {key}"))
 
 
 def request_info(session: Any, keys: Keys, timeout_s: float = 2.0) -> Info:

@@ -101,6 +101,15 @@ class Keys:
         "safety/*/*", "Selector of every safety-command key (the slave's queryable)."
     )
 
+    def set_scale(self, sender: str) -> str:
+        """Where ``sender`` asks the slave for a new motion scale (a query)."""
+        return self._of("teleop/set_scale", "sender id", sender)
+
+    set_scales = _Fixed(
+        "teleop/set_scale/*", "Selector of every set_scale key (the slave's queryable)."
+    )
+    teleop = _Fixed("teleop", "The teleoperation's state: owner, presence, following, scale.")
+
     def commands_allowed_on(self, key: str) -> tuple[frozenset[Command], str] | None:
         """The commands a command key may carry and the sender it names, or None."""
         name = self.name_of(key)

@@ -239,6 +239,87 @@ class StateCommandReply(Message):
             raise ProtocolError(f"state = {self.state} contradicts fsm_state = {self.fsm_state}")
 
 
+SCALE_BOUNDS = (0.01, 4.0)
+"""The widest motion scale the wire carries; the slave's ``[teleop]`` bounds are tighter."""
+
+
+@dataclass(frozen=True, slots=True)
+class SetScale(Message):
+    """Request to the slave's ``teleop/set_scale/<sender>`` queryable: a new motion scale.
+
+    Attributes:
+        scale: the factor the owner's commanded velocities are multiplied by, before the
+            slave's limits; accepted within the slave's ``[teleop]`` bounds.
+        sender: id of the requester; must equal the last chunk of the key and own TELEOP.
+        stamp_epoch: the sender's wall clock (the audit trail only).
+    """
+
+    KEY: ClassVar[str] = "teleop/set_scale"
+    scale: float = spec(fields.real(*SCALE_BOUNDS))
+    sender: str = spec(fields.ident)
+    stamp_epoch: float = spec(fields.stamp)
+
+
+@dataclass(frozen=True, slots=True)
+class SetScaleReply(Message):
+    """The slave's answer to a :class:`SetScale`.
+
+    Attributes:
+        accepted: whether the scale is now in force.
+        scale: the scale in force after handling it.
+        reason: why not, when not accepted (empty when accepted).
+    """
+
+    KEY: ClassVar[str] = "teleop/set_scale"
+    accepted: bool = spec(fields.boolean)
+    scale: float = spec(fields.real(*SCALE_BOUNDS))
+    reason: str = spec(fields.text())
+
+    def _check_consistency(self) -> None:
+        if not self.accepted and not self.reason:
+            raise ProtocolError("reason = '': a refused scale must say why")
+
+
+@dataclass(frozen=True, slots=True)
+class Teleop(Message):
+    """The teleoperation's state, on every change and with operating_state (key ``teleop``).
+
+    The dVRK's teleop topics, from the slave's own view of its owner's commands.
+
+    Attributes:
+        stamp_mono: seconds on the slave's monotonic clock.
+        stamp_epoch: seconds since the Unix epoch on the slave's wall clock.
+        seq: publication counter.
+        master: the owning master, else nil.
+        operator_present: the owner's latest command, within the command timeout, holds
+            the deadman (a hand on the SpaceMouse, a ROS client's presence).
+        following: the instrument follows the owner now: TELEOP, not paused, operator
+            present.
+        scale: the motion scale in force (the owner's commands are multiplied by it).
+        scale_min: the lowest scale ``set_scale`` accepts.
+        scale_max: the highest.
+    """
+
+    KEY: ClassVar[str] = "teleop"
+    stamp_mono: float = spec(fields.stamp)
+    stamp_epoch: float = spec(fields.stamp)
+    seq: int = spec(fields.uint64)
+    master: str | None = spec(fields.optional(fields.ident))
+    operator_present: bool = spec(fields.boolean)
+    following: bool = spec(fields.boolean)
+    scale: float = spec(fields.real(*SCALE_BOUNDS))
+    scale_min: float = spec(fields.real(*SCALE_BOUNDS))
+    scale_max: float = spec(fields.real(*SCALE_BOUNDS))
+
+    def _check_consistency(self) -> None:
+        if not self.scale_min <= self.scale <= self.scale_max:
+            raise ProtocolError(
+                f"scale = {self.scale} is outside [{self.scale_min}, {self.scale_max}]"
+            )
+        if self.following and not (self.operator_present and self.master):
+            raise ProtocolError("following = true needs an owner with the operator present")
+
+
 @dataclass(frozen=True, slots=True)
 class OperatingState(Message):
     """The slave's state, on every change and periodically (key ``operating_state``).
@@ -582,6 +663,8 @@ DIAGNOSTICS_COUNTERS = (
     "twin_slaves",
     "rejected_link_pong",
     "link_holds",
+    "scale_changes",
+    "rejected_set_scale",
 )
 """Every counter the slave reports in ``diagnostics.counters``, each always present
 (their meanings: docs/protocol.md)."""
@@ -640,6 +723,7 @@ STATE_PAYLOADS: tuple[type[Message], ...] = (
     JawMeasuredJs,
     JawScissor,
     SetpointJs,
+    Teleop,
     Diagnostics,
     AuditEntry,
 )
@@ -650,6 +734,8 @@ PAYLOADS: tuple[type[Message], ...] = (
     ServoJv,
     StateCommand,
     StateCommandReply,
+    SetScale,
+    SetScaleReply,
     *STATE_PAYLOADS,
     Info,
     LinkPing,

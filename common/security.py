@@ -10,7 +10,7 @@ The rules (``docs/network.md``), default deny:
 
 * a master ``<id>`` (certificate ``master.<id>``) may put only on ``servo_jv/<id>``,
   declare only ``alive/master/<id>``, and query only ``state_command/<id>`` (enable,
-  disable, pause, resume) and ``safety/estop/<id>``;
+  disable, pause, resume), ``teleop/set_scale/<id>`` and ``safety/estop/<id>``;
 * an operator ``<name>`` (``operator.<name>``) may query ``safety/reset/<name>`` and
   ``safety/estop/<name>``, and read like a monitor;
 * a monitor ``<name>`` (``monitor.<name>``) may subscribe, read liveliness, query
@@ -250,19 +250,13 @@ def acl_section(keys: Keys, roster: RosterSettings, *, slave_behind: bool) -> di
         ]
 
     for m in roster.masters:
+        asks = [f"{b}/state_command/{m}", f"{b}/safety/estop/{m}", keys.set_scale(m)]
         own = [
             _rule("command", "ingress", ["put"], [keys.servo_jv(m)]),
             _rule("link", "ingress", ["put"], [keys.link_pong(m), keys.link_quality(m)]),
             _rule("token", "ingress", ["liveliness_token"], [keys.alive_master(m)]),
-            _rule(
-                "state_command",
-                "ingress",
-                ["query"],
-                [f"{b}/state_command/{m}", f"{b}/safety/estop/{m}"],
-            ),
-            _rule(
-                "replies", "egress", ["reply"], [f"{b}/state_command/{m}", f"{b}/safety/estop/{m}"]
-            ),
+            _rule("state_command", "ingress", ["query"], asks),
+            _rule("replies", "egress", ["reply"], asks),
         ]
         own += [r for r in reader(m, "master") if r["id"] not in ("token",)]
         grant("master", cert_name("master", m), own)

@@ -49,7 +49,7 @@ from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, 
 from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.console.recover import RecoverError, default_output, recover
-from flexbridge.console.ros2types import RosTopic, msgdef, ros_topics, to_cdr, typestore
+from flexbridge.console.ros2types import RosTopic, msgdef, ros_forms, ros_topics, typestore
 from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema, parse_channel
 from flexbridge.console.watch import Watch, presence_name
 
@@ -283,25 +283,24 @@ class Recorder:
         self, prefix: str, instrument: str, topic: str, msg: Any, received_ns: int | None
     ) -> None:
         """The state as CDR on the ROS 2 topic names; what has no ROS form is skipped."""
-        converted = to_cdr(msg, instrument) if isinstance(msg, Message) else None
-        if converted is None:
+        forms = ros_forms(msg, topic, instrument) if isinstance(msg, Message) else []
+        if not forms:
             self.skipped += 1
             return
-        ros_type, cdr = converted
         topics = self._ros_topics.get((prefix, instrument))
         if topics is None:  # once per instrument, not per message
             topics = self._ros_topics[(prefix, instrument)] = ros_topics(Keys(instrument, prefix))
-        where = topics[topic]
-        self.write(
-            where.topic,
-            topic,
-            cdr,
-            schema_name=ros_type,
-            schema=msgdef(ros_type).encode(),
-            stamp=msg.stamp_epoch,
-            sequence=getattr(msg, "seq", None) or 0,
-            received_ns=received_ns,
-        )
+        for suffix, ros_type, cdr in forms:
+            self.write(
+                topics[suffix].topic,
+                topic,
+                cdr,
+                schema_name=ros_type,
+                schema=msgdef(ros_type).encode(),
+                stamp=msg.stamp_epoch,
+                sequence=getattr(msg, "seq", None) or 0,
+                received_ns=received_ns,
+            )
 
     def flush(self) -> None:
         """Close the chunk in progress, write it and fsync."""

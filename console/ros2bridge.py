@@ -5,8 +5,12 @@ and ``operating_state`` and republishes each as CDR (``sensor_msgs/msg/JointStat
 ``crtk_msgs/msg/OperatingState``; :mod:`flexbridge.console.ros2types`) on
 ``<namespace>/<prefix>/<id>/<topic>``, encoding ``application/cdr``. zenoh-bridge-ros2dds
 run with ``namespace: "/<namespace>"`` shows them to ROS 2 as ``/<prefix>/<id>/<topic>``
-(docs/ros2.md). It never publishes on the instrument's own keys and never sends a
-command: the copies live under another first chunk.
+(docs/ros2.md). It never publishes on the instrument's own keys: the copies live under
+another first chunk.
+
+With ``--inbound`` it also carries ROS 2's commands the other way, as a master of its own
+for each instrument (:mod:`flexbridge.console.ros2inbound`), and its session is a master's
+(``master.<id>`` under the security profile).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from flexbridge.common.args import (
     add_instrument_arguments,
     console_network,
     error,
+    positive_float,
     seconds,
 )
 from flexbridge.common.errors import ProtocolError
@@ -29,7 +34,14 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Message
 from flexbridge.common.session import cdr_encoding, open_session, state_qos
 from flexbridge.common.signals import stop_on_signals
-from flexbridge.console.ros2types import DEFAULT_NAMESPACE, ROS_TOPICS, RosTopic, ros_topics, to_cdr
+from flexbridge.console.ros2inbound import DEFAULT_ROS_MASTER_ID, InboundSettings
+from flexbridge.console.ros2types import (
+    DEFAULT_NAMESPACE,
+    ROS_SOURCES,
+    RosTopic,
+    ros_forms,
+    ros_topics,
+)
 from flexbridge.console.ros2types import typestore as ros_typestore
 from flexbridge.console.topics import STATE_TOPICS
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
@@ -50,6 +62,7 @@ class Republisher:
             if where.key.startswith(keys.base + "/"):
                 raise ValueError(f"{where.key}: the ROS copies must not use the instrument's keys")
         self.counts: dict[str, int] = dict.fromkeys(self.topics, 0)
+        self._sources = set(ROS_SOURCES.values())
         self.errors = 0
         self._lock = threading.Lock()
         self._pubs = {
@@ -61,20 +74,19 @@ class Republisher:
 
     def message(self, topic: str, msg: Message) -> None:
         """One state message: convert and put its CDR copy."""
-        pub = self._pubs.get(topic)
-        if pub is None:
+        if topic not in self._sources:
             return
         try:
-            converted = to_cdr(msg, self.keys.instrument)
-            if converted is None:
-                return
-            pub.put(converted[1])
-        except (ProtocolError, ValueError, OSError):
+            forms = ros_forms(msg, topic, self.keys.instrument)
+            for suffix, _, cdr in forms:
+                self._pubs[suffix].put(cdr)
+        except (ProtocolError, ValueError, OSError, KeyError):
             with self._lock:
                 self.errors += 1
             return
         with self._lock:
-            self.counts[topic] += 1
+            for suffix, _, _ in forms:
+                self.counts[suffix] += 1
 
     def close(self) -> None:
         """Undeclare the publishers."""
@@ -97,6 +109,65 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         f"/<this> (default {DEFAULT_NAMESPACE})",
     )
     parser.add_argument("--seconds", type=seconds, help="stop after this long (default: SIGINT)")
+    inbound = parser.add_argument_group(
+        "inbound (ROS 2 commands the instrument: servo_jv, state_command, teleop/set_scale, "
+        "console/operator_present)"
+    )
+    inbound.add_argument(
+        "--inbound",
+        action="store_true",
+        help="also take ROS 2's commands, as a master of its own for each instrument "
+        "(--instrument may list several, comma-separated)",
+    )
+    inbound.add_argument(
+        "--id",
+        default=DEFAULT_ROS_MASTER_ID,
+        help=f"the master id ROS commands as (default {DEFAULT_ROS_MASTER_ID}; "
+        "certificate master.<id>)",
+    )
+    d = InboundSettings()
+    inbound.add_argument(
+        "--max-age-ms",
+        type=positive_float(10_000),
+        default=d.max_age_s * 1000,
+        help="a servo_jv moves the instrument this long after it arrives, then zeros with the "
+        f"deadman released (default {d.max_age_s * 1000:g}; below the slave's command timeout)",
+    )
+    inbound.add_argument(
+        "--hold-ms",
+        type=positive_float(60_000),
+        default=d.hold_s * 1000,
+        help="ROS silent this long while it owns TELEOP: stop commanding, so the slave "
+        f"faults (default {d.hold_s * 1000:g})",
+    )
+    inbound.add_argument(
+        "--max-stamp-age-ms",
+        type=positive_float(3_600_000),
+        default=d.max_stamp_age_s * 1000,
+        help="refuse a message stamped longer ago than this, or as far ahead "
+        f"(default {d.max_stamp_age_s * 1000:g})",
+    )
+    inbound.add_argument(
+        "--replay-window-ms",
+        type=positive_float(60_000),
+        default=d.replay_window_s * 1000,
+        help="refuse unstamped state commands this long after the start or a new Zenoh "
+        f"connection, when latched history is replayed (default {d.replay_window_s * 1000:g})",
+    )
+    inbound.add_argument(
+        "--require-operator-present",
+        action="store_true",
+        help="move only while the last console/operator_present (std_msgs/Bool) is true",
+    )
+    inbound.add_argument(
+        "--ros-connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="where zenoh-bridge-ros2dds listens, reached by a plain session of its own "
+        "(loopback; repeatable). Without it the ROS keys share the instrument's session "
+        "(under the security profile the bridge would then need TLS)",
+    )
+    inbound.add_argument("--config", metavar="FILE", help="master.toml (command rate, priority)")
     add_console_arguments(parser)
     return parser
 
@@ -105,16 +176,24 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
     """Entry point of ``flexbridge ros2``."""
     args = build_parser(prog).parse_args(argv)
     try:
-        keys = Keys(instrument=args.instrument, prefix=args.prefix)
-        ros_topics(keys, args.namespace)  # a bad namespace is refused before anything opens
+        every = [Keys(instrument=i, prefix=args.prefix) for i in args.instrument.split(",")]
+        for keys in every:
+            ros_topics(keys, args.namespace)  # a bad namespace is refused before anything opens
     except ValueError as e:
         return error(prog, e, 2)
+    if args.inbound:
+        from flexbridge.console.ros2inbound import run_inbound  # noqa: PLC0415
+
+        return run_inbound(args, every, prog)
+    if len(every) > 1:
+        return error(prog, "several instruments are for --inbound; run one ros2 per instrument", 2)
+    keys = every[0]
     # a ConfigError (a missing extra, a bad flag) or a SessionError ends in the dispatcher
     ros_typestore()
     settings, profile = console_network(args)
     with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
         rep = Republisher(session, keys, args.namespace)
-        topics = {t: STATE_TOPICS[t] for t in ROS_TOPICS}
+        topics = {t: STATE_TOPICS[t] for t in set(ROS_SOURCES.values())}
         watch = Watch(
             session,
             keys.prefix,

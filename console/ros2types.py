@@ -9,6 +9,14 @@ recorder (``flexbridge record --profile ros2``) both use them. The CDR is ``rosb
   carries the applied velocities and no position).
 * ``operating_state`` becomes CRTK's ``crtk_msgs/msg/OperatingState`` (header, state,
   is_homed, is_busy), defined here from CRTK's message text since rosbags does not ship it.
+* ``teleop`` becomes three topics, as the dVRK's console and teleop components have them:
+  ``teleop/following`` and ``teleop/operator_present`` (``std_msgs/msg/Bool``) and
+  ``teleop/scale`` (``std_msgs/msg/Float64``).
+
+The other way (``flexbridge ros2 --inbound``, :mod:`flexbridge.console.ros2inbound`):
+``servo_jv`` (``sensor_msgs/msg/JointState``), ``state_command`` (CRTK's
+``crtk_msgs/msg/StringStamped``), ``teleop/set_scale`` (``std_msgs/msg/Float64``) and
+``console/operator_present`` (``std_msgs/msg/Bool``), decoded by :func:`from_cdr`.
 
 ROS names allow only letters, digits and ``_`` in each token, and a token may not start
 with a digit; flexbridge ids also allow ``.`` and ``-`` and a leading digit.
@@ -34,6 +42,7 @@ from flexbridge.common.messages import (
     Message,
     OperatingState,
     SetpointJs,
+    Teleop,
 )
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -45,13 +54,34 @@ bool is_busy
 """
 """CRTK's ``operating_state.msg`` (crtk_msgs), as CRTK defines it."""
 
+STRING_STAMPED = "crtk_msgs/msg/StringStamped"
+CRTK_STRING_STAMPED_MSG = """std_msgs/Header header
+string string
+"""
+"""CRTK's ``StringStamped.msg`` (crtk_msgs): the type of ``state_command``."""
+BOOL = "std_msgs/msg/Bool"
+FLOAT64 = "std_msgs/msg/Float64"
+
 ROS_TOPICS: dict[str, str] = {
     "measured_js": JOINT_STATE,
     "setpoint_js": JOINT_STATE,
     "jaw/measured_js": JOINT_STATE,
     "operating_state": OPERATING_STATE,
+    "teleop/following": BOOL,
+    "teleop/scale": FLOAT64,
+    "teleop/operator_present": BOOL,
 }
-"""flexbridge topic -> its ROS 2 type; the ROS topic keeps the name."""
+"""ROS topic (after ``/<prefix>/<id>/``) -> its ROS 2 type, for what goes to ROS."""
+ROS_SOURCES: dict[str, str] = {t: "teleop" if t.startswith("teleop/") else t for t in ROS_TOPICS}
+"""ROS topic -> the flexbridge topic it is made from (``teleop`` makes three)."""
+
+INBOUND_TOPICS: dict[str, str] = {
+    "servo_jv": JOINT_STATE,
+    "state_command": STRING_STAMPED,
+    "teleop/set_scale": FLOAT64,
+    "console/operator_present": BOOL,
+}
+"""ROS topic (after ``/<prefix>/<id>/``) -> its ROS 2 type, for what comes from ROS."""
 
 DEFAULT_NAMESPACE = "ros2"
 """The Zenoh key prefix of the CDR copies: run zenoh-bridge-ros2dds with this namespace
@@ -77,8 +107,10 @@ class RosTopic:
     """The Zenoh key zenoh-bridge-ros2dds (with the namespace) maps to that topic."""
 
 
-def ros_topics(keys: Keys, namespace: str = DEFAULT_NAMESPACE) -> dict[str, RosTopic]:
-    """Flexbridge topic -> its ROS 2 topic, for one instrument.
+def ros_topics(
+    keys: Keys, namespace: str = DEFAULT_NAMESPACE, table: dict[str, str] = ROS_TOPICS
+) -> dict[str, RosTopic]:
+    """ROS topic suffix -> where it is, for one instrument (``table``: the way it goes).
 
     Raises:
         ValueError: the namespace is empty (the copies would share the native keys) or not
@@ -95,7 +127,7 @@ def ros_topics(keys: Keys, namespace: str = DEFAULT_NAMESPACE) -> dict[str, RosT
     base += "/" + ros_token(keys.instrument)
     ns = namespace.strip("/")
     out = {}
-    for name, ros_type in ROS_TOPICS.items():
+    for name, ros_type in table.items():
         topic = f"{base}/{name}"
         out[name] = RosTopic(topic, ros_type, f"{ns}{topic}")
     return out
@@ -120,6 +152,7 @@ def typestore() -> Any:
         ) from None
     store = get_typestore(Stores.ROS2_HUMBLE)
     store.register(get_types_from_msg(CRTK_OPERATING_STATE_MSG, OPERATING_STATE))
+    store.register(get_types_from_msg(CRTK_STRING_STAMPED_MSG, STRING_STAMPED))
     return store
 
 
@@ -174,10 +207,43 @@ def to_ros(msg: Message, frame_id: str = "") -> tuple[str, Any] | None:
     return None
 
 
+def ros_forms(msg: Message, topic: str, frame_id: str = "") -> list[tuple[str, str, bytes]]:
+    """Each (ROS topic suffix, ROS type, CDR bytes) of a flexbridge message on ``topic``.
+
+    One for the joint states and operating_state, three for teleop, none for the rest.
+    """
+    store = typestore()
+    if isinstance(msg, Teleop):
+        t = store.types
+        parts = (
+            ("teleop/following", BOOL, t[BOOL](data=msg.following)),
+            ("teleop/scale", FLOAT64, t[FLOAT64](data=float(msg.scale))),
+            ("teleop/operator_present", BOOL, t[BOOL](data=msg.operator_present)),
+        )
+        return [(name, ty, bytes(store.serialize_cdr(m, ty))) for name, ty, m in parts]
+    found = to_ros(msg, frame_id)
+    if found is None or topic not in ROS_TOPICS:
+        return []
+    ros_type, ros_msg = found
+    return [(topic, ros_type, bytes(store.serialize_cdr(ros_msg, ros_type)))]
+
+
 def to_cdr(msg: Message, frame_id: str = "") -> tuple[str, bytes] | None:
-    """(ROS type, CDR bytes) of a flexbridge message, or None for one without a ROS form."""
+    """(ROS type, CDR bytes) of a one-topic flexbridge message, else None."""
     found = to_ros(msg, frame_id)
     if found is None:
         return None
     ros_type, ros_msg = found
     return ros_type, bytes(typestore().serialize_cdr(ros_msg, ros_type))
+
+
+def from_cdr(cdr: bytes, ros_type: str) -> Any:
+    """The ROS message a CDR payload of ``ros_type`` holds.
+
+    Raises:
+        ValueError: the bytes are not a valid message of that type.
+    """
+    try:
+        return typestore().deserialize_cdr(cdr, ros_type)
+    except Exception as e:  # rosbags raises several kinds for garbage; all mean the same
+        raise ValueError(f"not a valid {ros_type} ({type(e).__name__}: {e})"[:300]) from None

@@ -123,8 +123,8 @@ class ActionFeed:
     buttons = 0
     problem: str | None = None
 
-    def __init__(self, stream: IO[str], clock: Callable[[], float] = time.monotonic) -> None:
-        """Read actions from ``stream`` (call :meth:`start`)."""
+    def __init__(self, stream: IO[str] | None, clock: Callable[[], float] = time.monotonic) -> None:
+        """Read actions from ``stream`` (call :meth:`start`), or take them by :meth:`offer`."""
         self.stream = stream
         self.clock = clock
         self.latest: Vector = ZERO
@@ -148,9 +148,16 @@ class ActionFeed:
         """Start reading."""
         self._thread.start()
 
+    def offer(self, velocity: Vector) -> None:
+        """A new valid action, now: it is in force until ``max_age`` passes."""
+        with self._lock:
+            self.latest, self.at = velocity, self.clock()
+            self.actions += 1
+        self._new.set()
+
     def _read(self) -> None:
         try:
-            for line in self.stream:
+            for line in self.stream or ():
                 if not line.strip():
                     continue
                 parsed = parse_action(line)
@@ -164,10 +171,7 @@ class ActionFeed:
                             "dropped %d malformed actions (last: %.80r)", self.malformed, line
                         )
                     continue
-                with self._lock:
-                    self.latest, self.at = parsed, self.clock()  # type: ignore[assignment]
-                    self.actions += 1
-                self._new.set()
+                self.offer(parsed)  # type: ignore[arg-type]
         except (OSError, ValueError) as e:  # a closed or undecodable stream ends it too
             log.warning("the action input failed: %s", e)
         self._end(EOF)

@@ -36,6 +36,8 @@ class SlaveView:
     fault: str | None = None
     fault_detail: str = ""
     owner: str | None = None
+    is_homed: bool = False
+    """CRTK's is_homed, as the slave last reported it."""
     masters: tuple[str, ...] | None = None
     """The master ids the slave sees alive (None until its first operating_state)."""
     trips: RoundTrips = field(default_factory=lambda: RoundTrips(LINK_WINDOW_S))
@@ -70,6 +72,7 @@ class SlaveView:
         self.state, self.crtk = str(s.fsm_state), str(s.state)
         self.fault = None if s.fault is None else str(s.fault)
         self.fault_detail, self.owner = s.fault_detail, s.owner
+        self.is_homed = s.is_homed
         self.masters = s.masters
 
     def on_setpoint(self, sample: Any) -> None:

@@ -258,6 +258,29 @@ class LimitSettings:
 
 
 @dataclass(frozen=True, slots=True)
+class TeleopSettings:
+    """The motion scale: the owner's velocities are multiplied by it, then limited.
+
+    Every TELEOP session starts at ``scale``; its owner may change it within
+    ``scale_min``..``scale_max`` (``teleop/set_scale``). The joint limits apply after it.
+    """
+
+    scale: float = setting(1.0, "the motion scale each TELEOP session starts at", range=(0.01, 4))
+    scale_min: float = setting(0.1, "the lowest scale the owner may set", range=(0.01, 4))
+    scale_max: float = setting(
+        1.0, "the highest scale the owner may set (the speed caps still apply)", range=(0.01, 4)
+    )
+
+    def __post_init__(self) -> None:
+        """The starting scale lies within the bounds."""
+        if not self.scale_min <= self.scale <= self.scale_max:
+            raise ValueError(
+                f"scale = {self.scale:g} must lie between scale_min = {self.scale_min:g} and "
+                f"scale_max = {self.scale_max:g}"
+            )
+
+
+@dataclass(frozen=True, slots=True)
 class AntagonisticSettings:
     """The bending map: one q1 velocity -> flexion and extension tendon speeds."""
 
@@ -468,6 +491,7 @@ class SlaveConfig:
     boards: BoardSettings = section(BoardSettings)
     motors: MotorTable = section(MotorTable)
     limits: LimitSettings = section(LimitSettings)
+    teleop: TeleopSettings = section(TeleopSettings)
     antagonistic: AntagonisticSettings = section(AntagonisticSettings)
     velocity_loop: VelocityLoopSettings = section(VelocityLoopSettings)
     encoders: EncoderSettings = section(EncoderSettings)

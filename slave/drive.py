@@ -1,7 +1,9 @@
 """Driving: the owner's command through the control law to the motors' speeds.
 
 Only TELEOP moves, and only with the deadman held and no pause; every other case sends
-zero. The control law (:class:`.control.Controller`) applies the joint limits, the
+zero. The owner's velocities are multiplied by the motion scale (``[teleop]``; each TELEOP
+session starts at its default, and only the owner may change it, within its bounds). The
+control law (:class:`.control.Controller`) applies the joint limits, the
 antagonistic coupling, the optional velocity loop and the link's speed scale; the bank
 writes the speeds that changed.
 """
@@ -20,6 +22,16 @@ from flexbridge.slave.inbox import Arrival
 from flexbridge.slave.motors import MotorBank
 
 
+def scale_refusal(scale: float, sender: str, machine: fsm.Machine, lo: float, hi: float) -> str:
+    """Why ``sender`` may not set ``scale`` now, or "" when it may."""
+    if machine.state is not FsmState.TELEOP or machine.owner != sender:
+        owner = machine.owner or "none"
+        return f"only the owner of TELEOP may set the scale (state {machine.state}, owner {owner})"
+    if not lo <= scale <= hi:
+        return f"scale {scale:g} is outside [{lo:g}, {hi:g}] (the slave's [teleop] bounds)"
+    return ""
+
+
 class Drive:
     """The command applied now, the control law and what it last sent."""
 
@@ -27,6 +39,10 @@ class Drive:
         """A drive of ``bank``'s motors; ``count`` raises a diagnostics counter."""
         self.bank = bank
         self._count = count
+        self.scale_bounds = (cfg.teleop.scale_min, cfg.teleop.scale_max)
+        self.default_scale = cfg.teleop.scale
+        self.scale = cfg.teleop.scale
+        """The motion scale in force: the owner's velocities are multiplied by it."""
         g = cfg.gripper.geometry
         closed_mm, usable_mm = g.usable_mm
         opening_mm = delta_l_for_theta_total(math.radians(cfg.limits.gripper_max_opening_deg), g)
@@ -73,8 +89,8 @@ class Drive:
         held = machine.paused or (last is not None and not last.command.deadman)
         if not teleop or last is None or held:
             return ZERO
-        v = last.command.velocity
-        return (v[0], v[1], v[2], v[3])
+        v, k = last.command.velocity, self.scale
+        return (v[0] * k, v[1] * k, v[2] * k, v[3] * k)
 
     def step(
         self,

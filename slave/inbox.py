@@ -23,6 +23,8 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import (
     DIAGNOSTICS_COUNTERS,
     ServoJv,
+    SetScale,
+    SetScaleReply,
     StateCommand,
     StateCommandReply,
 )
@@ -71,6 +73,24 @@ class StateRequest:
                 log.debug("could not answer a state_command query", exc_info=True)
 
 
+@dataclass(slots=True)
+class ScaleRequest:
+    """A ``set_scale`` waiting for the loop; ``respond`` answers its Zenoh query."""
+
+    request: SetScale
+    reply: Future[SetScaleReply] = field(default_factory=Future)
+    respond: Callable[[SetScaleReply], None] | None = None
+
+    def answer(self, reply: SetScaleReply) -> None:
+        """Complete the request."""
+        self.reply.set_result(reply)
+        if self.respond is not None:
+            try:
+                self.respond(reply)
+            except Exception:  # a query whose asker is gone
+                log.debug("could not answer a set_scale query", exc_info=True)
+
+
 @dataclass(frozen=True, slots=True)
 class OwnerLost:
     """The owner's liveliness token went away."""
@@ -85,7 +105,7 @@ class TwinSeen:
     token: str
 
 
-Event = StateRequest | OwnerLost | TwinSeen
+Event = StateRequest | ScaleRequest | OwnerLost | TwinSeen
 
 
 class Inbox:
@@ -195,6 +215,37 @@ class Inbox:
                 "state_command/<sender>, reset and estop to safety/<command>/<sender>"
             )
         return command, sender
+
+    def set_scale(self, key: str, payload: bytes | None) -> SetScale:
+        """The request a ``teleop/set_scale/<sender>`` query carries (``rejected_set_scale``).
+
+        Raises:
+            ProtocolError: no valid payload, or one that names another sender than the key.
+        """
+        try:
+            if payload is None:
+                raise ProtocolError("a set_scale query needs a SetScale payload")
+            request = SetScale.decode(payload)
+            sender = self._keys.last_chunk(key, "teleop/set_scale")
+            if request.sender != sender:
+                raise ProtocolError(
+                    f"sender = {request.sender!r} but the key is {sender!r}'s: a request is "
+                    "accepted only on its sender's own key"
+                )
+        except ProtocolError:
+            self.count("rejected_set_scale")
+            raise
+        return request
+
+    def submit_scale(
+        self, request: SetScale, respond: Callable[[SetScaleReply], None] | None = None
+    ) -> Future[SetScaleReply]:
+        """Queue a set_scale for the loop; its reply arrives in the future (and ``respond``)."""
+        queued = ScaleRequest(request, respond=respond)
+        with self._lock:
+            self._events.append(queued)
+        self.wake.set()
+        return queued.reply
 
     def on_liveliness(self, master: str, alive: bool) -> None:
         """A master's token appeared or went away (its slot is freed with it)."""

@@ -18,11 +18,12 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from flexbridge.common.errors import ProtocolError
-from flexbridge.common.messages import AuditEntry, StateCommandReply
+from flexbridge.common.messages import AuditEntry, SetScaleReply, StateCommandReply
 from flexbridge.common.states import Command, FaultCause, FsmState, crtk_view
 from flexbridge.slave import fsm, watchdog
+from flexbridge.slave.drive import scale_refusal
 from flexbridge.slave.encoders import EncoderError
-from flexbridge.slave.inbox import Arrival, OwnerLost, StateRequest, TwinSeen
+from flexbridge.slave.inbox import Arrival, OwnerLost, ScaleRequest, StateRequest, TwinSeen
 from flexbridge.slave.motoron.errors import BoardCheckError, MotorBusError
 from flexbridge.slave.motors import is_nack
 from flexbridge.slave.sensing import Finding, Implausible
@@ -63,6 +64,8 @@ class Supervisor:
             s.inbox.count("faults")
             log.error("FAULT: %s (%s)", m.fault, m.fault_detail)
             s.notifier.status(f"FAULT {m.fault}: {m.fault_detail[:120]}")
+        if before.state is FsmState.TELEOP and m.state is not FsmState.TELEOP:
+            s.drive.scale = s.drive.default_scale  # each session starts at the default
         if m != before:
             s.inbox.set_owner(m.owner)
             s.reports.changed = True
@@ -164,6 +167,8 @@ class Supervisor:
         for event in s.inbox.take_events():
             if isinstance(event, StateRequest):
                 self._handle(event)
+            elif isinstance(event, ScaleRequest):
+                self._set_scale(event)
             elif isinstance(event, TwinSeen):
                 log.error("another slave declared itself for %s: %s", s.keys.base, event.token)
                 self.fault(
@@ -211,6 +216,23 @@ class Supervisor:
             )
         )
 
+    def _set_scale(self, queued: ScaleRequest) -> None:
+        s, req = self.slave, queued.request
+        lo, hi = s.drive.scale_bounds
+        why = scale_refusal(req.scale, req.sender, self.machine, lo, hi)
+        if why:
+            s.inbox.count("rejected_set_scale")
+            log.warning("set_scale %g from %s refused: %s", req.scale, req.sender, why)
+        else:
+            if req.scale != s.drive.scale:
+                s.inbox.count("scale_changes")
+                s.reports.changed = True
+            log.info(
+                "set_scale: %s set the motion scale %g -> %g", req.sender, s.drive.scale, req.scale
+            )
+            s.drive.scale = req.scale
+        queued.answer(SetScaleReply(accepted=not why, scale=s.drive.scale, reason=why))
+
     def _audit(self, request: StateRequest, outcome: fsm.Outcome) -> None:
         """One line in the journal and one message on diagnostics/audit, per state command."""
         s = self.slave
@@ -242,6 +264,9 @@ class Supervisor:
         for event in self.slave.inbox.take_events():
             if isinstance(event, StateRequest):
                 event.answer(None, why)
+            elif isinstance(event, ScaleRequest):
+                s = self.slave
+                event.answer(SetScaleReply(accepted=False, scale=s.drive.scale, reason=why))
 
     # --- judgments ---
 

@@ -32,6 +32,7 @@ from flexbridge.common.messages import (
     Message,
     OperatingState,
     SetpointJs,
+    Teleop,
 )
 from flexbridge.common.states import JAW_NAME, JOINT_NAMES, FsmState, crtk_view
 from flexbridge.slave.estimate import efforts, grasp_force_n, jaw_rate, joint_velocities
@@ -170,6 +171,8 @@ class Telemetry:
         self.changed = True
         """The state changed since operating_state was last published: publish it now."""
         self._info: bytes | None = None
+        self._teleop_seq = 0
+        self._teleop_last: tuple[object, ...] | None = None
 
     def published_keys(self) -> dict[str, type[Message]]:
         """Every key the slave publishes on, and its message type."""
@@ -195,6 +198,41 @@ class Telemetry:
             fault_detail=m.fault_detail[:200],
             owner=m.owner,
             masters=s.inbox.alive_masters()[:32],
+        )
+
+    def teleop_view(self, now: float) -> tuple[str | None, bool, bool, float]:
+        """(owner, operator present, following, scale): what ``teleop`` reports now.
+
+        The operator is present while the owner's latest command, within the command
+        timeout, holds the deadman; the instrument follows while, besides, it is in TELEOP
+        and not paused.
+        """
+        s = self.slave
+        m = s.supervisor.machine
+        owner = m.owner if m.state is FsmState.TELEOP else None
+        latest = s.inbox.latest(owner) if owner else None
+        present = (
+            latest is not None
+            and latest.command.deadman
+            and now - latest.t <= s.supervisor.timeout_s
+        )
+        return owner, present, present and not m.paused, s.drive.scale
+
+    def teleop(self, now: float) -> Teleop:
+        """The teleop message for now."""
+        owner, present, following, scale = self.teleop_view(now)
+        lo, hi = self.slave.drive.scale_bounds
+        self._teleop_seq += 1
+        return Teleop(
+            stamp_mono=now,
+            stamp_epoch=self.wall_clock(),
+            seq=self._teleop_seq,
+            master=owner,
+            operator_present=present,
+            following=following,
+            scale=scale,
+            scale_min=lo,
+            scale_max=hi,
         )
 
     def setpoint(self, now: float) -> SetpointJs:
@@ -348,10 +386,15 @@ class Telemetry:
         outbox, k, rates = self.slave.outbox, self.keys, self.cfg.publish
         if not outbox.is_open:
             return
-        if self.changed or now - self._last_state_pub >= 1.0 / rates.state_rate_hz:
+        view = self.teleop_view(now)
+        periodic = now - self._last_state_pub >= 1.0 / rates.state_rate_hz
+        if self.changed or periodic:
             outbox.put(k.operating_state, self.operating_state(now).encode())
             self._last_state_pub = now
             self.changed = False
+        if periodic or view != self._teleop_last:
+            outbox.put(k.teleop, self.teleop(now).encode())
+            self._teleop_last = view
         if now - self._last_telemetry >= 1.0 / rates.telemetry_rate_hz - 1e-4:
             trace = self.slave.trace
             for key, payload in self.messages(now):

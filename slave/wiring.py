@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from flexbridge.common.errors import IdentityInUseError, ProtocolError
-from flexbridge.common.messages import Info, LinkPing, LinkPong, StateCommandReply
+from flexbridge.common.messages import Info, LinkPing, LinkPong, SetScaleReply, StateCommandReply
 from flexbridge.common.session import (
     Declarations,
     command_qos,
@@ -105,6 +105,25 @@ class _Callbacks:
         identity = s.identity_of(command.command, sender) if s.identity_of else None
         s.inbox.submit(command, respond, identity)
 
+    def set_scale(self, query: Any) -> None:
+        s = self.slave
+        payload = query.payload
+        try:
+            raw = None if payload is None else bytes(payload.to_bytes())
+            request = s.inbox.set_scale(str(query.key_expr), raw)
+        except ProtocolError as e:
+            with query:
+                query.reply_err(str(e).encode())
+            return
+
+        def respond(reply: SetScaleReply) -> None:
+            with query:
+                query.reply(
+                    query.key_expr, reply.encode(), encoding=payload_encoding(SetScaleReply)
+                )
+
+        s.inbox.submit_scale(request, respond)
+
     def info(self, query: Any) -> None:
         with query:
             try:
@@ -136,6 +155,7 @@ def attached(slave: Slave, session: Any) -> Iterator[None]:
             declared.add(live.declare_subscriber(k.alive_slaves, on.slave_token, history=True))
             declared.add(session.declare_queryable(k.state_commands, on.state_command))
             declared.add(session.declare_queryable(k.safety_commands, on.state_command))
+            declared.add(session.declare_queryable(k.set_scales, on.set_scale))
             declared.add(session.declare_queryable(k.info, on.info))
             declared.add(session.declare_subscriber(k.link_pong_all, on.pong))
             publishers = {

@@ -24,8 +24,11 @@ from flexbridge.common.messages import (
     OperatingState,
     ServoJv,
     SetpointJs,
+    SetScale,
+    SetScaleReply,
     StateCommand,
     StateCommandReply,
+    Teleop,
 )
 from flexbridge.common.states import JOINT_NAMES, Command, CrtkState, FsmState
 
@@ -40,6 +43,19 @@ EXAMPLES: dict[type[Message], Message] = {
         state=CrtkState.DISABLED,
         fsm_state=FsmState.IDLE,
         reason="input not at neutral",
+    ),
+    SetScale: SetScale(scale=0.5, sender="master1", stamp_epoch=1.0),
+    SetScaleReply: SetScaleReply(accepted=False, scale=1.0, reason="scale 5 is outside [0.1, 1]"),
+    Teleop: Teleop(
+        stamp_mono=3.0,
+        stamp_epoch=1765650000.25,
+        seq=4,
+        master="master1",
+        operator_present=True,
+        following=True,
+        scale=0.5,
+        scale_min=0.1,
+        scale_max=1.0,
     ),
     OperatingState: OperatingState(
         stamp_mono=3.0,

@@ -111,6 +111,9 @@ def test_a_ros2_recording_is_read_by_rosbags_as_joint_states(tmp_path: Path) -> 
             "/flexbridge/lap1/setpoint_js": "sensor_msgs/msg/JointState",
             "/flexbridge/lap1/jaw/measured_js": "sensor_msgs/msg/JointState",
             "/flexbridge/lap1/operating_state": "crtk_msgs/msg/OperatingState",
+            "/flexbridge/lap1/teleop/following": "std_msgs/msg/Bool",
+            "/flexbridge/lap1/teleop/scale": "std_msgs/msg/Float64",
+            "/flexbridge/lap1/teleop/operator_present": "std_msgs/msg/Bool",
         }
         got: dict[str, Any] = {}
         for connection, _, raw in reader.messages():
@@ -123,6 +126,8 @@ def test_a_ros2_recording_is_read_by_rosbags_as_joint_states(tmp_path: Path) -> 
     assert list(jaw.name) == ["jaw"] and list(jaw.position) == pytest.approx([0.66])
     state = got["/flexbridge/lap1/operating_state"]
     assert (state.state, state.is_homed, state.is_busy) == ("ENABLED", True, False)
+    assert got["/flexbridge/lap1/teleop/scale"].data == 0.5  # the example's
+    assert got["/flexbridge/lap1/teleop/following"].data is True
     # and the other official reader, mcap-ros2-support's decoder, agrees
     from mcap_ros2.decoder import DecoderFactory
 

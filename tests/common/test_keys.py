@@ -57,6 +57,8 @@ def test_every_payload_key_is_built_here() -> None:
         k.link_ping,
         k.link_pong("m").rsplit("/", 1)[0],
         k.link_quality("slave").rsplit("/", 1)[0],
+        k.set_scale("m").rsplit("/", 1)[0],
+        k.teleop,
     }
     assert {f"lab/or3/lap2/{cls.KEY}" for cls in PAYLOADS} == built
 

@@ -138,6 +138,7 @@ def test_the_rules_give_each_identity_its_own_keys_and_nothing_else() -> None:
     assert _allowed(acl, "master.m1", "ingress", "query") == {
         f"{b}/state_command/m1",
         f"{b}/safety/estop/m1",
+        f"{b}/teleop/set_scale/m1",  # the motion scale, its own while it owns TELEOP
         f"{b}/info",
     }
     assert _allowed(acl, "operator.or1", "ingress", "query") == {

@@ -400,3 +400,48 @@ def test_a_policy_drives_only_as_a_rostered_master_over_mutual_tls(
         assert _counts(bench) == before and not any(_speeds(bench))
     finally:
         observer.close()
+
+
+def test_ros2_commands_only_as_a_rostered_master_over_mutual_tls(
+    secure_slave: tuple[str, RemoteBench], pki: Path, procs: Callable[[list[str]], Proc]
+) -> None:
+    from tests.bridges.crtk_client import CrtkClient
+
+    endpoint, bench = secure_slave
+    here = f"tcp/127.0.0.1:{free_port()}"  # where zenoh-bridge-ros2dds listens, on loopback
+    with open_session(ZenohSettings(listen=(here,), lease_ms=1000)) as ros_side:
+        client = CrtkClient(ros_side)
+
+        def inbound(master: str) -> Proc:
+            proc = procs(
+                flexbridge(
+                    "ros2", "--inbound", "--id", master, "--replay-window-ms", "300",
+                    "--certs", str(pki / "good"), "--connect", endpoint, "--ros-connect", here,
+                )
+            )  # fmt: skip
+            proc.expect("ros2: inbound and republishing")
+            time.sleep(0.4)
+            return proc
+
+        def stream(seconds: float) -> None:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                client.servo_jv([0.0, 0.0, 0.001, 0.0])
+                time.sleep(0.01)
+
+        # a certificate from the right CA, not in the roster: no enable, no motion
+        stranger = inbound("intruder")
+        assert not client.enable(2.0)
+        stream(0.5)
+        assert not any(_speeds(bench)) and bench.snapshot()["motors"]["gripper"]["travel"] == 0
+        stranger.kill(2)
+        stranger.expect("refused none")
+        # the same bridge as a rostered master (master.m2): enabled, it moves
+        rostered = inbound("m2")
+        assert client.enable(5.0)
+        assert client.state is not None and client.state.state == "ENABLED"
+        stream(0.5)
+        assert bench.snapshot()["motors"]["gripper"]["travel"] > 0.05
+        assert client.disable(5.0)
+        rostered.kill(2)
+        rostered.expect("flexbridge/lap1: accepted")
