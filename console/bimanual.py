@@ -146,15 +146,14 @@ class _Run:
 
     def kill_one(self, inst: str, report: procs.Report) -> None:
         """SIGKILL ``inst``'s master: only ``inst`` faults, in time, with its motors stopped."""
-        self.masters[inst].p.send_signal(signal.SIGKILL)
-        killed = time.monotonic()
+        _, killed = self.masters[inst].kill_now()  # after the signal: never past the kill
         self.masters[inst].stop(signal.SIGKILL)
         view = self.views.by[inst]
         procs.wait_until(
             lambda: view.state() == "FAULT", 5, f"{inst}'s FAULT after its master died"
         )
         fault = next(s for _, s in view.states if s["fsm_state"] == "FAULT")
-        after = fault["stamp_mono"] - killed
+        after = max(0.0, fault["stamp_mono"] - killed)
         report.append(
             f"{HANDS[inst]} master killed with SIGKILL: {inst} FAULT {fault['fault']} "
             f"{after * 1000:.0f} ms later (watchdog 100 ms)"

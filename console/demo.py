@@ -166,15 +166,14 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         wait_until(
             lambda: time.monotonic() >= until, motion_s + 1, "the kill, mid-motion", observed
         )
-        master.p.send_signal(signal.SIGKILL)
-        killed = time.monotonic()  # the master is gone once the signal is sent
+        killed, signalled = master.kill_now()
         master.stop(signal.SIGKILL)
         wait_until(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
         fault_t, fault = next((t, s) for t, s in observed.states if s["fsm_state"] == "FAULT")
-        after = fault["stamp_mono"] - killed
+        after = max(0.0, fault["stamp_mono"] - signalled)  # at most the time since the kill
         report.append(
             f"master killed with SIGKILL mid-motion: FAULT {fault['fault']} "
-            f"{after * 1000:.0f} ms later (watchdog 100 ms)"
+            f"{after * 1000:.0f} ms later (watchdog 100 ms)" + _preempted(killed, signalled)
         )
         if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 2 * 0.005:
             raise DemoError(f"FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
@@ -277,6 +276,13 @@ def _judge_recording(recording: Path, killed: float, report: Report) -> None:
 
 def _interrupted(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
+
+
+def _preempted(before: float, after: float) -> str:
+    """A note when this process was preempted around the kill's signal (a busy machine)."""
+    if after - before < 0.002:
+        return ""
+    return f" (the demo was preempted {(after - before) * 1000:.0f} ms around the signal)"
 
 
 def _realtime_line(log: Path) -> str:

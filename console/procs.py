@@ -118,6 +118,18 @@ class Child:
                     return False
         return False
 
+    def kill_now(self) -> tuple[float, float]:
+        """SIGKILL it; (before, after) the signal was sent, on the monotonic clock.
+
+        The kill happened between the two. This process may be preempted on either side
+        of the signal (a busy machine), while the real-time slave it kills for already
+        faults: an event stamped before ``before`` came before the kill for certain, and
+        ``event - after`` never exceeds the time since the kill.
+        """
+        before = time.monotonic()
+        self.p.send_signal(signal.SIGKILL)
+        return before, time.monotonic()
+
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int | None:
         if self.p.poll() is None:
             self.p.send_signal(sig)

@@ -47,7 +47,10 @@ def _set_between(ctl: Path, *changes: str) -> tuple[float, float]:
 def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
 ) -> None:
-    procs(flexbridge("slave", "--listen", loopback_endpoint)).expect("INIT -> IDLE")
+    # the slave and the master as deployed (SCHED_FIFO): on a busy machine a slave at a
+    # console's priority overruns its loop, a true fault that is not this test's subject
+    rt = ("--realtime-priority", "20")
+    procs(flexbridge("slave", "--listen", loopback_endpoint, *rt)).expect("INIT -> IDLE")
     port, ctl, out = free_port(), tmp_path / "netem.sock", tmp_path / "link.mcap"
     slave_port = loopback_endpoint.rsplit(":", 1)[1]
     procs(
@@ -64,7 +67,7 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
     recorder = procs(flexbridge("record", str(out), "--connect", loopback_endpoint))
     recorder.expect("recording")
     master = procs(
-        master_command(f"tcp/127.0.0.1:{port}", 0, 0, 0, 3.0, extra=("--reverse-every", "0.4"))
+        master_command(f"tcp/127.0.0.1:{port}", 0, 0, 0, 3.0, extra=("--reverse-every", "0.4", *rt))
     )
     master.expect("ENABLED")
     time.sleep(2.5)  # full speed

@@ -127,10 +127,12 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
         assert watch.telemetry["measured"][-1].position[2] > 0.0001  # m, the slider opening
         assert watch.telemetry["jaw"][-1].position[0] > 0.01
         assert len(watch.telemetry["setpoint"]) > 20  # about 100 Hz
-        master.kill()
-        killed = time.monotonic()  # gone once the signal is sent
+        before = time.monotonic()  # the kill comes between these two: this process may be
+        master.kill()  # preempted on either side while the real-time slave already faults
+        killed = time.monotonic()
         fault = watch.first("FAULT")
         assert fault.fault in ("command_timeout", "master_lost")
+        assert fault.stamp_mono >= before, "a FAULT before the kill"
         assert fault.stamp_mono - killed <= TIMEOUT + 2 * PERIOD
         assert speeds(bench) == [0] * 6
         bench.close()
