@@ -31,7 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from bench._procs import flex
+from bench._procs import free_port, start_slave, wait_until
 from bench._timing import spread, table, verdict
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
@@ -83,42 +83,15 @@ class Seen:
             self.last_seq, self.last_new = sp.seq, sp.stamp_mono
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-def _wait(cond: Any, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"no {what} within {timeout} s")
-        time.sleep(0.002)
-
-
 def _round(victim: str, mb: int = 0, watch: bool = True) -> dict[str, float]:
     """One slave, one policy (holding ``mb`` MB): a stall, then ``victim`` (policy or drive)
     killed."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    slave = subprocess.Popen(
-        flex("slave", "--listen", endpoint),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    slave = start_slave(endpoint)
     policy: subprocess.Popen[str] | None = None
     seen = Seen()
     out: dict[str, float] = {}
     try:
-        assert slave.stderr is not None
-        for line in slave.stderr:
-            if "INIT -> IDLE" in line:
-                break
-        slave.stderr.close()
         with open_session(ZenohSettings(connect=(endpoint,), lease_ms=1000)) as zs:
             zs.declare_subscriber(Keys().operating_state, seen.on_state)
             zs.declare_subscriber(Keys().setpoint_js, seen.on_setpoint)
@@ -144,14 +117,14 @@ def _round(victim: str, mb: int = 0, watch: bool = True) -> dict[str, float]:
             out["stall"] = min(zero) - stalled
             policy.stdin.write("go 30\n")
             policy.stdin.flush()
-            _wait(lambda: seen.setpoints and seen.setpoints[-1][1], 5, "motion")
+            wait_until(lambda: seen.setpoints and seen.setpoints[-1][1], 5, "motion")
             time.sleep(0.4)
             killed = time.monotonic()
             if victim == "policy":
                 policy.kill()
             else:
                 os.kill(drive_pid, signal.SIGKILL)
-            _wait(
+            wait_until(
                 lambda: any(at > killed and s.fsm_state == "FAULT" for at, s in seen.states),
                 5,
                 "FAULT",

@@ -17,7 +17,6 @@ Run: ``python -m bench.bench_ros2`` (part of ``make bench``).
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import threading
 import time
@@ -25,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from bench._procs import flex, wait_line
+from bench._procs import flex, free_port, start_slave, wait_line, wait_until
 from bench._timing import pct, spread, table, verdict
 from flexbridge.common.client import request_state
 from flexbridge.common.config import InstrumentSettings, ZenohSettings
@@ -42,13 +41,6 @@ ROUNDS = 3
 FLIPS = 40
 SPEED = 0.2
 NAMES = ["q1_bend", "q2_head", "q3_slider", "q4_rod"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class Frames:
@@ -75,21 +67,17 @@ class Frames:
         return None
 
 
-def _wait(cond: Any, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"no {what} within {timeout} s")
-        time.sleep(0.002)
+def _header() -> Any:
+    t = ros_store().types
+    now = time.time()
+    stamp = t["builtin_interfaces/msg/Time"](sec=int(now), nanosec=int((now % 1) * 1e9))
+    return t["std_msgs/msg/Header"](stamp=stamp, frame_id="")
 
 
 def _cdr(velocity: float) -> bytes:
     store = ros_store()
-    t = store.types
-    now = time.time()
-    stamp = t["builtin_interfaces/msg/Time"](sec=int(now), nanosec=int((now % 1) * 1e9))
-    js = t[JOINT_STATE](
-        header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=""),
+    js = store.types[JOINT_STATE](
+        header=_header(),
         name=NAMES,
         position=np.zeros(0),
         velocity=np.array([0.0, 0.0, 0.0, velocity]),
@@ -100,10 +88,7 @@ def _cdr(velocity: float) -> bytes:
 
 def _command_cdr(text: str) -> bytes:
     store = ros_store()
-    t = store.types
-    now = time.time()
-    stamp = t["builtin_interfaces/msg/Time"](sec=int(now), nanosec=int((now % 1) * 1e9))
-    msg = t[STRING_STAMPED](header=t["std_msgs/msg/Header"](stamp=stamp, frame_id=""), string=text)
+    msg = store.types[STRING_STAMPED](header=_header(), string=text)
     return bytes(store.serialize_cdr(msg, STRING_STAMPED))
 
 
@@ -140,23 +125,13 @@ def _flips(put: Any, frames: Frames, master: str) -> list[float]:
 
 def run() -> str:  # noqa: PLR0915 - one scenario, start to end
     """The table: the two paths' put-to-frame latency, three interleaved rounds each."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    here = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    here = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys()
-    slave = subprocess.Popen(
-        flex("slave", "--listen", endpoint),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    slave = start_slave(endpoint)
     inbound: subprocess.Popen[str] | None = None
     results: dict[str, list[list[float]]] = {"native": [], "ros": []}
     try:
-        assert slave.stderr is not None
-        for line in slave.stderr:
-            if "INIT -> IDLE" in line:
-                break
-        slave.stderr.close()
         with (
             open_session(ZenohSettings(connect=(endpoint,), lease_ms=1000)) as native_zs,
             open_session(ZenohSettings(listen=(here,), lease_ms=1000)) as ros_zs,
@@ -198,14 +173,14 @@ def run() -> str:  # noqa: PLR0915 - one scenario, start to end
                         servo.put(_cdr(0.0))
                         time.sleep(0.05)
                         command.put(_command_cdr("enable"))
-                        _wait(
+                        wait_until(
                             lambda: frames.state is not None and frames.state.owner == "ros1",
                             5,
                             "ROS's enable",
                         )
                         results["ros"].append(_flips(lambda v: servo.put(_cdr(v)), frames, "ros1"))
                         command.put(_command_cdr("disable"))
-                        _wait(
+                        wait_until(
                             lambda: frames.state is not None and frames.state.owner is None,
                             5,
                             "ROS's disable",

@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench._procs import flex, wait_line
+from bench._procs import flex, free_port, wait_line
 from bench._timing import pct, spread, table, verdict
 from flexbridge.master.sim import SPLIT_PERIOD_S
 
@@ -170,12 +170,6 @@ machine, no controller, no telemetry: what remains of flexbridge's figure above 
 flexbridge's own work."""
 
 
-def _free_port() -> int:
-    from tests.conftest import free_port
-
-    return free_port()
-
-
 RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", "20"))
 """SCHED_FIFO priority of the slave, the master and the floor's processes, as deployed
 (the unit and the demo run at 20; 0 for none). Without it the tail is the scheduler's:
@@ -202,7 +196,7 @@ def command_size() -> int:
 
 def _pair(script: str, sub_mode: str, seconds: float, *pub_args: str) -> list[float]:
     """``script`` as a subscriber process and a publisher process; the subscriber's list."""
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     sub = subprocess.Popen(
         [*_chrt(), sys.executable, "-c", script, sub_mode, ep, str(seconds)],
         stdout=subprocess.PIPE,
@@ -279,7 +273,7 @@ def run_one(
     ``motion``: the scripted puck after the enable (:func:`motion_script`); by default
     the gripper's axis back and forth.
     """
-    port = _free_port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     procs: list[subprocess.Popen[str]] = []
     config = tmp / f"slave-{rate_hz:g}.toml"
