@@ -274,10 +274,29 @@ class Master:
                 self.publish(ZERO, False)
             owner = self.slave.state == "TELEOP" and self.slave.owner == self.id
             if owner and self.disable_on_exit:
-                self.slave.last_reply = self._ask(Command.DISABLE)
+                self.slave.last_reply = self._disable_holding_still()
             worker_stop.set()
             self._wake.set()
             worker.join(timeout=3)
+
+    def _disable_holding_still(self) -> str:
+        """Ask ``disable`` while streaming zeros with the deadman released, until answered.
+
+        A clean exit must end in IDLE, never in the watchdog's FAULT: on a busy machine
+        the reply can take longer than the slave's command timeout, so the stream goes on
+        (holding every joint still) until the slave has left TELEOP.
+        """
+        answer: list[str] = []
+        done = threading.Event()
+
+        def ask() -> None:
+            answer.append(self._ask(Command.DISABLE))
+            done.set()
+
+        threading.Thread(target=ask, name="master-disable", daemon=True).start()
+        while not done.wait(self.period_s):
+            self.publish(ZERO, False)
+        return answer[0]
 
     @property
     def disable_on_exit(self) -> bool:

@@ -132,9 +132,11 @@ def test_a_killed_policy_stops_the_instrument_and_faults_the_slave(
     slave: tuple[str, Seen], procs: Callable[[list[str]], Proc]
 ) -> None:
     endpoint, seen = slave
+    started = time.monotonic()
     policy = procs([sys.executable, str(POLICY), endpoint, "0.5"])
     policy.expect("driving", timeout=30)
-    wait_for(lambda: seen.moving_after(time.monotonic() - 0.05), 5, "the policy's motion")
+    # the slave's own stamps: this process may hear them late on a busy machine
+    wait_for(lambda: seen.moving_after(started), 5, "the policy's motion")
     time.sleep(0.3)
     killed = time.monotonic()
     policy.kill(signal.SIGKILL)
