@@ -131,7 +131,7 @@ def test_a_crtk_client_enables_moves_scales_and_disables(
     assert native.state().fsm_state == "IDLE"
     time.sleep(0.7)
     assert client.enable(5.0), "crtk's enable(): ENABLED within 5 s"
-    assert native.state().owner == "ros1"
+    wait_for(lambda: native.state().owner == "ros1", 5, "the slave's owner, natively")
     start = wait_for(lambda: native.measured, 5, "measured_js") and native.rod()
     streamer.velocity = ROD
     wait_for(
@@ -153,11 +153,13 @@ def test_a_crtk_client_enables_moves_scales_and_disables(
     time.sleep(0.1)
     assert client.disable(5.0), "crtk's disable(): DISABLED within 5 s"
     streamer.velocity = None
+    wait_for(lambda: native.state().fsm_state == "IDLE", 5, "IDLE, natively")
     # a latched enable replayed 30 s later: refused by its stamp, the slave stays IDLE
+    replayed = time.monotonic()
     client.state_command("enable", stamp=time.time() - 30)
     inbound.expect("state_command_stamp")
-    time.sleep(0.5)
-    assert native.state().fsm_state == "IDLE"
+    wait_for(lambda: native.state().stamp_mono > replayed + 0.5, 5, "a state after the replay")
+    assert all(s.fsm_state == "IDLE" for _, s in native.states if s.stamp_mono > replayed)
     line = summary(inbound)
     assert "state_command_stamp 1" in line and "state_command_replay_window 1" in line
     assert "enable 1" in line and "disable 1" in line and "set_scale 1" in line
@@ -169,6 +171,7 @@ def test_wrong_joints_move_nothing_and_silence_holds_then_faults(
     inbound, client, native, streamer = rig
     time.sleep(0.7)
     assert client.enable(5.0)
+    wait_for(lambda: native.state().owner == "ros1", 5, "the slave's owner, natively")
     start = wait_for(lambda: native.measured, 5, "measured_js") and native.rod()
     # another robot's names, then three velocities: refused, counted, nothing moves
     streamer.names = ["a", "b", "c", "d"]
@@ -189,12 +192,17 @@ def test_wrong_joints_move_nothing_and_silence_holds_then_faults(
     streamer.velocity = None
     stopped = time.monotonic()
     wait_for(lambda: native.state().fsm_state == "FAULT", 5, "the slave's FAULT")
-    fault_at, fault = next((t, s) for t, s in native.states if s.fsm_state == "FAULT")
-    held = [t for t, s in native.setpoints if t > stopped and not any(s.velocity)]
-    assert held and held[0] < fault_at, "held still before the fault"
-    assert any(t < fault_at and s.fsm_state == "TELEOP" for t, s in native.states if t > held[0]), (
-        "still TELEOP while held"
-    )
+    # judged on the slave's own stamps (CLOCK_MONOTONIC, this process's clock too): a busy
+    # test process hears its subscriptions late, and not always in the slave's order
+    fault = next(s for _, s in native.states if s.fsm_state == "FAULT")
+    zero = [
+        s.stamp_mono for _, s in native.setpoints if s.stamp_mono > stopped and not any(s.velocity)
+    ]
+    assert zero and zero[0] < fault.stamp_mono, "held still before the fault"
+    assert any(
+        zero[0] < s.stamp_mono < fault.stamp_mono and s.fsm_state == "TELEOP"
+        for _, s in native.states
+    ), "still TELEOP while held"
     assert fault.fault == "command_timeout" and "ros1" in fault.fault_detail
     inbound.expect("ROS silent on servo_jv")
     line = summary(inbound)
