@@ -100,7 +100,7 @@ def make_realtime(priority: int) -> RealtimeOutcome:
     return RealtimeOutcome(priority, True, done)
 
 
-def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
+def add_realtime_argument(parser: argparse._ActionsContainer) -> None:
     """Add ``--realtime-priority N``, which overrides the configuration's priority."""
     parser.add_argument(
         "--realtime-priority",

@@ -16,6 +16,8 @@ for each instrument (:mod:`flexbridge.console.ros2inbound`), and its session is 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import sys
 import threading
 from collections.abc import Sequence
@@ -29,12 +31,23 @@ from flexbridge.common.args import (
     positive_float,
     seconds,
 )
+from flexbridge.common.config import InstrumentSettings, ZenohSettings
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Message
-from flexbridge.common.session import cdr_encoding, open_session, state_qos
+from flexbridge.common.realtime import add_realtime_argument
+from flexbridge.common.security import profile_for
+from flexbridge.common.session import cdr_encoding, effective_endpoints, open_session, state_qos
 from flexbridge.common.signals import stop_on_signals
-from flexbridge.console.ros2inbound import DEFAULT_ROS_MASTER_ID, InboundSettings
+from flexbridge.console.ros2inbound import (
+    DEFAULT_ROS_MASTER_ID,
+    FreshConnections,
+    Inbound,
+    InboundSettings,
+    RosFeed,
+    RosMaster,
+    plain_remote,
+)
 from flexbridge.console.ros2types import (
     DEFAULT_NAMESPACE,
     ROS_SOURCES,
@@ -45,6 +58,11 @@ from flexbridge.console.ros2types import (
 from flexbridge.console.ros2types import typestore as ros_typestore
 from flexbridge.console.topics import STATE_TOPICS
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
+from flexbridge.master.cli import configured, slave_command_timeout_ms
+from flexbridge.master.config import MasterConfig
+
+SOURCES = {t: STATE_TOPICS[t] for t in sorted(set(ROS_SOURCES.values()))}
+"""The flexbridge topics the ROS topics are made from, and their message types."""
 
 
 class Republisher:
@@ -62,7 +80,6 @@ class Republisher:
             if where.key.startswith(keys.base + "/"):
                 raise ValueError(f"{where.key}: the ROS copies must not use the instrument's keys")
         self.counts: dict[str, int] = dict.fromkeys(self.topics, 0)
-        self._sources = set(ROS_SOURCES.values())
         self.errors = 0
         self._lock = threading.Lock()
         self._pubs = {
@@ -73,14 +90,14 @@ class Republisher:
         }
 
     def message(self, topic: str, msg: Message) -> None:
-        """One state message: convert and put its CDR copy."""
-        if topic not in self._sources:
+        """One state message: convert and put its CDR copies."""
+        if topic not in SOURCES:
             return
         try:
             forms = ros_forms(msg, topic, self.keys.instrument)
             for suffix, _, cdr in forms:
                 self._pubs[suffix].put(cdr)
-        except (ProtocolError, ValueError, OSError, KeyError):
+        except (ProtocolError, ValueError, OSError):
             with self._lock:
                 self.errors += 1
             return
@@ -88,10 +105,42 @@ class Republisher:
             for suffix, _, _ in forms:
                 self.counts[suffix] += 1
 
+    def consume(self, _instrument: str, topic: str, _now: float, msg: Message) -> None:
+        """A :class:`Watch`'s consumer: :meth:`message`."""
+        self.message(topic, msg)
+
     def close(self) -> None:
         """Undeclare the publishers."""
         for pub in self._pubs.values():
             pub.undeclare()
+
+
+def republish(
+    stack: contextlib.ExitStack,
+    state: Any,
+    ros: Any,
+    keys: Keys,
+    *,
+    namespace: str,
+    identity: str,
+) -> Republisher:
+    """Republish ``keys``' state heard on session ``state`` as CDR on session ``ros``.
+
+    The watch and the publishers are closed with ``stack`` (the watch first).
+    """
+    rep = Republisher(ros, keys, namespace)
+    stack.callback(rep.close)
+    watch = Watch(
+        state,
+        keys.prefix,
+        keys.instrument,
+        rep.consume,
+        topics=SOURCES,
+        presence=presence_name("ros2", identity),
+        backlog=LIVE_BACKLOG,
+    )
+    stack.callback(watch.close)
+    return rep
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
@@ -168,6 +217,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "(under the security profile the bridge would then need TLS)",
     )
     inbound.add_argument("--config", metavar="FILE", help="master.toml (command rate, priority)")
+    add_realtime_argument(inbound)
     add_console_arguments(parser)
     return parser
 
@@ -182,8 +232,6 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
     except ValueError as e:
         return error(prog, e, 2)
     if args.inbound:
-        from flexbridge.console.ros2inbound import run_inbound  # noqa: PLC0415
-
         return run_inbound(args, every, prog)
     if len(every) > 1:
         return error(prog, "several instruments are for --inbound; run one ros2 per instrument", 2)
@@ -191,24 +239,119 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
     # a ConfigError (a missing extra, a bad flag) or a SessionError ends in the dispatcher
     ros_typestore()
     settings, profile = console_network(args)
-    with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
-        rep = Republisher(session, keys, args.namespace)
-        topics = {t: STATE_TOPICS[t] for t in set(ROS_SOURCES.values())}
-        watch = Watch(
-            session,
-            keys.prefix,
-            keys.instrument,
-            lambda _i, topic, _now, msg: rep.message(topic, msg),
-            topics=topics,
-            presence=presence_name("ros2", profile.identity),
-            backlog=LIVE_BACKLOG,
+    with (
+        stop_on_signals() as stop,
+        open_session(settings, "console", profile) as session,
+        contextlib.ExitStack() as stack,
+    ):
+        rep = republish(
+            stack, session, session, keys, namespace=args.namespace, identity=profile.identity
         )
         for where in rep.topics.values():
             print(f"ros2: {where.topic} ({where.ros_type}) on {where.key}", file=sys.stderr)
         print(f"ros2: republishing {keys.base}", file=sys.stderr, flush=True)
         stop.wait(args.seconds)
-        watch.close()
-        rep.close()
     counts = ", ".join(f"{t} {n}" for t, n in rep.counts.items())
     print(f"republished: {counts}; conversion errors {rep.errors}")
+    return 0
+
+
+# --- --inbound: ROS 2 commands the instrument (flexbridge.console.ros2inbound) ---
+
+
+def inbound_config(args: Any, keys: Keys) -> MasterConfig:
+    """One instrument's inbound master: the master's own config (:func:`configured`).
+
+    Raises:
+        ConfigError: a bad file, id, priority or endpoint.
+    """
+    instrument = InstrumentSettings(id=keys.instrument, prefix=keys.prefix)
+    return dataclasses.replace(configured(args), instrument=instrument)
+
+
+def run_inbound(args: Any, every: list[Keys], prog: str) -> int:
+    """``flexbridge ros2 --inbound``: both directions for each instrument in ``every``."""
+    settings = InboundSettings(
+        max_age_s=args.max_age_ms / 1000.0,
+        hold_s=args.hold_ms / 1000.0,
+        max_stamp_age_s=args.max_stamp_age_ms / 1000.0,
+        replay_window_s=args.replay_window_ms / 1000.0,
+        require_operator=args.require_operator_present,
+    )
+    if settings.hold_s <= settings.max_age_s:
+        return error(prog, "--hold-ms must be longer than --max-age-ms", 2)
+    ros_typestore()  # a missing extra is said before anything opens
+    configs = [inbound_config(args, keys) for keys in every]
+    cfg = configs[0]
+    profile = profile_for(cfg.security, "master", args.id)
+    _, connect = effective_endpoints(cfg.zenoh, "master", profile)
+    ros_settings = ZenohSettings(connect=tuple(args.ros_connect)) if args.ros_connect else None
+    exposed = plain_remote(list(args.ros_connect or connect))
+    if exposed and not cfg.security.insecure:
+        return error(
+            prog,
+            f"--inbound would take commands over {exposed[0]} without TLS: anyone who reaches "
+            "it could move the instrument. Run it beside zenoh-bridge-ros2dds on loopback, "
+            "use the security profile (--certs, tls/ endpoints), or, on an isolated bench "
+            "only, pass --insecure",
+            2,
+        )
+    inbounds: list[Inbound] = []
+    with (
+        stop_on_signals() as stop,
+        open_session(cfg.zenoh, "master", profile) as session,
+        contextlib.ExitStack() as stack,
+    ):
+        ros = session
+        if ros_settings is not None:  # the ROS bridge's own plain session, on loopback
+            ros = stack.enter_context(open_session(ros_settings, "console"))
+        connections = FreshConnections(ros)
+        stack.callback(connections.close)
+        threads = []
+        for c in configs:
+            master = RosMaster(c, RosFeed(settings.require_operator), settings)
+            stack.enter_context(master.attached(session))
+            timeout_ms = slave_command_timeout_ms(session, c)
+            if timeout_ms is not None and args.max_age_ms >= timeout_ms:
+                return error(
+                    prog,
+                    f"--max-age-ms {args.max_age_ms:g} must be below {c.instrument.keys.base}'s "
+                    f"command timeout ({timeout_ms:g} ms)",
+                    2,
+                )
+            inbound = Inbound(ros, master, args.namespace, connections, instrument_session=session)
+            stack.callback(inbound.close)
+            republish(
+                stack,
+                session,
+                ros,
+                master.keys,
+                namespace=args.namespace,
+                identity=profile.identity,
+            )
+            inbounds.append(inbound)
+            for where in inbound.topics.values():
+                print(
+                    f"ros2: from ROS {where.topic} ({where.ros_type}) on {where.key}",
+                    file=sys.stderr,
+                )
+            timeout = "unknown (no slave answered)" if timeout_ms is None else f"{timeout_ms:g} ms"
+            print(
+                f"ros2: {master.keys.base} commanded as master {master.id} (slave's command "
+                f"timeout {timeout})",
+                file=sys.stderr,
+            )
+            thread = threading.Thread(
+                target=master.run, args=(stop,), name=f"ros2-{master.keys.instrument}"
+            )
+            threads.append(thread)
+        for thread in threads:
+            thread.start()
+        print("ros2: inbound and republishing", file=sys.stderr, flush=True)
+        stop.wait(args.seconds)
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=5.0)
+    for inbound in inbounds:
+        print(inbound.summary())
     return 0

@@ -32,11 +32,8 @@ logged:
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import logging
 import math
-import sys
 import threading
 import time
 from collections import Counter
@@ -44,14 +41,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from flexbridge.common.args import error, security_from_args, settings_from_args
 from flexbridge.common.client import NoReplyError, request_scale
-from flexbridge.common.config import InstrumentSettings, ZenohSettings, id_problem, load
-from flexbridge.common.errors import ConfigError, ProtocolError
+from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.security import endpoint_is_loopback, endpoint_is_secure, profile_for
-from flexbridge.common.session import effective_endpoints, open_session
-from flexbridge.common.signals import stop_on_signals
+from flexbridge.common.security import endpoint_is_loopback, endpoint_is_secure
 from flexbridge.common.states import JOINT_NAMES, Command, Vector
 from flexbridge.console.ros2types import (
     BOOL,
@@ -59,17 +52,12 @@ from flexbridge.console.ros2types import (
     FLOAT64,
     INBOUND_TOPICS,
     JOINT_STATE,
-    ROS_SOURCES,
     STRING_STAMPED,
     RosTopic,
     from_cdr,
     ros_topics,
-    typestore,
 )
-from flexbridge.console.topics import STATE_TOPICS
-from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
 from flexbridge.master.actions import ActionFeed, ActionMaster, checked_velocity
-from flexbridge.master.cli import slave_command_timeout_ms
 from flexbridge.master.config import MasterConfig
 
 log = logging.getLogger("flexbridge.ros2.inbound")
@@ -216,8 +204,7 @@ class RosMaster(ActionMaster):
                 )
             self.silenced += 1
             return
-        if self.silenced:
-            self.silenced = 0
+        self.silenced = 0
         super().publish(velocity, deadman)
 
 
@@ -231,10 +218,9 @@ class FreshConnections:
         """Watch ``session``'s connections (call :meth:`close` to stop)."""
         self.session = session
         self.clock = clock
-        self.since = clock()
         self._known: set[str] = set()
         self._stop = threading.Event()
-        self._poll()
+        self._poll()  # the peers at the start are what the start's window covers
         self.since = clock()
         self._thread = threading.Thread(target=self._run, name="ros2-connections", daemon=True)
         self._thread.start()
@@ -427,132 +413,6 @@ class Inbound:
             sub.undeclare()
 
 
-# --- the command ---
-
-
 def plain_remote(endpoints: list[str]) -> list[str]:
     """The endpoints that leave loopback without TLS (ROS's commands would cross them)."""
     return [e for e in endpoints if not endpoint_is_secure(e) and not endpoint_is_loopback(e)]
-
-
-def inbound_config(args: Any, keys: Keys) -> MasterConfig:
-    """The master config of one instrument's inbound: the file, then the flags.
-
-    Raises:
-        ConfigError: a bad file, id or endpoint.
-    """
-    why = id_problem(args.id)
-    if why:
-        raise ConfigError(f"--id {args.id}: {why}")
-    cfg = load(MasterConfig, args.config)
-    return dataclasses.replace(
-        cfg,
-        instrument=InstrumentSettings(id=keys.instrument, prefix=keys.prefix),
-        zenoh=settings_from_args(args, cfg.zenoh),
-        security=security_from_args(args, cfg.security),
-        master=dataclasses.replace(cfg.master, id=args.id),
-    )
-
-
-def _forward(rep: Any) -> Callable[[str, str, float, Any], None]:
-    """A watch's consumer that hands each state message to the republisher ``rep``."""
-
-    def consume(_instrument: str, topic: str, _now: float, msg: Any) -> None:
-        rep.message(topic, msg)
-
-    return consume
-
-
-def run_inbound(args: Any, every: list[Keys], prog: str) -> int:
-    """``flexbridge ros2 --inbound``: both directions for each instrument in ``every``."""
-    from flexbridge.console.ros2bridge import Republisher  # noqa: PLC0415
-
-    settings = InboundSettings(
-        max_age_s=args.max_age_ms / 1000.0,
-        hold_s=args.hold_ms / 1000.0,
-        max_stamp_age_s=args.max_stamp_age_ms / 1000.0,
-        replay_window_s=args.replay_window_ms / 1000.0,
-        require_operator=args.require_operator_present,
-    )
-    if settings.hold_s <= settings.max_age_s:
-        return error(prog, "--hold-ms must be longer than --max-age-ms", 2)
-    typestore()  # a missing extra is said before anything opens
-    configs = [inbound_config(args, keys) for keys in every]
-    cfg = configs[0]
-    profile = profile_for(cfg.security, "master", args.id)
-    _, connect = effective_endpoints(cfg.zenoh, "master", profile)
-    ros_settings = ZenohSettings(connect=tuple(args.ros_connect)) if args.ros_connect else None
-    exposed = plain_remote(list(args.ros_connect or connect))
-    if exposed and not cfg.security.insecure:
-        return error(
-            prog,
-            f"--inbound would take commands over {exposed[0]} without TLS: anyone who reaches "
-            "it could move the instrument. Run it beside zenoh-bridge-ros2dds on loopback, "
-            "use the security profile (--certs, tls/ endpoints), or, on an isolated bench "
-            "only, pass --insecure",
-            2,
-        )
-    inbounds: list[Inbound] = []
-    with (
-        stop_on_signals() as stop,
-        open_session(cfg.zenoh, "master", profile) as session,
-        contextlib.ExitStack() as stack,
-    ):
-        ros = session
-        if ros_settings is not None:  # the ROS bridge's own plain session, on loopback
-            ros = stack.enter_context(open_session(ros_settings, "console"))
-        connections = FreshConnections(ros)
-        stack.callback(connections.close)
-        threads = []
-        for c in configs:
-            master = RosMaster(c, RosFeed(settings.require_operator), settings)
-            stack.enter_context(master.attached(session))
-            timeout_ms = slave_command_timeout_ms(session, c)
-            if timeout_ms is not None and args.max_age_ms >= timeout_ms:
-                return error(
-                    prog,
-                    f"--max-age-ms {args.max_age_ms:g} must be below {c.instrument.keys.base}'s "
-                    f"command timeout ({timeout_ms:g} ms)",
-                    2,
-                )
-            inbound = Inbound(ros, master, args.namespace, connections, instrument_session=session)
-            stack.callback(inbound.close)
-            rep = Republisher(ros, master.keys, args.namespace)
-            stack.callback(rep.close)
-            watch = Watch(
-                session,
-                master.keys.prefix,
-                master.keys.instrument,
-                _forward(rep),
-                topics={t: STATE_TOPICS[t] for t in set(ROS_SOURCES.values())},
-                presence=presence_name("ros2", profile.identity),
-                backlog=LIVE_BACKLOG,
-            )
-            stack.callback(watch.close)
-            inbounds.append(inbound)
-            for name, where in inbound.topics.items():
-                print(
-                    f"ros2: from ROS {where.topic} ({where.ros_type}) on {where.key}",
-                    file=sys.stderr,
-                )
-                del name
-            timeout = "unknown (no slave answered)" if timeout_ms is None else f"{timeout_ms:g} ms"
-            print(
-                f"ros2: {master.keys.base} commanded as master {master.id} (slave's command "
-                f"timeout {timeout})",
-                file=sys.stderr,
-            )
-            thread = threading.Thread(
-                target=master.run, args=(stop,), name=f"ros2-{master.keys.instrument}"
-            )
-            threads.append(thread)
-        for thread in threads:
-            thread.start()
-        print("ros2: inbound and republishing", file=sys.stderr, flush=True)
-        stop.wait(args.seconds)
-        stop.set()
-        for thread in threads:
-            thread.join(timeout=5.0)
-    for inbound in inbounds:
-        print(inbound.summary())
-    return 0

@@ -228,15 +228,6 @@ def ros_forms(msg: Message, topic: str, frame_id: str = "") -> list[tuple[str, s
     return [(topic, ros_type, bytes(store.serialize_cdr(ros_msg, ros_type)))]
 
 
-def to_cdr(msg: Message, frame_id: str = "") -> tuple[str, bytes] | None:
-    """(ROS type, CDR bytes) of a one-topic flexbridge message, else None."""
-    found = to_ros(msg, frame_id)
-    if found is None:
-        return None
-    ros_type, ros_msg = found
-    return ros_type, bytes(typestore().serialize_cdr(ros_msg, ros_type))
-
-
 def from_cdr(cdr: bytes, ros_type: str) -> Any:
     """The ROS message a CDR payload of ``ros_type`` holds.
 

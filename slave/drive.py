@@ -70,11 +70,14 @@ class Drive:
     def new_state(self, heard_t: float | None) -> None:
         """A new state (or a pause, a resume) applies nothing from before.
 
-        ``heard_t``: in TELEOP, when the owner was last heard (the silence clock starts there).
+        ``heard_t``: in TELEOP, when the owner was last heard (the silence clock starts there);
+        None outside TELEOP, where the scale goes back to its default for the next session.
         """
         self.last_cmd = None
         if heard_t is not None:
             self.last_cmd_t = heard_t
+        else:
+            self.scale = self.default_scale
 
     def command(self, machine: fsm.Machine, arrival: Arrival | None) -> Vector:
         """The joint velocities asked for now; ``arrival`` is a newly arrived owner command."""

@@ -64,8 +64,6 @@ class Supervisor:
             s.inbox.count("faults")
             log.error("FAULT: %s (%s)", m.fault, m.fault_detail)
             s.notifier.status(f"FAULT {m.fault}: {m.fault_detail[:120]}")
-        if before.state is FsmState.TELEOP and m.state is not FsmState.TELEOP:
-            s.drive.scale = s.drive.default_scale  # each session starts at the default
         if m != before:
             s.inbox.set_owner(m.owner)
             s.reports.changed = True
@@ -224,9 +222,8 @@ class Supervisor:
             s.inbox.count("rejected_set_scale")
             log.warning("set_scale %g from %s refused: %s", req.scale, req.sender, why)
         else:
-            if req.scale != s.drive.scale:
+            if req.scale != s.drive.scale:  # the teleop report publishes the change
                 s.inbox.count("scale_changes")
-                s.reports.changed = True
             log.info(
                 "set_scale: %s set the motion scale %g -> %g", req.sender, s.drive.scale, req.scale
             )

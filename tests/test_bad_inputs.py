@@ -147,6 +147,7 @@ def _cases(f: dict[str, Path]) -> list[tuple[list[str], int]]:
         (["ros2", "--inbound", "--max-age-ms", "nan"], 2),
         (["ros2", "--inbound", "--hold-ms", "50"], 2),
         (["ros2", "--inbound", "--id", "a/b"], 2),
+        (["ros2", "--inbound", "--realtime-priority", "100"], 2),
         (["ros2", "--inbound", "--ros-connect", "tcp/10.1.2.3:7448"], 2),
         (["ros2", "--inbound", "--ros-connect", "nonsense"], 2),
         (["deploy", "unit", "slave", "--config", str(f["binary"])], 2),
