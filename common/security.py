@@ -384,3 +384,29 @@ def key_holders(roster: RosterSettings, command: Command, sender: str) -> list[s
     if sender in roster.stop_buttons and sender in roster.monitors and command is Command.ESTOP:
         names.append(cert_name("monitor", sender))
     return names
+
+
+def estop_refusal(slave_config: dict[str, Any], identity: str, secure: bool) -> str | None:
+    """Why ``identity`` may not estop under the slave's rules (``info.config``), or None.
+
+    The slave's own ``[security]`` decides: it must run the profile, and its roster must
+    bind the estop key of the identity's id to this very certificate (an operator, or a
+    monitor listed in ``stop_buttons``). ``secure``: this process runs the profile too.
+    """
+    if not secure or not identity:
+        return "this process holds no identity (the security profile: --certs DIR --identity NAME)"
+    section_ = slave_config.get("security")
+    if not isinstance(section_, dict) or section_.get("enabled") is not True:
+        return "the slave does not run the security profile, so no identity is granted anything"
+    raw = section_.get("roster")
+    try:
+        roster = RosterSettings(**{k: tuple(v) for k, v in dict(raw or {}).items()})
+    except (TypeError, ValueError) as e:
+        return f"the slave's roster is not one this version reads ({e})"
+    ident = identity.split(".", 1)[1] if "." in identity else identity
+    if identity not in key_holders(roster, Command.ESTOP, ident):
+        return (
+            f"the slave's access rules do not grant {identity} estop (an operator, or a "
+            "monitor listed in stop_buttons, may)"
+        )
+    return None

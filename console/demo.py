@@ -426,7 +426,8 @@ def next_steps(out: Path, bimanual: bool) -> str:
         "       flexbridge master --input sim:docs/examples/spacemouse_demo.toml "
         "--realtime-priority 20",
         f"  2. open the recording {recording} in Foxglove (Open local file) with the layout "
-        f"that flexbridge foxglove --layout > {out}/layout.json writes; or draw it again: "
+        f"that flexbridge foxglove --layout > {out}/layout.json writes: its 3D panel plays "
+        "the instrument back as it moved (docs/foxglove.md); or draw it again: "
         f"flexbridge plot {recording} -o {out}/again.png",
         "  3. the real thing: docs/network.md (two machines, TLS and access rules) and "
         "deploy/README.md (the slave on a Raspberry Pi under systemd)",

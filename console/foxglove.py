@@ -12,8 +12,17 @@ and two channels of its own per instrument:
   peer to peer, tell the master to connect here too; behind a router it always has them.
 
 Every message is logged with its ``stamp_epoch`` (the receive time for one without it).
-It never publishes to the instrument and offers Foxglove clients no way to: the server
-advertises no client-publish, parameter or service capability. It listens on
+Each instrument is also drawn in 3D (:mod:`flexbridge.console.model3d`: ``3d/transforms``,
+``3d/scene``, ``3d/robot_description``; the URDF is an asset too,
+``package://flexbridge/<instrument>.urdf``), and read-only parameters show the slave's
+limits, the link and the state.
+
+It never publishes to the instrument and offers Foxglove clients no way to move it: no
+client-publish capability, and a set of a parameter changes nothing. The one thing that
+acts is opt-in, ``--estop-service``: a service per instrument that sends ``estop`` (never
+anything else), offered only on a loopback WebSocket and only where the slave's access
+rules grant this process's identity estop (the SDK has no client authentication, so the
+guard is at the two ends it controls); every call is in the slave's audit. It listens on
 ``--listen HOST:PORT`` (``127.0.0.1:8765``); beyond loopback only with ``--insecure``
 (the WebSocket is plain, and the data is the instrument's). Its Zenoh listener, if one
 is wanted (for a master to bring its commands), is ``--zenoh-listen ENDPOINT``.
@@ -37,12 +46,32 @@ from flexbridge.common.args import (
     seconds,
     split_host_port,
 )
+from flexbridge.common.client import NoReplyError, request_state
 from flexbridge.common.errors import ConfigError, MissingExtraError
-from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_MASTER, DEFAULT_PREFIX
-from flexbridge.common.messages import LinkQuality, Message, OperatingState, ServoJv, SetpointJs
-from flexbridge.common.security import endpoint_is_loopback
-from flexbridge.common.session import open_session
+from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_MASTER, DEFAULT_PREFIX, Keys
+from flexbridge.common.messages import (
+    Info,
+    LinkQuality,
+    Message,
+    OperatingState,
+    ServoJv,
+    SetpointJs,
+    StateCommandReply,
+)
+from flexbridge.common.security import endpoint_is_loopback, estop_refusal
+from flexbridge.common.session import identity_id, open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.common.states import Command
+from flexbridge.console.model3d import (
+    DEFAULT_RATE_HZ,
+    ROBOT_DESCRIPTION,
+    SCENE,
+    SCHEMAS,
+    TRANSFORMS,
+    Model3d,
+    add_rate_argument,
+    fetch_geometry,
+)
 from flexbridge.console.topics import TOPICS, as_json, json_schema
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
 
@@ -88,18 +117,66 @@ def _foxglove() -> Any:
     return foxglove
 
 
-class LiveView:
-    """The channels of every instrument seen, fed from a :class:`Watch` callback."""
+ESTOP_REQUEST_SCHEMA = {
+    "title": "flexbridge.EstopRequest",
+    "type": "object",
+    "description": "Nothing to fill in: {} stops the instrument.",
+    "properties": {},
+}
+ESTOP_REPLY_SCHEMA = {
+    **json_schema(StateCommandReply),
+    "title": "flexbridge.EstopReply",
+}
+PARAMETER_SET_REFUSED = "parameters are read-only: they show the slave's limits and the link"
 
-    def __init__(self, prefix: str, context: Any = None) -> None:
-        """Channels are made on first use, in ``context`` (foxglove's default if None)."""
+
+class LiveView:
+    """The channels of every instrument seen, fed from a :class:`Watch` callback.
+
+    Besides the topics: each instrument's 3D model (:mod:`flexbridge.console.model3d`),
+    its read-only parameters (the limits from ``info``, the link and the state), and, when
+    asked and granted, its estop service.
+    """
+
+    def __init__(
+        self,
+        prefix: str,
+        context: Any = None,
+        *,
+        rate_hz: float = DEFAULT_RATE_HZ,
+        session: Any = None,
+        identity: str = "",
+        secure: bool = False,
+        estop_service: bool = False,
+        stop: threading.Event | None = None,
+    ) -> None:
+        """Channels are made on first use, in ``context`` (foxglove's default if None).
+
+        ``session`` (with ``identity`` and ``secure``, its profile) asks each slave for its
+        geometry and limits; without one the paper's geometry is drawn. ``estop_service``:
+        offer each instrument's estop service where the slave's access rules grant this
+        identity estop.
+        """
         self.prefix = prefix
         self.context = context
         self.fox = _foxglove()
+        self.rate_hz = rate_hz
+        self.session = session
+        self.identity = identity
+        self.secure = secure
+        self.estop_service = estop_service
+        self.stop = stop
+        self.server: Any = None
+        """The WebSocket server, for services and parameter updates (set once it runs)."""
         self._lock = threading.Lock()
         self._channels: dict[str, Any] = {}
         self._sent: dict[tuple[str, str, int], float] = {}
+        self._models: dict[str, Model3d] = {}
+        self.parameters: dict[str, Any] = {}
+        self._published_params = 0.0
         self.counts: dict[str, int] = {}
+        self.estop_calls = 0
+        self.refused_parameter_sets = 0
 
     def channel(self, topic: str, schema: dict[str, Any]) -> Any:
         """The channel of ``topic`` (a Foxglove topic name), made on first use."""
@@ -115,6 +192,129 @@ class LiveView:
         self.channel(topic, schema).log(data, log_time=round(epoch * 1e9))
         with self._lock:
             self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def model(self, instrument: str) -> Model3d:
+        """The instrument's 3D model, made (and its geometry asked for) on first use."""
+        with self._lock:
+            found = self._models.get(instrument)
+            if found is not None:
+                return found
+            base = f"/{self.prefix}/{instrument}"
+            found = self._models[instrument] = Model3d(instrument, rate_hz=self.rate_hz)
+        self.parameters[f"{base}/robot_description"] = found.description
+        self.parameters[f"{base}/estop_service"] = (
+            "asking the slave's access rules" if self.estop_service else "not asked for"
+        )
+        if self.session is not None:
+            fetch_geometry(
+                self.session,
+                Keys(instrument, self.prefix),
+                found,
+                on_info=lambda info: self.on_info(instrument, info),
+                stop=self.stop,
+            )
+        return found
+
+    def urdf_asset(self, uri: str) -> bytes | None:
+        """The asset handler: ``package://flexbridge/<instrument>.urdf``, else None."""
+        head = "package://flexbridge/"
+        if not (uri.startswith(head) and uri.endswith(".urdf")):
+            return None
+        with self._lock:
+            found = self._models.get(uri[len(head) : -len(".urdf")])
+        return found.description.encode() if found is not None else None
+
+    def on_info(self, instrument: str, info: Info) -> None:
+        """The slave's info: its limits become parameters; the estop service is decided."""
+        base = f"/{self.prefix}/{instrument}"
+        limits = info.config.get("limits")
+        if isinstance(limits, dict):
+            for name, value in limits.items():
+                self.parameters[f"{base}/limits/{name}"] = value
+        slider = info.model.get("slider_limits_m")
+        if isinstance(slider, list):
+            self.parameters[f"{base}/limits/slider_m"] = slider
+        self.parameters[f"{base}/robot_description"] = self.model(instrument).description
+        if self.estop_service:
+            why = estop_refusal(info.config, self.identity, self.secure)
+            if why is None and self.server is not None:
+                self.server.add_services([self._estop(instrument)])
+                state = f"offered: {base}/estop, as {self.identity}"
+            else:
+                state = f"not offered: {why}"
+            self.parameters[f"{base}/estop_service"] = state
+            print(f"foxglove: estop service {state}", file=sys.stderr, flush=True)
+        self.publish_parameters(force=True)
+
+    def _estop(self, instrument: str) -> Any:
+        """The estop service of one instrument: estop, and nothing else, as this identity."""
+        fox = self.fox
+        keys = Keys(instrument, self.prefix)
+        sender = identity_id(self.identity)
+
+        def schema(s: dict[str, Any]) -> Any:
+            data = json.dumps(s).encode()
+            return fox.MessageSchema(
+                encoding="json",
+                schema=fox.Schema(name=s["title"], encoding="jsonschema", data=data),
+            )
+
+        def handler(request: Any) -> bytes:
+            try:
+                body = json.loads(bytes(request.payload) or b"{}")
+            except ValueError:
+                body = None
+            if not isinstance(body, dict):
+                raise ValueError("the request is a JSON object: {} (nothing to fill in)")
+            with self._lock:
+                self.estop_calls += 1
+            try:
+                reply = request_state(self.session, keys, Command.ESTOP, sender)
+            except NoReplyError as e:
+                print(
+                    f"foxglove: estop for {instrument} from Foxglove client "
+                    f"{request.client_id}: no answer ({e})",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                raise RuntimeError(f"estop: no answer from the slave: {e}") from None
+            print(
+                f"foxglove: estop for {instrument} from Foxglove client {request.client_id}, as "
+                f"{self.identity}: {'accepted' if reply.accepted else 'refused'}; the slave "
+                f"is {reply.fsm_state}",
+                file=sys.stderr,
+                flush=True,
+            )
+            return json.dumps(as_json(reply)).encode()
+
+        return fox.Service(
+            f"/{self.prefix}/{instrument}/estop",
+            schema=fox.ServiceSchema(
+                "flexbridge.Estop",
+                request=schema(ESTOP_REQUEST_SCHEMA),
+                response=schema(ESTOP_REPLY_SCHEMA),
+            ),
+            handler=handler,
+        )
+
+    def refused_set(self) -> None:
+        """Count a client's attempt to set a parameter."""
+        with self._lock:
+            self.refused_parameter_sets += 1
+
+    def publish_parameters(self, *, force: bool = False) -> None:
+        """Send the parameters to subscribed clients (at most twice a second unless forced)."""
+        now = time.monotonic()
+        if self.server is None or (not force and now - self._published_params < 0.5):
+            return
+        self._published_params = now
+        self.server.publish_parameter_values(self.get_parameters(list(self.parameters)))
+
+    def get_parameters(self, names: list[str]) -> list[Any]:
+        """The parameters asked for (all when ``names`` is empty), as the SDK's."""
+        params = dict(self.parameters)
+        wanted = names or list(params)
+        return [self.fox.Parameter(n, value=params[n]) for n in wanted if n in params]
 
     def message(self, instrument: str, topic: str, now: float, msg: Any) -> None:
         """One message from the Watch (``now``: its monotonic receive time)."""
@@ -132,6 +332,8 @@ class LiveView:
         )
         name = f"{base}/{topic}" + (f"/{sender}" if sender else "")  # one channel per sender
         self._log(name, json_schema(cls), as_json(msg), epoch)
+        for topic_3d, data, stamp_epoch in self.model(instrument).see(msg):
+            self._log(f"{base}/{topic_3d}", SCHEMAS[topic_3d][1], data, stamp_epoch)
         if isinstance(msg, OperatingState):
             state = {
                 "stamp_epoch": msg.stamp_epoch,
@@ -141,6 +343,20 @@ class LiveView:
                 "owner": msg.owner or "",
             }
             self._log(f"{base}/state", STATE_SCHEMA, state, msg.stamp_epoch)
+            for field in ("fsm_state", "fault", "owner"):
+                self.parameters[f"{base}/state/{field}"] = state[field]
+            self.publish_parameters()
+        elif isinstance(msg, LinkQuality) and msg.observer == "slave":
+            link = {
+                "speed_scale": msg.speed_scale if msg.speed_scale is not None else 1.0,
+                "reason": msg.reason,
+                "peer": msg.peer or "",
+                "rtt_p90_ms": (msg.rtt_p90_s or 0.0) * 1000.0,
+                "loss": msg.loss,
+            }
+            for field, value in link.items():
+                self.parameters[f"{base}/link/{field}"] = value
+            self.publish_parameters()
         elif isinstance(msg, ServoJv):
             with self._lock:
                 self._sent[(instrument, msg.master, msg.seq)] = now
@@ -155,6 +371,27 @@ class LiveView:
                 self._log(f"{base}/rtt", RTT_SCHEMA, rtt, msg.stamp_epoch)
 
 
+def read_only_listener(view: LiveView) -> Any:
+    """The server listener: parameters can be read from ``view``, never set."""
+    from foxglove.websocket import ServerListener  # noqa: PLC0415 - optional: bridges extra
+
+    class ReadOnlyParameters(ServerListener):
+        def on_get_parameters(
+            self, client: Any, param_names: list[str], request_id: str | None = None
+        ) -> list[Any]:
+            return view.get_parameters(param_names)
+
+        def on_set_parameters(
+            self, client: Any, parameters: list[Any], request_id: str | None = None
+        ) -> list[Any]:
+            # refused: the values stay what they are, and are sent back as they are
+            view.refused_set()
+            print(f"foxglove: client {client.id}: {PARAMETER_SET_REFUSED}", file=sys.stderr)
+            return view.get_parameters([p.name for p in parameters])
+
+    return ReadOnlyParameters()
+
+
 JOINT_LABELS = ("q1 bend [rad]", "q2 head [rad]", "q3 slider [m]", "q4 rod [rad]")
 
 
@@ -163,7 +400,8 @@ def layout(
 ) -> str:
     """The Foxglove layout for one instrument (JSON), built with foxglove-sdk's layout types.
 
-    Joints; the jaw angle and grasp force; commanded (``master``'s ``servo_jv``) against
+    The instrument in 3D (the scene on its transforms); joints; the jaw angle and grasp
+    force; commanded (``master``'s ``servo_jv``) against
     applied (``setpoint_js``) velocities; the command round trip; the link as the slave
     sees it (its speed scale, round trip and jitter); the state.
     """
@@ -212,10 +450,29 @@ def layout(
             ]
         )
     )
+    view3d = fl.ThreeDeePanel(
+        title=f"{instrument} in 3D",
+        config=fl.ThreeDeeConfig(
+            follow_tf=f"{instrument}/flexure_0",
+            follow_mode="follow-position",
+            camera_state=fl.ThreeDeeCameraState(
+                distance=0.16, phi=60.0, theta_offset=-60.0, target_offset=(0.03, 0.0, 0.0)
+            ),
+            scene=fl.BaseRendererSceneSettings(
+                transforms=fl.BaseRendererTransforms(
+                    show_label=False, axis_size=0.003, enable_preloading=True
+                )
+            ),
+            topics={
+                f"{base}/{SCENE}": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            },
+        ),
+    )
+    plots = fl.SplitContainer(direction="column", items=[item(joints), item(jaw)])
     content = fl.SplitContainer(
         direction="column",
         items=[
-            item(fl.SplitContainer(direction="row", items=[item(joints), item(jaw)]), 2),
+            item(fl.SplitContainer(direction="row", items=[item(view3d, 3), item(plots, 2)]), 3),
             item(
                 fl.SplitContainer(
                     direction="row", items=[item(velocity, 2), item(rtt), item(link)]
@@ -273,6 +530,14 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         default=DEFAULT_MASTER,
         help=f"the master the layout plots (default {DEFAULT_MASTER}, a master's default id)",
     )
+    add_rate_argument(parser)
+    parser.add_argument(
+        "--estop-service",
+        action="store_true",
+        help="offer Foxglove an estop service per instrument (never enable): only on "
+        "loopback, and only where the slave's access rules grant this process's identity "
+        "estop (an operator, or a monitor in stop_buttons); every call is in the audit",
+    )
     add_console_arguments(parser, listen_flag="--zenoh-listen")
     return parser
 
@@ -285,26 +550,63 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
         sys.stdout.write(layout(args.prefix, args.instrument, args.master))
         return 0
     host, port = parse_listen(args.ws_listen)
-    if not endpoint_is_loopback(f"ws/{host}:{port}") and not args.insecure:
+    loopback = endpoint_is_loopback(f"ws/{host}:{port}")
+    if not loopback and not args.insecure:
         raise ConfigError(
             f"--listen {args.ws_listen}: beyond loopback the Foxglove WebSocket is "
             "plain and shows the instrument to anyone who reaches it; pass --insecure "
             "on a network you trust, or keep it on 127.0.0.1 and tunnel (ssh -L)"
         )
+    if not (args.rate_3d > 0 and args.rate_3d <= 1000):
+        raise ConfigError(f"--3d-rate {args.rate_3d:g}: must be above 0 and at most 1000")
     fox = _foxglove()
     settings, profile = console_network(args)
+    if args.estop_service:
+        if not loopback:
+            raise ConfigError(
+                f"--estop-service with --listen {args.ws_listen}: a Foxglove client carries "
+                "no credentials, so the estop service listens on loopback only (even with "
+                "--insecure); tunnel to it (ssh -L)"
+            )
+        if not (profile.settings.enabled and profile.identity):
+            raise ConfigError(
+                "--estop-service needs the security profile (--certs DIR --identity NAME): "
+                "the service acts as that identity, which the slave's rules must grant estop"
+            )
     instrument = None if args.all else args.instrument
-    try:
-        server = fox.start_server(name="flexbridge", host=host, port=port, capabilities=[])
-    except Exception as e:  # the SDK reports a port in use as a RuntimeError of its own
-        return error(prog, f"cannot listen on {host}:{port}: {e}", 1)
-    try:
-        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
-            view = LiveView(args.prefix)
-            for name in ("state", "rtt"):  # advertised before the first message
-                if instrument:
-                    schema = STATE_SCHEMA if name == "state" else RTT_SCHEMA
-                    view.channel(f"/{args.prefix}/{instrument}/{name}", schema)
+    capabilities = [fox.Capability.Parameters]
+    if args.estop_service:
+        capabilities.append(fox.Capability.Services)
+    with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
+        view = LiveView(
+            args.prefix,
+            rate_hz=args.rate_3d,
+            session=session,
+            identity=profile.identity,
+            secure=profile.settings.enabled,
+            estop_service=args.estop_service,
+            stop=stop,
+        )
+        try:
+            server = fox.start_server(
+                name="flexbridge",
+                host=host,
+                port=port,
+                capabilities=capabilities,
+                server_listener=read_only_listener(view),
+                asset_handler=view.urdf_asset,
+            )
+        except Exception as e:  # the SDK reports a port in use as a RuntimeError of its own
+            return error(prog, f"cannot listen on {host}:{port}: {e}", 1)
+        view.server = server
+        try:
+            if instrument:  # advertised before the first message
+                base = f"/{args.prefix}/{instrument}"
+                view.channel(f"{base}/state", STATE_SCHEMA)
+                view.channel(f"{base}/rtt", RTT_SCHEMA)
+                for topic in (TRANSFORMS, SCENE, ROBOT_DESCRIPTION):
+                    view.channel(f"{base}/{topic}", SCHEMAS[topic][1])
+                view.model(instrument)
             watch = Watch(
                 session,
                 args.prefix,
@@ -322,7 +624,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
             )
             stop.wait(args.seconds)
             watch.close()
-    finally:
-        server.stop()
+        finally:
+            server.stop()
     print("served: " + ", ".join(f"{t} {n}" for t, n in sorted(view.counts.items())))
+    if view.estop_calls or view.refused_parameter_sets:
+        print(
+            f"estop calls {view.estop_calls}, parameter sets refused {view.refused_parameter_sets}"
+        )
     return 0

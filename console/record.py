@@ -6,7 +6,8 @@ Each topic (``servo_jv/<master>``, ``operating_state``, ``measured_js``,
 one, one MCAP channel per key expression, with JSON-encoded messages and a JSON schema
 per message type. The log time is the receive time (wall clock, ns); the publish time is
 the message's ``stamp_epoch`` (the sender's wall clock) where it has one. The file is
-created 0600.
+created 0600. The JSON profile also writes each instrument's 3D model
+(:mod:`flexbridge.console.model3d`) unless told ``--no-3d``.
 
 Durability: the chunk in progress is closed, written and flushed (and fsynced) at least
 every second, so a crash or a pulled plug loses at most the last second and the rest of
@@ -48,6 +49,13 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
 from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
+from flexbridge.console.model3d import (
+    DEFAULT_RATE_HZ,
+    SCHEMAS,
+    Model3d,
+    add_rate_argument,
+    fetch_geometry,
+)
 from flexbridge.console.recover import RecoverError, default_output, recover
 from flexbridge.console.ros2types import RosTopic, msgdef, ros_forms, ros_topics, typestore
 from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema, parse_channel
@@ -98,13 +106,19 @@ class Recorder:
     """Writes messages into an MCAP file, flushing at least every second."""
 
     def __init__(
-        self, path: str | Path, *, stream: IO[bytes] | None = None, profile: str = "json"
+        self,
+        path: str | Path,
+        *,
+        stream: IO[bytes] | None = None,
+        profile: str = "json",
+        model_rate_hz: float | None = DEFAULT_RATE_HZ,
     ) -> None:
         """Create ``path`` (never overwriting) and start the file.
 
         ``stream`` writes somewhere else than a new file at ``path`` (the file seam, for
         tests of a full disk); ``path`` then only names it in messages. ``profile``: one
-        of ``PROFILES``.
+        of ``PROFILES``. ``model_rate_hz``: the json profile also writes the instrument's
+        3D model (:mod:`flexbridge.console.model3d`) at this rate at most; None: not.
 
         Raises:
             RecordError: the file exists or cannot be created.
@@ -117,6 +131,13 @@ class Recorder:
         self.dropped = 0
         """Messages that arrived but were dropped before the file (:attr:`Watch.dropped`)."""
         self._ros_topics: dict[tuple[str, str], dict[str, RosTopic]] = {}
+        if model_rate_hz is not None and not 0 < model_rate_hz <= 1000:
+            raise RecordError(f"--3d-rate {model_rate_hz:g}: must be above 0 and at most 1000")
+        self.model_rate_hz = model_rate_hz if profile == "json" else None
+        self.models: dict[tuple[str, str], Model3d] = {}
+        self.on_new_model: Any = None
+        """Called with (prefix, instrument, model) for each instrument's new model (the
+        recorder's command asks the slave for its geometry there)."""
         """ros2: each instrument's topic names, worked out on its first message."""
         self.path = Path(path)
         self.paths: list[Path] = []
@@ -278,6 +299,30 @@ class Recorder:
             sequence=getattr(msg, "seq", None) or 0,
             received_ns=received_ns,
         )
+        if self.model_rate_hz is not None:
+            self._model3d(prefix, instrument, msg, received_ns)
+
+    def _model3d(self, prefix: str, instrument: str, msg: Message, received_ns: int | None) -> None:
+        """The 3D model's messages that ``msg`` makes due, beside it in the file."""
+        model = self.models.get((prefix, instrument))
+        if model is None:
+            assert self.model_rate_hz is not None
+            model = self.models[(prefix, instrument)] = Model3d(
+                instrument, rate_hz=self.model_rate_hz
+            )
+            if self.on_new_model is not None:
+                self.on_new_model(prefix, instrument, model)
+        for topic, data, epoch in model.see(msg):
+            name, schema = SCHEMAS[topic]
+            self.write(
+                f"{prefix}/{instrument}/{topic}",
+                topic,
+                json.dumps(data).encode(),
+                schema_name=name,
+                schema=_schema_bytes(name, schema),
+                stamp=epoch,
+                received_ns=received_ns,
+            )
 
     def _ros2(
         self, prefix: str, instrument: str, topic: str, msg: Any, received_ns: int | None
@@ -446,6 +491,13 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="also make a LeRobot dataset of the session in DIR once the recording ends "
         "(flexbridge dataset; the --dataset-* options below are its options)",
     )
+    parser.add_argument(
+        "--no-3d",
+        action="store_true",
+        help="json profile: leave out the instrument's 3D model (3d/transforms, 3d/scene, "
+        "3d/robot_description), which Foxglove's 3D panel draws",
+    )
+    add_rate_argument(parser)
     from flexbridge.console.dataset import add_dataset_arguments  # noqa: PLC0415 - a cycle
 
     add_dataset_arguments(parser.add_argument_group("dataset (with --dataset)"), "dataset-")
@@ -475,7 +527,7 @@ def summary(rec: Recorder) -> str:
     """Per-topic counts and gaps, for the end of a recording."""
     files = ", ".join(str(p) for p in rec.paths)
     lines = [f"wrote {files} (profile {rec.profile})"]
-    for topic in [*TOPICS, ALIVE]:
+    for topic in [*TOPICS, ALIVE, *SCHEMAS]:
         if topic in rec.counts:
             lines.append(f"  {topic:<18} {rec.counts[topic]:>8}")
     if rec.skipped:
@@ -538,12 +590,17 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> 
         settings, profile = console_network(args)
         if args.profile == "ros2":
             typestore()  # before the file exists: the extra it needs is there
-        rec = Recorder(args.out, profile=args.profile)
-    except (ConfigError, RecordError) as e:
+        rec = Recorder(
+            args.out, profile=args.profile, model_rate_hz=None if args.no_3d else args.rate_3d
+        )
+    except (ConfigError, RecordError, ValueError) as e:
         return error(prog, e, 2)
     instrument = None if args.all else args.instrument
     try:
         with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
+            rec.on_new_model = lambda prefix, inst, model: fetch_geometry(
+                session, Keys(inst, prefix), model, stop=stop
+            )
             watch = Watch(
                 session,
                 args.prefix,

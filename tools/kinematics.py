@@ -6,9 +6,12 @@
     flexbridge kinematics plot -o FILE.png
     flexbridge kinematics validate FILE.csv [--plot FILE.png] [--json]
     flexbridge kinematics synthesize FILE.csv --format pairs|markers
+    flexbridge kinematics draw -o FILE.png [--pose Q1,Q2,Q4,JAW ...]
+    flexbridge kinematics urdf [--instrument ID]
 
-Every command takes ``--config FILE`` to use the ``[gripper.geometry]`` table of a slave
-configuration instead of the paper's Table I.
+Every command takes ``--config FILE`` to use the ``[gripper.geometry]`` table (and, for
+``draw`` and ``urdf``, the ``[bending.geometry]`` table) of a slave configuration instead
+of the paper's.
 """
 
 from __future__ import annotations
@@ -25,8 +28,9 @@ from typing import Any
 import numpy as np
 
 from flexbridge.common.args import error, image_path
-from flexbridge.common.config import load_section
+from flexbridge.common.config import id_problem, load_section
 from flexbridge.common.errors import ConfigError, ModelRangeError
+from flexbridge.common.kinematics.bending import PAPER_FLEXURE, BendingGeometry
 from flexbridge.common.kinematics.gripper import (
     TABLE_I,
     GripperGeometry,
@@ -36,7 +40,12 @@ from flexbridge.common.kinematics.gripper import (
     forward_array,
 )
 from flexbridge.tools import validate
-from flexbridge.tools.kinematics_plot import PlotUnavailableError, plot_model, plot_validation
+from flexbridge.tools.kinematics_plot import (
+    PlotUnavailableError,
+    draw_instrument,
+    plot_model,
+    plot_validation,
+)
 
 MAX_TABLE_ROWS = 100_000
 
@@ -66,6 +75,56 @@ def _geometry(args: argparse.Namespace) -> GripperGeometry:
     if args.config is None:
         return TABLE_I
     return load_section(GripperGeometry, args.config, "gripper.geometry")
+
+
+def _bending(args: argparse.Namespace) -> BendingGeometry:
+    if args.config is None:
+        return PAPER_FLEXURE
+    return load_section(BendingGeometry, args.config, "bending.geometry")
+
+
+DEFAULT_POSES = ("0,0,0,30", "60,0,0,50", "90,45,20,80")
+"""The picture's poses: q1, q2, q4 and the jaw angle, in degrees."""
+
+
+def parse_pose(text: str) -> tuple[tuple[float, float, float, float], float]:
+    """``Q1,Q2,Q4,JAW`` in degrees -> ((q1, q2, 0, q4) rad, jaw rad).
+
+    Raises:
+        ModelRangeError: not four numbers, or q1 or the jaw outside the models' ranges.
+    """
+    parts = text.split(",")
+    try:
+        q1, q2, q4, jaw = (float(p) for p in parts)
+    except ValueError:
+        raise ModelRangeError(
+            f"--pose {text}: must be Q1,Q2,Q4,JAW in degrees, for example 60,0,0,40"
+        ) from None
+    if not all(math.isfinite(v) for v in (q1, q2, q4, jaw)):
+        raise ModelRangeError(f"--pose {text}: every angle must be finite")
+    if not (0 <= q1 <= 90 and 0 <= jaw <= 180 and abs(q2) <= 720 and abs(q4) <= 720):
+        raise ModelRangeError(
+            f"--pose {text}: q1 0 to 90, the jaw 0 to 180, q2 and q4 within +-720 degrees"
+        )
+    return (math.radians(q1), math.radians(q2), 0.0, math.radians(q4)), math.radians(jaw)
+
+
+def _cmd_draw(args: argparse.Namespace) -> int:
+    poses = [parse_pose(p) for p in (args.pose or DEFAULT_POSES)]
+    out = draw_instrument(args.output, poses, bending=_bending(args), gripper=_geometry(args))
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_urdf(args: argparse.Namespace) -> int:
+    from flexbridge.console.model3d import Geometry, urdf  # noqa: PLC0415 - the console's
+
+    why = id_problem(args.instrument)
+    if why:
+        raise ConfigError(f"--instrument {args.instrument}: {why}")
+    geometry = Geometry(bending=_bending(args), gripper=_geometry(args))
+    sys.stdout.write(urdf(args.instrument, geometry))
+    return 0
 
 
 def _cmd_at(args: argparse.Namespace) -> int:
@@ -202,6 +261,12 @@ def _cmd_synthesize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _output_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "-o", "--output", required=True, type=image_path, metavar="FILE.png", help="image to write"
+    )
+
+
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """The command line of ``flexbridge kinematics``."""
     common = argparse.ArgumentParser(add_help=False)
@@ -212,7 +277,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     parser = argparse.ArgumentParser(
         prog=prog,
-        description="The scissor-linkage gripper model of the paper (Sec. III, Table I).",
+        description="The instrument's models: the scissor-linkage gripper of the paper "
+        "(Sec. III, Table I), and the whole instrument in 3D (draw, urdf).",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -254,9 +320,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "plot", parents=[common], help="plot theta_total, W and the force ratio against dL"
     )
-    p.add_argument(
-        "-o", "--output", required=True, type=image_path, metavar="FILE.png", help="image to write"
-    )
+    _output_argument(p)
     p.add_argument(
         "--from",
         dest="start",
@@ -304,6 +368,25 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="noise sigma: deg for pairs, mm for markers (default 0.1/1.5 deg, 0.05 mm)",
     )
     p.set_defaults(run=_cmd_synthesize)
+
+    p = sub.add_parser(
+        "draw", parents=[common], help="draw the instrument at some poses (a PNG, matplotlib)"
+    )
+    _output_argument(p)
+    p.add_argument(
+        "--pose",
+        action="append",
+        metavar="Q1,Q2,Q4,JAW",
+        help="a pose in degrees: bend, head, rod, angle between the jaws; one panel each "
+        f"(default: {' '.join(DEFAULT_POSES)})",
+    )
+    p.set_defaults(run=_cmd_draw)
+
+    p = sub.add_parser(
+        "urdf", parents=[common], help="print the instrument's URDF (ROS, Foxglove's URDF layer)"
+    )
+    p.add_argument("--instrument", default="lap1", help="the instrument id it is named for")
+    p.set_defaults(run=_cmd_urdf)
     return parser
 
 

@@ -23,6 +23,7 @@ from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.session import open_session
 from flexbridge.console.ros2types import typestore
+from tests.bridges.foxglove_ws import FoxgloveClient
 from tests.conftest import connector, free_port
 from tests.processes import Proc, flexbridge, wait_for
 
@@ -197,6 +198,43 @@ def test_foxglove_serves_the_state_live_to_a_websocket_client(
         assert fault["fault"] == "estop" and fault["state"] == "FAULT"
 
 
+def test_foxglove_serves_the_model_its_transforms_and_read_only_parameters(
+    procs: Callable[[list[str]], Proc], slave: str
+) -> None:
+    port = free_port()
+    server = procs(flexbridge("foxglove", "--listen", f"127.0.0.1:{port}", "--connect", slave))
+    server.expect("foxglove: serving")
+    base = "/flexbridge/lap1"
+    three_d = [f"{base}/3d/transforms", f"{base}/3d/scene", f"{base}/3d/robot_description"]
+    with FoxgloveClient(f"ws://127.0.0.1:{port}") as fox:
+        assert fox.pump(lambda: set(three_d) <= set(fox.channels), 15), sorted(fox.channels)
+        caps = set(fox.info["capabilities"])
+        assert "parameters" in caps and "assets" in caps
+        assert not caps & {"clientPublish", "services"}  # nothing that acts
+        assert fox.services == {}
+        schemas = {t: fox.channels[t]["schemaName"] for t in three_d}
+        assert schemas[f"{base}/3d/transforms"] == "foxglove.FrameTransforms"
+        assert schemas[f"{base}/3d/scene"] == "foxglove.SceneUpdate"
+        fox.subscribe(three_d)  # every message is checked against its advertised schema
+        assert fox.pump(lambda: set(three_d) <= set(fox.data), 15)
+        frames = {t["child_frame_id"] for t in fox.data[f"{base}/3d/transforms"][-1]["transforms"]}
+        assert {"lap1/rod", "lap1/flexure_6", "lap1/head", "lap1/jaw_1_tip"} <= frames
+        urdf_text = fox.data[f"{base}/3d/robot_description"][-1]["data"]
+        status, asset = fox.fetch_asset("package://flexbridge/lap1.urdf")
+        assert status == 0 and asset.decode() == urdf_text
+        assert fox.fetch_asset("package://flexbridge/../../etc/passwd.urdf")[0] != 0
+        assert fox.pump(lambda: f"{base}/limits/bend_max_deg" in fox.get_parameters([]), 15)
+        params = fox.get_parameters([])
+        assert params[f"{base}/limits/bend_max_deg"] == 90.0
+        assert params[f"{base}/state/fsm_state"] == "IDLE"
+        assert f"{base}/link/speed_scale" in params
+        assert params[f"{base}/estop_service"] == "not asked for"
+        after = fox.set_parameters({f"{base}/limits/bend_max_deg": 10.0})
+        assert after == {f"{base}/limits/bend_max_deg": 90.0}  # read-only
+        assert fox.get_parameters([f"{base}/limits/bend_max_deg"]) == after
+    server.expect("parameters are read-only")
+
+
 def test_foxglove_keeps_its_websocket_on_loopback_unless_told() -> None:
     done = subprocess.run(
         flexbridge("foxglove", "--listen", "0.0.0.0:8765"),
@@ -206,6 +244,21 @@ def test_foxglove_keeps_its_websocket_on_loopback_unless_told() -> None:
     )
     assert done.returncode == 2
     assert "beyond loopback" in done.stderr and "--insecure" in done.stderr
+
+
+def _refused(*args: str) -> str:
+    """``flexbridge ARGS``, which must exit 2 (a bad command line); its stderr."""
+    done = subprocess.run(flexbridge(*args), capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stdout + done.stderr
+    return done.stderr
+
+
+def test_foxglove_offers_estop_only_on_loopback_and_as_an_identity() -> None:
+    plain = _refused("foxglove", "--estop-service", "--seconds", "1")
+    assert "--estop-service needs the security profile" in plain
+    wide = _refused("foxglove", "--estop-service", "--listen", "0.0.0.0:8765", "--insecure")
+    assert "listens on loopback only (even with --insecure)" in wide
+    assert "must be above 0" in _refused("foxglove", "--3d-rate", "0")
 
 
 def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_makes() -> None:
@@ -220,11 +273,14 @@ def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_make
         "regenerate: flexbridge foxglove --layout > docs/foxglove/flexbridge-lap1.layout.json"
     )
     values: list[str] = []
+    panels: list[dict[str, Any]] = []
 
     def walk(node: Any) -> None:
         if isinstance(node, dict):
             if isinstance(node.get("value"), str):
                 values.append(node["value"])
+            if node.get("panelType") == "ThreeDee":
+                panels.append(node)
             for v in node.values():
                 walk(v)
         elif isinstance(node, list):
@@ -245,3 +301,7 @@ def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_make
         "/flexbridge/lap1/setpoint_js",
         "/flexbridge/lap1/servo_jv/master1",
     } <= topics
+    # the 3D panel draws the scene the server makes, on the frames its transforms name
+    assert len(panels) == 1
+    assert set(panels[0]["config"]["topics"]) == {"/flexbridge/lap1/3d/scene"}
+    assert panels[0]["config"]["followTf"] == "lap1/flexure_0"

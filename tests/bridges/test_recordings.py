@@ -10,8 +10,9 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from flexbridge.common.messages import Message, SetpointJs
+from flexbridge.common.messages import MeasuredJs, Message, SetpointJs
 from flexbridge.common.states import JOINT_NAMES
+from flexbridge.console.model3d import SCHEMAS
 from flexbridge.console.record import ALIVE_SCHEMA, CLOCKS, Recorder
 from flexbridge.console.topics import STATE_TOPICS, TOPICS, as_json, from_json, json_schema
 from tests.bridges.foxglove_schema import problems
@@ -88,8 +89,17 @@ def test_the_official_reader_reads_every_message_with_its_seq_and_epoch(tmp_path
             jsonschema.validate(data, json.loads(found.data))
             seen[channel.topic] = (message, data)
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-    assert len(seen) == len(TOPICS) + 1
+    assert len(seen) == len(TOPICS) + 1 + len(SCHEMAS)  # and the 3D model's three
     assert all(topic.startswith("/flexbridge/lap1/") for topic in seen)
+    found_schemas = {s.name for s in summary.schemas.values()}
+    assert {"foxglove.FrameTransforms", "foxglove.SceneUpdate"} <= found_schemas
+    transforms, data = seen["/flexbridge/lap1/3d/transforms"]
+    js = EXAMPLES[MeasuredJs]
+    assert isinstance(js, MeasuredJs)
+    assert transforms.publish_time == round(js.stamp_epoch * 1e9)  # on the slave's stamp
+    tips = {t["child_frame_id"] for t in data["transforms"]}
+    assert {"lap1/jaw_1_tip", "lap1/jaw_2_tip"} <= tips
+    assert "<robot" in seen["/flexbridge/lap1/3d/robot_description"][1]["data"]
     state, data = seen["/flexbridge/lap1/operating_state"]
     assert state.sequence == data["seq"] == 4
     assert state.publish_time == round(data["stamp_epoch"] * 1e9)
@@ -97,6 +107,16 @@ def test_the_official_reader_reads_every_message_with_its_seq_and_epoch(tmp_path
     assert servo.sequence == data["seq"] == 7
     assert metadata["flexbridge.clocks"]["publish_time"] == CLOCKS["publish_time"]
     assert metadata["flexbridge.clocks"]["wire_version"] == "2"
+
+
+def test_a_recording_without_the_model_has_none_of_its_channels(tmp_path: Path) -> None:
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, model_rate_hz=None)
+    rec.message("flexbridge", "lap1", "measured_js", EXAMPLES[MeasuredJs])
+    rec.finish()
+    with path.open("rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}  # type: ignore[union-attr]
+    assert topics == {"/flexbridge/lap1/measured_js"}
 
 
 def test_a_ros2_recording_is_read_by_rosbags_as_joint_states(tmp_path: Path) -> None:

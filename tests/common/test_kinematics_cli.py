@@ -122,6 +122,25 @@ def test_plot_writes_a_png(capsys: pytest.CaptureFixture[str], tmp_path: Path) -
     assert out.read_bytes()[:8] == PNG_MAGIC and out.stat().st_size > 10_000
 
 
+def test_draw_pictures_the_instrument_and_urdf_prints_its_model(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "instrument.png"
+    status, text, _ = run(capsys, "draw", "-o", str(out), "--pose", "60,0,0,40")
+    assert status == 0 and "wrote" in text
+    assert out.read_bytes()[:8] == PNG_MAGIC and out.stat().st_size > 10_000
+    status, _, err = run(capsys, "draw", "-o", str(out), "--pose", "100,0,0,40")
+    assert status == 2 and "q1 0 to 90" in err
+    status, text, _ = run(capsys, "urdf", "--instrument", "lap2")
+    assert status == 0 and '<robot name="flexbridge_lap2">' in text
+    cfg = tmp_path / "slave.toml"
+    cfg.write_text("[gripper.geometry]\njaw_length_mm = 30.0\n")
+    _, custom, _ = run(capsys, "urdf", "--config", str(cfg))
+    assert '<origin xyz="0.03 0 0"/>' in custom and '<origin xyz="0.0223 0 0"/>' in text
+    status, _, err = run(capsys, "urdf", "--instrument", "a/b")
+    assert status == 2 and "--instrument a/b" in err
+
+
 def test_plot_without_matplotlib_names_the_extra(tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['matplotlib'] = None\n"

@@ -137,8 +137,15 @@ def test_the_recorder_writes_every_topic_without_gaps(
     recorder.expect("sequence gaps: none", timeout=30)
     assert recorder.p.wait(timeout=30) == 0
     assert out.stat().st_mode & 0o777 == 0o600
-    topics = {parse_channel(r.topic)[1] for r in read_messages(out)}  # type: ignore[index]
+    channels = {r.topic for r in read_messages(out)}
+    topics = {where[1] for c in channels if (where := parse_channel(c))}
     assert set(TOPICS) <= topics
+    # beside them, the instrument in 3D (derived channels, not the slave's topics)
+    assert channels - {c for c in channels if parse_channel(c)} == {
+        "flexbridge/lap1/3d/transforms",
+        "flexbridge/lap1/3d/scene",
+        "flexbridge/lap1/3d/robot_description",
+    }
     audit = [r.data for r in read_messages(out) if r.topic.endswith("diagnostics/audit")]
     assert {(a["command"], a["sender"], a["accepted"]) for a in audit} >= {
         ("enable", "m1", True),
@@ -328,7 +335,7 @@ def test_replay_republishes_state_but_never_commands(
     master.expect("ENABLED")
     assert recorder.p.wait(timeout=30) == 0
     master.kill()
-    assert any(parse_channel(m.topic)[1] == "servo_jv" for m in read_messages(out))  # type: ignore[index]
+    assert any((parse_channel(m.topic) or ("", ""))[1] == "servo_jv" for m in read_messages(out))
     # under the live slave's own id a replay would show monitors a false state: refused
     twin = run("replay", str(out), "--connect", loopback_endpoint)
     assert twin.returncode == 2

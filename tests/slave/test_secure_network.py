@@ -28,6 +28,7 @@ from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.common.states import Command
 from flexbridge.slave.sim.remote import RemoteBench
+from tests.bridges.foxglove_ws import FoxgloveClient
 from tests.conftest import free_port
 from tests.processes import Proc, flexbridge, master_command, wait_for
 
@@ -139,6 +140,15 @@ class Reader:
     def counter(self, name: str) -> int:
         wait_for(lambda: self.diagnostics, 5, "diagnostics")
         return self.diagnostics[-1].counters[name]
+
+
+def _audit(session: Any) -> list[AuditEntry]:
+    """The audit entries ``session`` hears from now on (appended as they arrive)."""
+    heard: list[AuditEntry] = []
+    session.declare_subscriber(
+        KEYS.audit, lambda x: heard.append(AuditEntry.decode(x.payload.to_bytes()))
+    )
+    return heard
 
 
 def _stream(session: Any, master: str, key_id: str, n: int, velocity: tuple[float, ...]) -> None:
@@ -288,10 +298,7 @@ def test_the_ctl_command_carries_the_identity_and_the_audit_names_its_certificat
 ) -> None:
     endpoint, _ = secure_slave
     with _session(endpoint, pki / "good", "monitor.nurse") as s:
-        audit: list[AuditEntry] = []
-        s.declare_subscriber(
-            KEYS.audit, lambda x: audit.append(AuditEntry.decode(x.payload.to_bytes()))
-        )
+        audit = _audit(s)
         time.sleep(0.3)
         ctl = subprocess.run(
             [
@@ -445,3 +452,70 @@ def test_ros2_commands_only_as_a_rostered_master_over_mutual_tls(
         assert client.disable(5.0)
         rostered.kill(2)
         rostered.expect("flexbridge/lap1: accepted")
+
+
+def _foxglove(
+    procs: Callable[[list[str]], Proc], endpoint: str, certs: Path, identity: str
+) -> tuple[Proc, int, str]:
+    port = free_port()
+    proc = procs(
+        [
+            *flexbridge("foxglove", "--listen", f"127.0.0.1:{port}", "--connect", endpoint),
+            *("--estop-service", "--certs", str(certs), "--identity", identity),
+        ]
+    )
+    decided = proc.expect("foxglove: estop service", timeout=30)
+    return proc, port, decided
+
+
+def test_foxglove_offers_no_estop_to_an_identity_the_rules_do_not_grant_it(
+    procs: Callable[[list[str]], Proc], secure_slave: tuple[str, RemoteBench], pki: Path
+) -> None:
+    endpoint, _ = secure_slave
+    _, port, decided = _foxglove(procs, endpoint, pki / "good", "monitor.nurse")
+    assert "not offered: the slave's access rules do not grant monitor.nurse estop" in decided
+    with FoxgloveClient(f"ws://127.0.0.1:{port}") as fox:
+        assert fox.pump(lambda: "/flexbridge/lap1/state" in fox.channels, 15)
+        fox.pump(lambda: False, 1.0)  # anything advertised would be here by now
+        assert fox.services == {}
+        state = fox.get_parameters(["/flexbridge/lap1/estop_service"])
+        assert state["/flexbridge/lap1/estop_service"].startswith("not offered")
+
+
+def test_foxglove_estops_as_a_granted_operator_and_the_audit_names_it(
+    procs: Callable[[list[str]], Proc], secure_slave: tuple[str, RemoteBench], pki: Path
+) -> None:
+    endpoint, bench = secure_slave
+    with _session(endpoint, pki / "good", "monitor.nurse") as s:
+        audit = _audit(s)
+        server, port, decided = _foxglove(procs, endpoint, pki / "good", "operator.or1")
+        assert "offered: /flexbridge/lap1/estop, as operator.or1" in decided
+        with FoxgloveClient(f"ws://127.0.0.1:{port}") as fox:
+            assert fox.pump(lambda: "/flexbridge/lap1/estop" in fox.services, 15)
+            assert list(fox.services) == ["/flexbridge/lap1/estop"]  # estop, never enable
+            assert fox.pump(lambda: "/flexbridge/lap1/state" in fox.channels, 15)
+            fox.subscribe(["/flexbridge/lap1/state"])
+            assert fox.pump(lambda: bool(fox.data.get("/flexbridge/lap1/state")), 15)
+            assert fox.data["/flexbridge/lap1/state"][-1]["fsm_state"] == "IDLE"
+            refused = fox.call_service("/flexbridge/lap1/estop", ["not", "an", "object"])
+            assert "a JSON object" in refused["failure"]
+            reply = fox.call_service("/flexbridge/lap1/estop", {})
+            assert (reply["command"], reply["accepted"], reply["fsm_state"]) == (
+                "estop",
+                True,
+                "FAULT",
+            )
+            assert fox.pump(
+                lambda: any(
+                    m["fsm_state"] == "FAULT" and m["fault"] == "estop"
+                    for m in fox.data["/flexbridge/lap1/state"]
+                ),
+                15,
+            )
+        wait_for(lambda: [a for a in audit if a.command == "estop"], 10, "the audit entry")
+    entry = next(a for a in audit if a.command == "estop")
+    assert (entry.sender, entry.identity, entry.accepted) == ("or1", "operator.or1", True)
+    assert entry.fsm_state == "FAULT"
+    assert len([a for a in audit if a.command == "estop"]) == 1  # the refused call sent none
+    server.expect("estop for lap1 from Foxglove client")
+    assert all(speed == 0 for speed in _speeds(bench))  # the motors are stopped
