@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from flexbridge.common.args import (
@@ -47,8 +48,12 @@ from flexbridge.common.args import (
     split_host_port,
 )
 from flexbridge.common.client import NoReplyError, request_state
+from flexbridge.common.config import load_section
 from flexbridge.common.errors import ConfigError, MissingExtraError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_MASTER, DEFAULT_PREFIX, Keys
+from flexbridge.common.kinematics.bending import BendingGeometry
+from flexbridge.common.kinematics.body import InstrumentBody
+from flexbridge.common.kinematics.gripper import GripperGeometry
 from flexbridge.common.messages import (
     Info,
     LinkQuality,
@@ -68,10 +73,13 @@ from flexbridge.console.model3d import (
     SCENE,
     SCHEMAS,
     TRANSFORMS,
+    Geometry,
     Model3d,
     add_rate_argument,
+    deriver,
     fetch_geometry,
 )
+from flexbridge.console.recover import RecoverError, recover
 from flexbridge.console.topics import TOPICS, as_json, json_schema
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
 
@@ -526,6 +534,24 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="print the Foxglove layout for --instrument (and --master) and exit",
     )
     parser.add_argument(
+        "--from",
+        dest="source",
+        metavar="FILE.mcap",
+        help="add the 3D model to a recording made without it (an older one, or --no-3d) "
+        "and exit: a new file, the original left as it is",
+    )
+    parser.add_argument(
+        "--out",
+        metavar="OUT.mcap",
+        help="with --from: the file to write (default NAME.3d.mcap beside it; never overwritten)",
+    )
+    parser.add_argument(
+        "--geometry",
+        metavar="SLAVE.toml",
+        help="with --from: draw with this slave configuration's [gripper.geometry], "
+        "[bending.geometry] and [body] (default: the paper's)",
+    )
+    parser.add_argument(
         "--master",
         default=DEFAULT_MASTER,
         help=f"the master the layout plots (default {DEFAULT_MASTER}, a master's default id)",
@@ -542,6 +568,62 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
+def _check_rate(rate_hz: float) -> None:
+    if not (rate_hz > 0 and rate_hz <= 1000):
+        raise ConfigError(f"--3d-rate {rate_hz:g}: must be above 0 and at most 1000")
+
+
+def _check_exposure(args: argparse.Namespace, loopback: bool, profile: Any) -> None:
+    """Refuse a WebSocket beyond loopback unless told, and an estop service that is unguarded."""
+    if not loopback and not args.insecure:
+        raise ConfigError(
+            f"--listen {args.ws_listen}: beyond loopback the Foxglove WebSocket is "
+            "plain and shows the instrument to anyone who reaches it; pass --insecure "
+            "on a network you trust, or keep it on 127.0.0.1 and tunnel (ssh -L)"
+        )
+    if not args.estop_service:
+        return
+    if not loopback:
+        raise ConfigError(
+            f"--estop-service with --listen {args.ws_listen}: a Foxglove client carries "
+            "no credentials, so the estop service listens on loopback only (even with "
+            "--insecure); tunnel to it (ssh -L)"
+        )
+    if not (profile.settings.enabled and profile.identity):
+        raise ConfigError(
+            "--estop-service needs the security profile (--certs DIR --identity NAME): "
+            "the service acts as that identity, which the slave's rules must grant estop"
+        )
+
+
+def add_model(prog: str, args: argparse.Namespace) -> int:
+    """``--from``: a recording made whole with the 3D model added, in a new file."""
+    from flexbridge.console.record import RecordError, check_recording  # noqa: PLC0415 - cycle
+
+    _check_rate(args.rate_3d)
+    src = Path(args.source)
+    stem = src.name[: -len(".mcap")] if src.name.endswith(".mcap") else src.name
+    dst = Path(args.out) if args.out else src.with_name(stem + ".3d.mcap")
+    geometry = Geometry()
+    if args.geometry is not None:
+        geometry = Geometry(
+            load_section(InstrumentBody, args.geometry, "body"),
+            load_section(BendingGeometry, args.geometry, "bending.geometry"),
+            load_section(GripperGeometry, args.geometry, "gripper.geometry"),
+        )
+        problem = geometry.body.problem(geometry.gripper)
+        if problem:
+            raise ConfigError(f"--geometry {args.geometry}: body.{problem}")
+    try:
+        check_recording(src)
+        found = recover(src, dst, deriver(args.rate_3d, geometry))
+    except (RecordError, RecoverError) as e:
+        return error(prog, e, 2)
+    ending = "; it ended inside a record (a crash): the torn tail was dropped" * found.torn
+    print(f"wrote {dst}: {found.messages} messages on {found.channels} channels{ending}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -> int:
     """Entry point of ``flexbridge foxglove``."""
     args = build_parser(prog).parse_args(argv)
@@ -549,30 +631,15 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge foxglove") -
     if args.layout:
         sys.stdout.write(layout(args.prefix, args.instrument, args.master))
         return 0
+    if args.source is not None:
+        return add_model(prog, args)
+    if args.out is not None or args.geometry is not None:
+        raise ConfigError("--out and --geometry go with --from FILE.mcap")
     host, port = parse_listen(args.ws_listen)
-    loopback = endpoint_is_loopback(f"ws/{host}:{port}")
-    if not loopback and not args.insecure:
-        raise ConfigError(
-            f"--listen {args.ws_listen}: beyond loopback the Foxglove WebSocket is "
-            "plain and shows the instrument to anyone who reaches it; pass --insecure "
-            "on a network you trust, or keep it on 127.0.0.1 and tunnel (ssh -L)"
-        )
-    if not (args.rate_3d > 0 and args.rate_3d <= 1000):
-        raise ConfigError(f"--3d-rate {args.rate_3d:g}: must be above 0 and at most 1000")
+    _check_rate(args.rate_3d)
     fox = _foxglove()
     settings, profile = console_network(args)
-    if args.estop_service:
-        if not loopback:
-            raise ConfigError(
-                f"--estop-service with --listen {args.ws_listen}: a Foxglove client carries "
-                "no credentials, so the estop service listens on loopback only (even with "
-                "--insecure); tunnel to it (ssh -L)"
-            )
-        if not (profile.settings.enabled and profile.identity):
-            raise ConfigError(
-                "--estop-service needs the security profile (--certs DIR --identity NAME): "
-                "the service acts as that identity, which the slave's rules must grant estop"
-            )
+    _check_exposure(args, endpoint_is_loopback(f"ws/{host}:{port}"), profile)
     instrument = None if args.all else args.instrument
     capabilities = [fox.Capability.Parameters]
     if args.estop_service:

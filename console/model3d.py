@@ -22,6 +22,7 @@ the live WebSocket (``flexbridge foxglove``) and in a recording (``flexbridge re
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import threading
 from collections.abc import Callable
@@ -49,6 +50,8 @@ from flexbridge.common.kinematics.body import (
 from flexbridge.common.kinematics.gripper import TABLE_I, GripperGeometry, forward
 from flexbridge.common.messages import Info, JawMeasuredJs, MeasuredJs, Message
 from flexbridge.common.states import JOINT_NAMES
+from flexbridge.console.recover import Derive, Derived, RecoverError
+from flexbridge.console.topics import TOPICS, from_json, parse_channel
 
 TRANSFORMS = "3d/transforms"
 SCENE = "3d/scene"
@@ -231,7 +234,9 @@ class Geometry:
 
     @classmethod
     def from_info(cls, info: Info, body: InstrumentBody = PAPER_BODY) -> Geometry:
-        """The geometry the slave uses (``info.model``), on ``body``.
+        """The geometry the slave uses (``info.model``: its gripper, flexure and ``[body]``).
+
+        ``body`` stands in for a slave that reports no ``[body]``.
 
         Raises:
             ProtocolError: the slave's model is not a geometry this version knows.
@@ -239,6 +244,8 @@ class Geometry:
         try:
             bending = _dataclass_of(BendingGeometry, info.model["bending"])
             gripper = _dataclass_of(GripperGeometry, info.model["gripper"])
+            if "body" in info.model:  # a slave before the 3D model has no [body]
+                body = _dataclass_of(InstrumentBody, info.model["body"])
         except (KeyError, TypeError, ValueError) as e:
             raise ProtocolError(f"info.model: not a geometry this version knows: {e}") from None
         problem = body.problem(gripper)
@@ -563,3 +570,47 @@ def fetch_geometry(
     thread = threading.Thread(target=run, name=f"info-{keys.instrument}", daemon=True)
     thread.start()
     return thread
+
+
+def deriver(rate_hz: float = DEFAULT_RATE_HZ, geometry: Geometry = Geometry()) -> Derive:
+    """What adds the 3D model to a recording that lacks it (``flexbridge foxglove --from``).
+
+    Each instrument's model is fed its recorded measured_js and jaw/measured_js, in file
+    order; a record that is not a valid message is left as it is and draws nothing.
+
+    Raises (from the returned function):
+        RecoverError: the recording holds the 3D model already.
+    """
+    models: dict[tuple[str, str], Model3d] = {}
+    schemas = {t: json.dumps(schema).encode() for t, (_, schema) in SCHEMAS.items()}
+
+    def derive(topic: str, record: Any) -> list[Derived]:
+        key = topic.lstrip("/")
+        if any(key.endswith("/" + c) for c in CHANNELS):
+            raise RecoverError(f"{topic}: the recording holds the 3D model already")
+        where = parse_channel(key)
+        if where is None or where[1] not in ("measured_js", "jaw/measured_js"):
+            return []
+        instrument, name = where
+        try:
+            msg = from_json(TOPICS[name], json.loads(record.data))
+        except (ProtocolError, ValueError):
+            return []
+        prefix = key[: -len(f"/{instrument}/{name}")]
+        model = models.get((prefix, instrument))
+        if model is None:
+            model = models[(prefix, instrument)] = Model3d(
+                instrument, rate_hz=rate_hz, geometry=geometry
+            )
+        return [
+            Derived(
+                f"/{prefix}/{instrument}/{t}",
+                SCHEMAS[t][0],
+                schemas[t],
+                json.dumps(data).encode(),
+                round(epoch * 1e9),
+            )
+            for t, data, epoch in model.see(msg)
+        ]
+
+    return derive

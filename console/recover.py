@@ -1,5 +1,8 @@
 """``flexbridge record --recover``: a recording cut short, made whole for every MCAP reader.
 
+The same copy, with messages derived on the way, is how ``flexbridge foxglove --from``
+adds the 3D model to a recording made without it.
+
 A recorder killed mid-recording (SIGKILL, a crash, a pulled plug) leaves its flushed
 chunks on disk but no summary or footer: a streaming reader (flexbridge's, mcap's
 ``StreamReader``) reads every flushed message, but mcap's seeking reader, its
@@ -12,6 +15,7 @@ ids and times unchanged. The original is never touched.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -54,8 +58,34 @@ def default_output(path: Path) -> Path:
     return path.with_name(stem + ".recovered.mcap")
 
 
-def recover(src: str | Path, dst: str | Path) -> Recovered:
+@dataclass(frozen=True, slots=True)
+class Derived:
+    """A message made from one read (see :func:`recover`'s ``derive``).
+
+    Attributes:
+        topic: its channel's topic.
+        schema_name: its schema's name.
+        schema: its JSON schema, encoded.
+        data: the JSON message.
+        publish_time: its publish time (ns); the log time is the one it was made from.
+    """
+
+    topic: str
+    schema_name: str
+    schema: bytes
+    data: bytes
+    publish_time: int
+
+
+Derive = Callable[[str, McapMessage], list[Derived]]
+"""Messages to add after one read: (its channel's topic, the message) -> new messages."""
+
+
+def recover(src: str | Path, dst: str | Path, derive: Derive | None = None) -> Recovered:
     """Write every whole record of ``src`` into a complete MCAP file at ``dst`` (0600).
+
+    ``derive`` adds messages of its own after each one read (on JSON channels of its
+    own, at the same log time): ``flexbridge foxglove --from`` adds the 3D model so.
 
     Raises:
         RecoverError: ``dst`` exists or cannot be created, or ``src`` holds no MCAP header.
@@ -64,12 +94,12 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     try:
         fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     except FileExistsError:
-        raise RecoverError(f"{dst}: exists already; recovery never overwrites") from None
+        raise RecoverError(f"{dst}: exists already; a recording is never overwritten") from None
     except OSError as e:
         raise RecoverError(f"{dst}: cannot create: {e.strerror}") from None
     try:
         with open(src, "rb") as f, os.fdopen(fd, "wb") as out:
-            found = _copy(StreamReader(f, skip_magic=False, emit_chunks=False), out)
+            found = _copy(StreamReader(f, skip_magic=False, emit_chunks=False), out, derive)
             out.flush()
             os.fsync(out.fileno())
     except BaseException:
@@ -78,10 +108,12 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     return found
 
 
-def _copy(reader: StreamReader, out: IO[bytes]) -> Recovered:
+def _copy(reader: StreamReader, out: IO[bytes], derive: Derive | None) -> Recovered:
     writer: Writer | None = None
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
+    topics: dict[int, str] = {}
+    made: dict[str, int] = {}  # derived topic -> its channel
     messages, first, last, torn = 0, 0, 0, False
     records = iter(reader.records)
     while True:
@@ -107,6 +139,7 @@ def _copy(reader: StreamReader, out: IO[bytes]) -> Recovered:
                 schemas.get(record.schema_id, 0),
                 record.metadata,
             )
+            topics[record.id] = record.topic
         elif isinstance(record, Metadata):
             writer.add_metadata(record.name, record.metadata)
         elif isinstance(record, McapMessage) and record.channel_id in channels:
@@ -120,7 +153,14 @@ def _copy(reader: StreamReader, out: IO[bytes]) -> Recovered:
             messages += 1
             first = record.log_time if messages == 1 else min(first, record.log_time)
             last = max(last, record.log_time)
+            for extra in derive(topics[record.channel_id], record) if derive else []:
+                channel = made.get(extra.topic)
+                if channel is None:
+                    sid = writer.register_schema(extra.schema_name, "jsonschema", extra.schema)
+                    channel = made[extra.topic] = writer.register_channel(extra.topic, "json", sid)
+                writer.add_message(channel, record.log_time, extra.data, extra.publish_time, 0)
+                messages += 1
     if writer is None:
         raise RecoverError("no MCAP header: not a recording")
     writer.finish()  # type: ignore[no-untyped-call]
-    return Recovered(messages, len(channels), first, last, torn)
+    return Recovered(messages, len(channels) + len(made), first, last, torn)

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from flexbridge.common.config import InstrumentSettings, ZenohSettings, section, setting
 from flexbridge.common.kinematics.bending import BendingGeometry
+from flexbridge.common.kinematics.body import InstrumentBody
 from flexbridge.common.kinematics.gripper import GripperGeometry
 from flexbridge.common.kinematics.transmission import Transmission
 from flexbridge.common.security import SlaveSecuritySettings
@@ -497,10 +498,17 @@ class SlaveConfig:
     encoders: EncoderSettings = section(EncoderSettings)
     gripper: GripperSettings = section(GripperSettings)
     bending: BendingSettings = section(BendingSettings)
+    body: InstrumentBody = section(
+        InstrumentBody,
+        "the instrument's dimensions the models do not give, for its 3D model (docs/model.md)",
+    )
     sim: SimSettings = section(SimSettings)
 
     def __post_init__(self) -> None:
-        """Reject timing that would let a board time out under a healthy slave."""
+        """Reject timing that would let a board time out, and a linkage the head cannot hold."""
+        problem = self.body.problem(self.gripper.geometry)
+        if problem:
+            raise ValueError(f"body.{problem}")
         period_ms = 1000.0 / self.loop.rate_hz
         feed_ms = max(self.boards.keepalive_ms, period_ms)
         if self.boards.command_timeout_ms < 2 * feed_ms:

@@ -360,6 +360,7 @@ class Telemetry:
             model={
                 "gripper": to_dict(c.gripper.geometry),
                 "bending": to_dict(c.bending.geometry),
+                "body": to_dict(c.body),
                 "slider_limits_m": [limits.lower[2], limits.upper[2]],
             },
         )

@@ -33,7 +33,9 @@ class FoxgloveClient:
         self.services: dict[str, dict[str, Any]] = {}
         self.texts: list[dict[str, Any]] = []
         self.binary: list[bytes] = []
-        self._subs: dict[int, dict[str, Any]] = {}
+        self._subs: dict[int, Any] = {}
+        """Each subscription's validator, built once from the advertised schema (building
+        one per message would make a busy client fall behind the frames)."""
         self._sub_topic: dict[int, str] = {}
         self.data: dict[str, list[dict[str, Any]]] = {}
 
@@ -65,7 +67,7 @@ class FoxgloveClient:
         if frame[0] == 0x01:
             sub_id, _stamp_ns = struct.unpack_from("<IQ", frame, 1)
             data = json.loads(frame[13:])
-            jsonschema.validate(data, self._subs[sub_id])  # against the advertised schema
+            self._subs[sub_id].validate(data)  # against the advertised schema
             self.data.setdefault(self._sub_topic[sub_id], []).append(data)
         else:
             self.binary.append(frame)
@@ -90,7 +92,10 @@ class FoxgloveClient:
             ch = self.channels[topic]
             assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema"
             sub_id = len(self._subs) + 1
-            self._subs[sub_id] = json.loads(ch["schema"])
+            schema = json.loads(ch["schema"])
+            validator = jsonschema.validators.validator_for(schema)
+            validator.check_schema(schema)
+            self._subs[sub_id] = validator(schema)
             self._sub_topic[sub_id] = topic
             request.append({"id": sub_id, "channelId": ch["id"]})
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": request}))

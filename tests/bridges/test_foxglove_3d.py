@@ -269,3 +269,7 @@ def test_the_slaves_own_geometry_is_drawn_and_a_strange_one_refused() -> None:
     short = InstrumentBody(head_length_mm=10.0)
     with pytest.raises(ProtocolError, match="must exceed A \\+ B"):
         Geometry.from_info(info, short)
+    # the slave's own [body] wins over the stand-in
+    longer = {**paper, "body": to_dict(InstrumentBody(rod_length_mm=400.0))}
+    drawn = Geometry.from_info(Info(instrument="lap1", software={}, config={}, model=longer))
+    assert drawn.body.rod_length_mm == 400.0

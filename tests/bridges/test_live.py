@@ -32,7 +32,7 @@ KEYS = Keys()
 
 @pytest.fixture
 def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> str:
-    proc = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
     proc.expect("INIT -> IDLE")
     return loopback_endpoint
 

@@ -165,3 +165,56 @@ def test_a_ros2_recording_is_read_by_rosbags_as_joint_states(tmp_path: Path) -> 
 
 def test_state_topics_are_the_slaves() -> None:
     assert "servo_jv" not in STATE_TOPICS
+
+
+def test_foxglove_from_adds_the_3d_model_to_a_recording_made_without_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import dataclasses
+
+    from flexbridge.common.messages import JawMeasuredJs
+    from flexbridge.console.foxglove import main as foxglove_main
+
+    old = tmp_path / "old.mcap"
+    rec = Recorder(old, model_rate_hz=None)  # as before the 3D model, or --no-3d
+    js, jaw = EXAMPLES[MeasuredJs], EXAMPLES[JawMeasuredJs]
+    assert isinstance(js, MeasuredJs) and isinstance(jaw, JawMeasuredJs)
+    for i in range(100):  # 1 s at 100 Hz
+        t = 10.0 + i * 0.01
+        rec.message("flexbridge", "lap1", "jaw/measured_js", dataclasses.replace(jaw, stamp_mono=t))
+        rec.message(
+            "flexbridge",
+            "lap1",
+            "measured_js",
+            dataclasses.replace(js, stamp_mono=t, stamp_epoch=1.7e9 + t),
+        )
+    rec.finish()
+    assert foxglove_main(["--from", str(old)]) == 0
+    new = tmp_path / "old.3d.mcap"
+    assert f"wrote {new}" in capsys.readouterr().out
+    counts: dict[str, int] = {}
+    with new.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        for schema in summary.schemas.values():
+            assert problems(json.loads(schema.data)) == [], schema.name
+        for found, channel, message in reader.iter_messages():
+            assert found is not None
+            jsonschema.validate(json.loads(message.data), json.loads(found.data))
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert (
+        counts["/flexbridge/lap1/measured_js"] == counts["/flexbridge/lap1/jaw/measured_js"] == 100
+    )
+    assert counts["/flexbridge/lap1/3d/transforms"] == 30  # 1 s at 30 Hz
+    assert (
+        counts["/flexbridge/lap1/3d/scene"] == counts["/flexbridge/lap1/3d/robot_description"] == 1
+    )
+    assert foxglove_main(["--from", str(new), "--out", str(tmp_path / "twice.mcap")]) == 2
+    assert "holds the 3D model already" in capsys.readouterr().err
+    assert not (tmp_path / "twice.mcap").exists()
+    assert foxglove_main(["--from", str(old)]) == 2  # never overwrites
+    assert "exists already" in capsys.readouterr().err
+    (tmp_path / "x.mcap").write_text("not mcap")
+    assert foxglove_main(["--from", str(tmp_path / "x.mcap")]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err

@@ -86,7 +86,7 @@ class Streamer:
 def rig(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str
 ) -> Iterator[tuple[Proc, CrtkClient, Native, Streamer]]:
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
     slave.expect("INIT -> IDLE")
     here = f"tcp/127.0.0.1:{free_port()}"
     with (

@@ -37,7 +37,7 @@ def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture
 def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> Proc:
-    proc = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
     proc.expect(f"slave lap1 up: sim, listening on {loopback_endpoint}, loop 200 Hz")
     proc.expect("INIT -> IDLE")
     return proc
@@ -201,7 +201,7 @@ def test_a_killed_recorder_leaves_a_file_that_reads_to_its_last_second(
     assert [m.data for m in read_messages(fixed)] == [m.data for m in messages]
     again = run("record", "--recover", str(out))
     assert again.returncode == 2
-    assert "exists already; recovery never overwrites" in again.stderr
+    assert "exists already; a recording is never overwritten" in again.stderr
 
 
 def test_a_split_recording_is_whole_files_in_order(

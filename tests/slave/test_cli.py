@@ -54,6 +54,9 @@ def test_slave_refuses_a_bad_config_before_anything_starts(
     cfg.write_text("[loop]\nrate_hz = 5000\n")
     assert slave_main(["--config", str(cfg)]) == 2
     assert "loop.rate_hz = 5000: must be between 10 and 1000" in capsys.readouterr().err
+    cfg.write_text("[body]\nhead_length_mm = 12.0\n")  # the linkage is 14.5 mm long
+    assert slave_main(["--config", str(cfg)]) == 2
+    assert "body.head_length_mm = 12 must exceed A + B = 14.5 mm" in capsys.readouterr().err
 
 
 def test_slave_sim_remote_needs_a_bench(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -98,7 +98,13 @@ monitors = ["nurse"]
 """
     )
     sock = str(tmp_path / "bench.sock")
-    slave = procs(flexbridge("slave", "--config", str(config), "--sim-socket", sock))
+    # as deployed: real-time, so that a busy machine (the suite beside the LeRobot judge and
+    # CPU hogs) does not stall its loop into a loop_overrun the attacks did not cause
+    slave = procs(
+        flexbridge(
+            "slave", "--config", str(config), "--sim-socket", sock, "--realtime-priority", "20"
+        )
+    )
     slave.expect("INIT -> IDLE")
     bench = RemoteBench(sock)
     yield endpoint, bench
