@@ -29,6 +29,7 @@ from typing import Any
 from flexbridge.common.args import error, number, whole_number
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
 from flexbridge.console.bimanual import run_bimanual
+from flexbridge.console.model3d import CHANNELS as MODEL_CHANNELS
 from flexbridge.console.plot import PlotError, load_series, plot
 from flexbridge.console.procs import (
     Child,
@@ -299,7 +300,10 @@ def _summarize_recording(recording: Path, image: Path, report: Report) -> None:
     echo: list[float] = []
     for rec in read_messages(recording):
         where = parse_channel(rec.topic)
-        if where is None:
+        if where is None:  # the 3D model's channels are derived, not the slave's topics
+            _, sep, model = rec.topic.rpartition("/3d/")
+            if sep and f"3d/{model}" in MODEL_CHANNELS:
+                counts[f"3d/{model}"] = counts.get(f"3d/{model}", 0) + 1
             continue
         topic = where[1]
         counts[topic] = counts.get(topic, 0) + 1
@@ -310,7 +314,7 @@ def _summarize_recording(recording: Path, image: Path, report: Report) -> None:
             t0 = sent.pop((d["master"], d["seq"]), None)
             if t0 is not None:
                 echo.append((rec.log_time_ns - t0) / 1e6)
-    missing = [t for t in TOPICS if t not in counts]
+    missing = [t for t in (*TOPICS, *MODEL_CHANNELS) if t not in counts]
     report.append(
         f"recorded {recording}: "
         + ", ".join(f"{t} {n}" for t, n in counts.items())
