@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -387,6 +388,7 @@ class Model3d:
         self._urdf = urdf(instrument, geometry)
         self._jaw: float | None = None
         self._next_due = -math.inf
+        self._last_mono = -math.inf
         self._last_scene = -math.inf
         self.skipped_invalid = 0
         """measured_js without a valid estimate (stamp 0 or no positions): nothing drawn."""
@@ -421,10 +423,13 @@ class Model3d:
             return []
         if not isinstance(msg, MeasuredJs):
             return []
-        if msg.stamp_mono <= 0 or len(msg.position) != len(JOINT_NAMES):
-            self.skipped_invalid += 1
-            return []
         with self._lock:
+            if msg.stamp_mono <= 0 or len(msg.position) != len(JOINT_NAMES):
+                self.skipped_invalid += 1
+                return []
+            if msg.stamp_mono < self._last_mono:  # a new clock (the slave's machine rebooted)
+                self._next_due = self._last_scene = -math.inf
+            self._last_mono = msg.stamp_mono
             if msg.stamp_mono < self._next_due:
                 return []
             # on a grid of the period (so a jittery 100 Hz measured_js gives 50 Hz, not
@@ -537,7 +542,6 @@ def fetch_geometry(
     ``on_info`` also receives the reply (the limits, the access rules). A slave that does
     not answer within ``attempts`` tries leaves the paper's geometry, said on stderr.
     """
-    import sys  # noqa: PLC0415 - only for the one line it may print
 
     def run() -> None:
         for _ in range(attempts):

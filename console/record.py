@@ -27,7 +27,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -135,7 +135,7 @@ class Recorder:
             raise RecordError(f"--3d-rate {model_rate_hz:g}: must be above 0 and at most 1000")
         self.model_rate_hz = model_rate_hz if profile == "json" else None
         self.models: dict[tuple[str, str], Model3d] = {}
-        self.on_new_model: Any = None
+        self.on_new_model: Callable[[str, str, Model3d], object] | None = None
         """Called with (prefix, instrument, model) for each instrument's new model (the
         recorder's command asks the slave for its geometry there)."""
         """ros2: each instrument's topic names, worked out on its first message."""

@@ -196,6 +196,9 @@ def test_transforms_follow_the_slaves_clock_at_the_rate_asked() -> None:
         out = _feed(model, (0.1, 0.0, 0.0, 0.0), 0.2, mono)
         sent += sum(1 for t, _, _ in out if t == TRANSFORMS)
     assert 198 <= sent <= 201  # 50 Hz, not fewer for the jitter
+    # a slave whose machine rebooted starts its clock again: the model follows at once
+    again = _feed(model, (0.1, 0.0, 0.0, 0.0), 0.2, 5.0)
+    assert [t for t, _, _ in again] == [SCENE, ROBOT_DESCRIPTION, TRANSFORMS]
     invalid = MeasuredJs(
         stamp_mono=0.0, stamp_epoch=1.7e9, name=JOINT_NAMES, position=(), velocity=(), effort=()
     )
