@@ -26,7 +26,7 @@ from flexbridge.console.topics import TOPICS, from_json, parse_channel
 from tests.bridges.foxglove_schema import problems
 from tests.conftest import free_port
 from tests.messages import operating_state
-from tests.processes import Proc, flexbridge, master_command
+from tests.processes import Proc, flexbridge, master_command, wait_for
 
 
 def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
@@ -118,22 +118,26 @@ def test_the_recorder_writes_every_topic_without_gaps(
     # the slave relays no one's commands: the recorder listens and the master reaches it
     recorder_ep = f"tcp/127.0.0.1:{free_port()}"
     recorder = procs(
-        flexbridge(
-            "record",
-            str(out),
-            "--duration",
-            "3",
-            "--connect",
-            loopback_endpoint,
-            "--listen",
-            recorder_ep,
-        )
+        flexbridge("record", str(out), "--connect", loopback_endpoint, "--listen", recorder_ep)
     )
     recorder.expect("recording")
     master = procs(master_command(loopback_endpoint, 0, 0, 0, 0, extra=("--connect", recorder_ep)))
     master.expect("ENABLED")
     refused = run("ctl", "reset", "--as", "or1", "--connect", loopback_endpoint)
     assert refused.returncode == 1  # audited
+    wanted = {("enable", "m1", True), ("reset", "or1", False)}
+
+    def audited() -> set[tuple[str, str, bool]]:
+        return {
+            (r.data["command"], r.data["sender"], r.data["accepted"])
+            for r in read_messages(out)  # the flushed part of the file in progress
+            if r.topic.endswith("diagnostics/audit")
+        }
+
+    # stopped once the file holds both (a fixed --duration ended before a busy machine's
+    # ctl process had started, and the refused reset was never recorded)
+    wait_for(lambda: audited() >= wanted, 30, "both audit entries in the recording")
+    recorder.kill(signal.SIGINT)
     recorder.expect("sequence gaps: none", timeout=30)
     assert recorder.p.wait(timeout=30) == 0
     assert out.stat().st_mode & 0o777 == 0o600

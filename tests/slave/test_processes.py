@@ -385,7 +385,19 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
     """``--trace``: what the end-to-end benchmark reads, with the simulation's CPU kept out."""
     trace, script = tmp_path / "trace.json", tmp_path / "puck.toml"
     script.write_text(PUCK_SCRIPT)
-    slave = procs(flexbridge("slave", "--trace", str(trace), "--listen", loopback_endpoint))
+    # real-time as deployed: its periods are what is judged (beside two hogs and the judge
+    # an ordinary slave's median period was 8.6 ms)
+    slave = procs(
+        flexbridge(
+            "slave",
+            "--trace",
+            str(trace),
+            "--listen",
+            loopback_endpoint,
+            "--realtime-priority",
+            "20",
+        )
+    )
     slave.expect("INIT -> IDLE")
     master = procs(flexbridge("master", "--input", f"sim:{script}", "--connect", loopback_endpoint))
     time.sleep(1.2 + 12 * 0.15 + 0.5)
