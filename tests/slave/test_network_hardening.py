@@ -327,13 +327,16 @@ def test_one_router_two_instruments_each_masters_certificate_bound_to_its_own(
         )
     )
     router.expect("listening on")
+    # slaves and masters real-time, as deployed: beside the LeRobot judge an ordinary
+    # pair let lap2 fall into FAULT before the right hand's check
+    rt = ("--realtime-priority", "20")
     for cfg in configs.values():
-        procs(flexbridge("slave", "--config", str(cfg))).expect("INIT -> IDLE")
+        procs(flexbridge("slave", "--config", str(cfg), *rt)).expect("INIT -> IDLE")
     secure = ("--certs", str(certs))
     for inst, hand in (("lap1", "left"), ("lap2", "right")):  # each hand on its own
         master = procs(
             master_command(
-                router_ep, 0, 0, 0, 0, master_id=hand, extra=(*secure, "--instrument", inst)
+                router_ep, 0, 0, 0, 0, master_id=hand, extra=(*secure, "--instrument", inst, *rt)
             )
         )
         master.expect("ENABLED")
@@ -375,4 +378,5 @@ def test_one_router_two_instruments_each_masters_certificate_bound_to_its_own(
             lambda s: states.append(OperatingState.decode(s.payload.to_bytes())),
         )
         wait_for(lambda: states, 5, "lap2's state for its own hand")
-        assert states[-1].fsm_state == "TELEOP" and states[-1].owner == "right"
+        last = states[-1]
+        assert last.fsm_state == "TELEOP" and last.owner == "right", (last.fault, last.fault_detail)
