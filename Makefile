@@ -11,6 +11,9 @@ OUT    ?= out
 # pyproject.toml or the set of package files changes.
 PKG_LIST   := $(VENV)/.package-files
 STAMP      := $(VENV)/.installed
+# The development environment's pinned versions (make lock makes them again).
+CONSTRAINTS := constraints.txt
+DEV_EXTRAS  := dev,plot,bridges,dataset,master,slave
 
 # LeRobot's own environment, the judge of the LeRobot integration (docs/lerobot.md): lerobot
 # 0.4.4 with torch 2.14.1 and torchvision 0.29.1 (about 5.5 GB), flexbridge and its plugin.
@@ -19,7 +22,7 @@ LR_BIN        := $(LEROBOT_VENV)/bin
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 LEROBOT_REQS  := integrations/lerobot/requirements.txt
 
-.PHONY: help venv test lint format bench stress demo wheelhouse clean lerobot lerobot-venv
+.PHONY: help venv lock test lint format bench stress demo wheelhouse clean lerobot lerobot-venv
 
 help:
 	@echo "make demo    the end-to-end demo on this machine"
@@ -29,6 +32,7 @@ help:
 	@echo "make stress  the demo and an idle slave beside CPU hogs (long: see bench/stress.py)"
 	@echo "make format  ruff format"
 	@echo "make wheelhouse  one archive for an offline install (Pi and workstation), verified"
+	@echo "make lock    pin the development environment again to the index's newest releases"
 	@echo "make lerobot the LeRobot integration judged by LeRobot itself (its own venv, ~5.5 GB)"
 
 $(BIN)/python:
@@ -38,14 +42,23 @@ $(BIN)/python:
 
 venv: $(BIN)/python
 	@find common master slave console tools -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
-	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ]; then \
-		echo "installing flexbridge[dev,plot,bridges,dataset,master,slave] into $(VENV) (the first time: a minute or two, about 500 MB)"; \
+	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ] || [ $(CONSTRAINTS) -nt $(STAMP) ]; then \
+		echo "installing flexbridge[$(DEV_EXTRAS)] into $(VENV), pinned by $(CONSTRAINTS) (the first time: a minute or two, about 500 MB)"; \
 		start=$$(date +%s); \
-		if $(BIN)/python -m pip install --quiet -e '.[dev,plot,bridges,dataset,master,slave]' --config-settings editable_mode=strict > $(VENV)/install.log 2>&1; then \
+		if $(BIN)/python -m pip install --quiet -c $(CONSTRAINTS) -e '.[$(DEV_EXTRAS)]' --config-settings editable_mode=strict > $(VENV)/install.log 2>&1; then \
 			mv $(PKG_LIST).new $(PKG_LIST) && touch $(STAMP); \
 			echo "installed in $$(( $$(date +%s) - start )) s; $(VENV) holds $$(du -sm $(VENV) | cut -f1) MB (pip's output: $(VENV)/install.log)"; \
 		else cat $(VENV)/install.log; echo "the install failed (above; also in $(VENV)/install.log)"; exit 1; fi; \
 	else rm -f $(PKG_LIST).new; fi
+
+# A fresh venv from the index's newest releases within pyproject.toml's ranges; its versions
+# become constraints.txt (the comment at its top is kept). Check with make lint test.
+lock:
+	@rm -rf $(VENV)-lock && $(PYTHON) -m venv $(VENV)-lock && $(VENV)-lock/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)-lock/bin/python -m pip install --quiet '.[$(DEV_EXTRAS)]'
+	@{ grep '^#' $(CONSTRAINTS); $(VENV)-lock/bin/python -m pip freeze --exclude flexbridge; } > $(CONSTRAINTS).new
+	@mv $(CONSTRAINTS).new $(CONSTRAINTS) && rm -rf $(VENV)-lock
+	@echo "$(CONSTRAINTS): $$(grep -vc '^#' $(CONSTRAINTS)) pinned; now make lint test, then commit it"
 
 test: venv
 	$(BIN)/python -m pytest

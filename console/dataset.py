@@ -197,7 +197,7 @@ def _held_mean(t: FloatArray, values: FloatArray, starts: FloatArray, period: fl
     def integral(at: FloatArray) -> FloatArray:
         i = np.clip(np.searchsorted(t, at, side="right") - 1, 0, len(t) - 1)
         before = at < t[0]
-        out = area[i] + values[i] * (at - t[i])[:, None]
+        out: FloatArray = area[i] + values[i] * (at - t[i])[:, None]
         out[before] = values[0] * (at[before] - t[0])[:, None]
         return out
 

@@ -442,3 +442,25 @@ def test_the_readme_synopsis_names_every_command() -> None:
     assert not missing, f"add to README.md's synopsis: {missing}"
     first_screen = "\n".join(README.splitlines()[:12])
     assert "flexbridge teleoperates" in first_screen and "make demo" in first_screen
+
+
+def test_the_readme_names_every_make_target() -> None:
+    makefile = (ROOT / "Makefile").read_text()
+    phony = re.search(r"^\.PHONY:(.*)$", makefile, re.M)
+    assert phony is not None
+    targets = set(phony.group(1).split()) - {"help"}
+    missing = sorted(t for t in targets if f"`make {t}`" not in README)
+    assert not missing, f"make targets the README does not name: {missing}"
+
+
+def test_the_development_environment_is_pinned() -> None:
+    makefile = (ROOT / "Makefile").read_text()
+    assert "-c $(CONSTRAINTS)" in makefile
+    pins = [
+        line
+        for line in (ROOT / "constraints.txt").read_text().splitlines()
+        if line and not line.startswith("#")
+    ]
+    assert all(re.fullmatch(r"[A-Za-z0-9_.\-]+==[^=\s]+", line) for line in pins), pins
+    names = {line.split("==")[0].lower().replace("_", "-") for line in pins}
+    assert {"mypy", "ruff", "numpy", "eclipse-zenoh", "pytest"} <= names

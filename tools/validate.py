@@ -245,10 +245,10 @@ SYNTHETIC_NOTE = "synthetic: made by `flexbridge kinematics synthesize`; not mea
 
 def _rotation(rng: np.random.Generator) -> npt.NDArray[np.float64]:
     q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
+    rot: npt.NDArray[np.float64] = q * np.sign(np.diag(r))
+    if np.linalg.det(rot) < 0:
+        rot[:, 0] = -rot[:, 0]
+    return rot
 
 
 def synthesize(
