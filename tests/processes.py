@@ -51,6 +51,14 @@ class Proc:
                 return line
         raise AssertionError(f"no {fragment!r} from {self.args}; output:\n" + "\n".join(self.seen))
 
+    def output(self) -> str:
+        """Every line so far: the ones awaited and the ones not yet read."""
+        while True:
+            try:
+                self.seen.append(self.lines.get_nowait())
+            except queue.Empty:
+                return "\n".join(self.seen)
+
     def send(self, line: str) -> None:
         """Write one line to the child's standard input."""
         assert self.p.stdin is not None

@@ -90,15 +90,14 @@ def test_a_live_session_is_recorded_as_one_episode_per_teleop_session(
         except AssertionError:
             master.kill(signal.SIGTERM)
             master.p.wait(timeout=10)
-            told = [*master.seen, *(master.lines.get() for _ in range(master.lines.qsize()))]
             seen = [(round(s.stamp_mono, 2), s.fsm_state, s.fault) for s in states]
-            raise AssertionError(f"states {seen}\nmaster:\n" + "\n".join(told)) from None
+            raise AssertionError(f"states {seen}\nmaster:\n{master.output()}") from None
         time.sleep(0.3)
         master.kill(signal.SIGTERM)
         assert master.p.wait(timeout=10) == 0
         record.kill(signal.SIGINT)
         assert record.p.wait(timeout=30) == 0
-    said = "\n".join(record.seen + [record.lines.get() for _ in range(record.lines.qsize())])
+    said = record.output()
     sessions = _sessions(states)
     info = json.loads((dataset / "meta/info.json").read_text())
     assert info["fps"] == 25 and info["total_episodes"] == 2, said

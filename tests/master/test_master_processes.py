@@ -47,7 +47,9 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
 ) -> None:
     script = tmp_path / "demo.toml"
     script.write_text(SCRIPT)
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    # both real-time as deployed: the master's periods are judged below
+    rt = ("--realtime-priority", "20")
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *rt))
     slave.expect("INIT -> IDLE")
     received: list[tuple[float, ServoJv]] = []
     states: list[OperatingState] = []
@@ -86,6 +88,7 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
                 watcher,
                 "--id",
                 "surgeon",
+                *rt,
             )
         )
         master.expect("master surgeon up")

@@ -399,8 +399,24 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
         )
     )
     slave.expect("INIT -> IDLE")
-    master = procs(flexbridge("master", "--input", f"sim:{script}", "--connect", loopback_endpoint))
-    time.sleep(1.2 + 12 * 0.15 + 0.5)
+    # awaited by what the processes say, not a fixed sleep from the master's spawn: beside
+    # three hogs and the judge that sleep ended before the script had run (a starved
+    # master took 2.5 s to start, and the slave entered TELEOP after it). The master runs
+    # real-time as deployed: starved, its late probe answers scaled the speed to 25 %.
+    master = procs(
+        flexbridge(
+            "master",
+            "--input",
+            f"sim:{script}",
+            "--connect",
+            loopback_endpoint,
+            "--realtime-priority",
+            "20",
+        )
+    )
+    slave.expect("IDLE -> TELEOP", timeout=30)
+    master.expect("script ended", timeout=30)
+    time.sleep(0.5)  # the puck at rest after the script
     master.kill(signal.SIGTERM)
     master.p.wait(timeout=10)
     slave.kill(signal.SIGTERM)
@@ -408,7 +424,9 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
     doc = json.loads(trace.read_text())
     commands = doc["commands"]
     framed = [c for c in commands if c[3]]
-    assert len(framed) >= 10  # the puck reversed 12 times: the gripper's speed changed
+    said = f"slave:\n{slave.output()}\nmaster:\n{master.output()}"
+    # the puck reversed 12 times: each reversal changed the gripper's speed
+    assert len(framed) >= 10, f"{len(framed)} of {len(commands)} commands framed\n{said}"
     assert len(framed) < len(commands)  # and commands at rest changed nothing
     seqs = [c[4] for c in commands]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # each applied once, in order
