@@ -13,6 +13,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+# The slave and the master run real-time in the tests as they are deployed (docs/slave.md):
+# without it, on a busy machine, their loops overrun and their periods are not theirs.
+AS_DEPLOYED = ("--realtime-priority", "20")
+
 
 class Proc:
     """A child process whose output lines can be awaited; killed at teardown."""

@@ -25,14 +25,14 @@ from flexbridge.common.session import open_session
 from flexbridge.console.ros2types import typestore
 from tests.bridges.foxglove_ws import FoxgloveClient
 from tests.conftest import connector, free_port
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()
 
 
 @pytest.fixture
 def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> str:
-    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
+    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     proc.expect("INIT -> IDLE")
     return loopback_endpoint
 

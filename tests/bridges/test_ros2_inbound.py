@@ -22,7 +22,7 @@ from flexbridge.common.messages import MeasuredJs, OperatingState, SetpointJs, T
 from flexbridge.common.session import open_session
 from tests.bridges.crtk_client import CrtkClient, float64_cdr
 from tests.conftest import connector, free_port
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()
 ROD = [0.0, 0.0, 0.0, 0.5]
@@ -86,7 +86,7 @@ class Streamer:
 def rig(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str
 ) -> Iterator[tuple[Proc, CrtkClient, Native, Streamer]]:
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     slave.expect("INIT -> IDLE")
     here = f"tcp/127.0.0.1:{free_port()}"
     with (

@@ -26,7 +26,7 @@ from flexbridge.console.topics import TOPICS, from_json, parse_channel
 from tests.bridges.foxglove_schema import problems
 from tests.conftest import free_port
 from tests.messages import operating_state
-from tests.processes import Proc, flexbridge, master_command, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 
 
 def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
@@ -37,7 +37,7 @@ def run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture
 def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> Proc:
-    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
+    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     proc.expect(f"slave lap1 up: sim, listening on {loopback_endpoint}, loop 200 Hz")
     proc.expect("INIT -> IDLE")
     return proc

@@ -18,7 +18,7 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import OperatingState
 from flexbridge.common.session import open_session
 from tests.conftest import connector
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 SCRIPT = """
 format = "split"
@@ -56,8 +56,7 @@ def test_a_live_session_is_recorded_as_one_episode_per_teleop_session(
     script.write_text(SCRIPT)
     # as the units deploy them (SCHED_FIFO): a busy machine must not starve the master
     # into a command_timeout mid-session, which would leave one session, not two
-    rt = ("--realtime-priority", "20")
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *rt))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     slave.expect("INIT -> IDLE")
     states: list[OperatingState] = []
     dataset = tmp_path / "ds"
@@ -83,7 +82,9 @@ def test_a_live_session_is_recorded_as_one_episode_per_teleop_session(
         )
         record.expect("recording flexbridge/lap1")
         master = procs(
-            flexbridge("master", "--input", f"sim:{script}", "--connect", loopback_endpoint, *rt)
+            flexbridge(
+                "master", "--input", f"sim:{script}", "--connect", loopback_endpoint, *AS_DEPLOYED
+            )
         )
         try:
             wait_for(lambda: len(_sessions(states)) == 2, 30, "two TELEOP sessions")

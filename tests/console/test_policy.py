@@ -17,13 +17,13 @@ from flexbridge.console.policy import (
     action_vector,
     observation_features,
 )
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 
 def test_the_observation_has_the_datasets_names_and_refuses_a_stale_state(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str
 ) -> None:
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", "20"))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     slave.expect("INIT -> IDLE")
     observer = Observer(Where((loopback_endpoint,)), camera=True, force=True)
     observer.open(wait_s=10)

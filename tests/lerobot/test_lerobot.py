@@ -32,6 +32,7 @@ from flexbridge.common.messages import MeasuredJs, OperatingState, SetpointJs
 from flexbridge.common.session import open_session
 from flexbridge.console.dataset import ACTION_NAMES, CAMERA, STATE_NAMES
 from tests.conftest import connector, free_port
+from tests.processes import AS_DEPLOYED
 
 BIN = Path(sys.executable).parent
 FPS = 30
@@ -61,8 +62,6 @@ seconds = 0.4
 pytestmark = pytest.mark.timeout(900)  # a first import of torch compiles it: minutes when busy
 STARTUP_S = 400.0
 """How long a LeRobot command may take to start (torch's first import compiles it)."""
-RT = ("--realtime-priority", "20")
-"""The slave and the master as the units deploy them: a busy machine must not starve them."""
 
 
 class Child:
@@ -164,7 +163,7 @@ def session(tmp_path_factory: pytest.TempPathFactory, hf_home: dict[str, str]) -
     children: list[Child] = []
     watched = Watched()
     try:
-        slave = Child(flexbridge("slave", "--listen", endpoint, *RT))
+        slave = Child(flexbridge("slave", "--listen", endpoint, *AS_DEPLOYED))
         children.append(slave)
         slave.wait_for("INIT -> IDLE", 30)
         with open_session(connector(endpoint)) as zs:
@@ -210,7 +209,13 @@ def session(tmp_path_factory: pytest.TempPathFactory, hf_home: dict[str, str]) -
             lerobot.wait_for("Recording episode 0", STARTUP_S)
             master = Child(
                 flexbridge(
-                    "master", "--input", f"sim:{script}", "--connect", endpoint, "--quiet", *RT
+                    "master",
+                    "--input",
+                    f"sim:{script}",
+                    "--connect",
+                    endpoint,
+                    "--quiet",
+                    *AS_DEPLOYED,
                 )
             )
             children.append(master)
@@ -336,7 +341,7 @@ def test_a_replayed_episode_follows_the_recorded_path_and_a_killed_one_faults(
     ``time.monotonic()``), not when this busy process got the messages.
     """
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    slave = Child(flexbridge("slave", "--listen", endpoint, *RT))
+    slave = Child(flexbridge("slave", "--listen", endpoint, *AS_DEPLOYED))
     watched = Watched()
     try:
         slave.wait_for("INIT -> IDLE", 30)

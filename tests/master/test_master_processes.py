@@ -21,7 +21,7 @@ from flexbridge.common.keys import Keys
 from flexbridge.common.messages import LinkQuality, MeasuredJs, OperatingState, ServoJv
 from flexbridge.common.session import open_session
 from tests.conftest import free_port
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()
 
@@ -48,8 +48,7 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
     script = tmp_path / "demo.toml"
     script.write_text(SCRIPT)
     # both real-time as deployed: the master's periods are judged below
-    rt = ("--realtime-priority", "20")
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *rt))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     slave.expect("INIT -> IDLE")
     received: list[tuple[float, ServoJv]] = []
     states: list[OperatingState] = []
@@ -88,7 +87,7 @@ def test_the_simulated_spacemouse_drives_the_master_and_the_slave(
                 watcher,
                 "--id",
                 "surgeon",
-                *rt,
+                *AS_DEPLOYED,
             )
         )
         master.expect("master surgeon up")

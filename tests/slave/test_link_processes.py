@@ -18,7 +18,7 @@ from pathlib import Path
 
 from flexbridge.console.record import read_messages
 from tests.conftest import free_port
-from tests.processes import Proc, flexbridge, master_command
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command
 
 TIMEOUT_S = 0.100  # the slave's default watchdog.command_timeout_ms
 
@@ -49,8 +49,7 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
 ) -> None:
     # the slave and the master as deployed (SCHED_FIFO): on a busy machine a slave at a
     # console's priority overruns its loop, a true fault that is not this test's subject
-    rt = ("--realtime-priority", "20")
-    procs(flexbridge("slave", "--listen", loopback_endpoint, *rt)).expect("INIT -> IDLE")
+    procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED)).expect("INIT -> IDLE")
     port, ctl, out = free_port(), tmp_path / "netem.sock", tmp_path / "link.mcap"
     slave_port = loopback_endpoint.rsplit(":", 1)[1]
     procs(
@@ -67,7 +66,9 @@ def test_speed_steps_down_with_the_delay_and_faults_only_when_commands_stop(
     recorder = procs(flexbridge("record", str(out), "--connect", loopback_endpoint))
     recorder.expect("recording")
     master = procs(
-        master_command(f"tcp/127.0.0.1:{port}", 0, 0, 0, 3.0, extra=("--reverse-every", "0.4", *rt))
+        master_command(
+            f"tcp/127.0.0.1:{port}", 0, 0, 0, 3.0, extra=("--reverse-every", "0.4", *AS_DEPLOYED)
+        )
     )
     master.expect("ENABLED")
     time.sleep(2.5)  # full speed

@@ -21,26 +21,25 @@ from flexbridge.common.client import request_state
 from flexbridge.common.session import open_session
 from flexbridge.common.states import Command
 from tests.conftest import connector
-from tests.processes import Proc, flexbridge, master_command, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 from tests.slave.test_processes import KEYS, PERIOD, TIMEOUT, StateWatch
 
 PROXY = Path(__file__).parent.parent / "netproxy.py"
-RT = "20"
+RT = AS_DEPLOYED[1]
+"""The proxy's real-time priority: the slave's and the master's."""
 
 
 def test_a_silent_cut_faults_in_time_and_commands_flow_again_soon_after_it_ends(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str
 ) -> None:
-    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, "--realtime-priority", RT))
+    slave = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     port = loopback_endpoint.rsplit(":", 1)[1]
     proxy = procs([sys.executable, str(PROXY), port, RT])
     via = f"tcp/127.0.0.1:{proxy.expect('PORT').split()[1]}"
     with open_session(connector(loopback_endpoint)) as observer:
         watch = StateWatch(observer)
         watch.first("IDLE")
-        master = procs(
-            master_command(via, 0, 0, 0, 0, extra=("--realtime-priority", RT, "--commands"))
-        )
+        master = procs(master_command(via, 0, 0, 0, 0, extra=(*AS_DEPLOYED, "--commands")))
         master.expect("ENABLED")
         watch.first("TELEOP")
         time.sleep(0.3)

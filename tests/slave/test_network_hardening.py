@@ -29,7 +29,7 @@ from flexbridge.common.states import CrtkState, FsmState
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import connector, free_port
 from tests.messages import operating_state
-from tests.processes import Proc, flexbridge, master_command, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 from tests.slave.test_secure_network import _certs
 
 KEYS = Keys()
@@ -329,14 +329,19 @@ def test_one_router_two_instruments_each_masters_certificate_bound_to_its_own(
     router.expect("listening on")
     # slaves and masters real-time, as deployed: beside the LeRobot judge an ordinary
     # pair let lap2 fall into FAULT before the right hand's check
-    rt = ("--realtime-priority", "20")
     for cfg in configs.values():
-        procs(flexbridge("slave", "--config", str(cfg), *rt)).expect("INIT -> IDLE")
+        procs(flexbridge("slave", "--config", str(cfg), *AS_DEPLOYED)).expect("INIT -> IDLE")
     secure = ("--certs", str(certs))
     for inst, hand in (("lap1", "left"), ("lap2", "right")):  # each hand on its own
         master = procs(
             master_command(
-                router_ep, 0, 0, 0, 0, master_id=hand, extra=(*secure, "--instrument", inst, *rt)
+                router_ep,
+                0,
+                0,
+                0,
+                0,
+                master_id=hand,
+                extra=(*secure, "--instrument", inst, *AS_DEPLOYED),
             )
         )
         master.expect("ENABLED")

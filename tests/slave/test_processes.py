@@ -45,7 +45,7 @@ from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, Status
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.conftest import connector
-from tests.processes import Proc, flexbridge, master_command, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 
 KEYS = Keys()
 PERIOD = 1 / 200
@@ -104,14 +104,13 @@ def test_master_killed_slave_faults_in_time_with_every_motor_stopped(
             loopback_endpoint,
             "--sim-socket",
             sock,
-            "--realtime-priority",
-            "20",
+            *AS_DEPLOYED,
         )
     )
     with open_session(connector(loopback_endpoint)) as session:
         watch = StateWatch(session)
         watch.first("IDLE")
-        master = procs(master_command(loopback_endpoint, extra=("--realtime-priority", "20")))
+        master = procs(master_command(loopback_endpoint, extra=AS_DEPLOYED))
         master.expect("ENABLED")
         bench = RemoteBench(sock)
         wait_for(
@@ -388,15 +387,7 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
     # real-time as deployed: its periods are what is judged (beside two hogs and the judge
     # an ordinary slave's median period was 8.6 ms)
     slave = procs(
-        flexbridge(
-            "slave",
-            "--trace",
-            str(trace),
-            "--listen",
-            loopback_endpoint,
-            "--realtime-priority",
-            "20",
-        )
+        flexbridge("slave", "--trace", str(trace), "--listen", loopback_endpoint, *AS_DEPLOYED)
     )
     slave.expect("INIT -> IDLE")
     # awaited by what the processes say, not a fixed sleep from the master's spawn: beside
@@ -405,13 +396,7 @@ def test_trace_times_each_command_from_its_report_to_its_frame(
     # real-time as deployed: starved, its late probe answers scaled the speed to 25 %.
     master = procs(
         flexbridge(
-            "master",
-            "--input",
-            f"sim:{script}",
-            "--connect",
-            loopback_endpoint,
-            "--realtime-priority",
-            "20",
+            "master", "--input", f"sim:{script}", "--connect", loopback_endpoint, *AS_DEPLOYED
         )
     )
     slave.expect("IDLE -> TELEOP", timeout=30)

@@ -30,7 +30,7 @@ from flexbridge.common.states import Command
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.bridges.foxglove_ws import FoxgloveClient
 from tests.conftest import free_port
-from tests.processes import Proc, flexbridge, master_command, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 
 KEYS = Keys()
 
@@ -100,11 +100,7 @@ monitors = ["nurse"]
     sock = str(tmp_path / "bench.sock")
     # as deployed: real-time, so that a busy machine (the suite beside the LeRobot judge and
     # CPU hogs) does not stall its loop into a loop_overrun the attacks did not cause
-    slave = procs(
-        flexbridge(
-            "slave", "--config", str(config), "--sim-socket", sock, "--realtime-priority", "20"
-        )
-    )
+    slave = procs(flexbridge("slave", "--config", str(config), "--sim-socket", sock, *AS_DEPLOYED))
     slave.expect("INIT -> IDLE")
     bench = RemoteBench(sock)
     yield endpoint, bench
