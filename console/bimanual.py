@@ -30,6 +30,8 @@ from flexbridge.console.topics import parse_channel
 
 HANDS = {"lap1": "left", "lap2": "right"}
 """Each instrument and the master bound to it."""
+KILLED = "lap2"
+"""The instrument whose master the demo kills mid-session."""
 MOVES = {"lap1": ("ry", 0.6, 0), "lap2": ("rz", 0.5, 1)}
 """Each hand's motion: the SpaceMouse axis, its deflection, and the joint it drives (q1
 bending from Ry, q2 head from Rz)."""
@@ -144,24 +146,18 @@ class _Run:
                 self.views.by[inst],
             )
 
-    def kill_one(self, inst: str, report: procs.Report) -> None:
-        """SIGKILL ``inst``'s master: only ``inst`` faults, in time, with its motors stopped."""
-        _, killed = self.masters[inst].kill_now()  # after the signal: never past the kill
+    def kill_one(self, inst: str, report: procs.Report) -> tuple[float, float]:
+        """SIGKILL ``inst``'s master: it faults with its motors stopped; the other goes on.
+
+        Returns (before, after) the signal: the FAULT's time is judged from the recording
+        (:func:`procs.judge_kill`), not from the live view.
+        """
+        kill = self.masters[inst].kill_now()
         self.masters[inst].stop(signal.SIGKILL)
         view = self.views.by[inst]
         procs.wait_until(
             lambda: view.state() == "FAULT", 5, f"{inst}'s FAULT after its master died"
         )
-        fault = next(s for _, s in view.states if s["fsm_state"] == "FAULT")
-        after = max(0.0, fault["stamp_mono"] - killed)
-        report.append(
-            f"{HANDS[inst]} master killed with SIGKILL: {inst} FAULT {fault['fault']} "
-            f"{after * 1000:.0f} ms later (watchdog 100 ms)"
-        )
-        if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 0.020:
-            raise procs.DemoError(
-                f"{inst}: FAULT {fault['fault']} {after * 1000:.0f} ms after the kill"
-            )
         speeds = procs.bench_speeds(self.socks[inst])
         report.append(f"{inst}'s motors stopped: board speeds {speeds}")
         if any(speeds):
@@ -173,6 +169,7 @@ class _Run:
                 raise procs.DemoError(f"{other} left TELEOP when {inst}'s master died: {v.path()}")
             if other != inst:
                 report.append(f"{other} stayed in TELEOP: " + " -> ".join(v.path()))
+        return kill
 
 
 def run_bimanual(out: Path, report: procs.Report, realtime_priority: int = 0) -> None:
@@ -190,12 +187,17 @@ def run_bimanual(out: Path, report: procs.Report, realtime_priority: int = 0) ->
         run.hands()
         report.append("masters left -> lap1 and right -> lap2: both enabled, TELEOP")
         time.sleep(2.5)  # both hands move, then rest
-        run.kill_one("lap2", report)
+        kill = run.kill_one(KILLED, report)
     finally:
         run.stop_all()
     # judged after the fact, from what the slaves published and the recorder kept whole:
-    # a live view at a console's priority can lag seconds behind a busy machine
+    # a live view at a console's priority can lag seconds behind a busy machine, or lose
+    # its session and with it the FAULT's first report
     _check_recording(recording, report)
+    killed = f"{HANDS[KILLED]} master killed with SIGKILL"
+    procs.judge_kill(
+        recording, KILLED, kill, killed, report, slack_s=0.020
+    )  # a hop through the router
 
 
 def _check_hand(inst: str, hand: str, positions: list[list[float]], report: procs.Report) -> None:

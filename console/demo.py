@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from flexbridge.common.args import error, number, whole_number
+from flexbridge.common.keys import DEFAULT_INSTRUMENT
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
 from flexbridge.console.bimanual import run_bimanual
 from flexbridge.console.model3d import CHANNELS as MODEL_CHANNELS
@@ -39,6 +40,7 @@ from flexbridge.console.procs import (
     bench_speeds,
     follow,
     free_port,
+    judge_kill,
     wait_until,
 )
 from flexbridge.console.record import read_messages
@@ -167,17 +169,12 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         wait_until(
             lambda: time.monotonic() >= until, motion_s + 1, "the kill, mid-motion", observed
         )
-        killed, signalled = master.kill_now()
+        kill = master.kill_now()
+        killed = kill[0]
         master.stop(signal.SIGKILL)
         wait_until(lambda: observed.state() == "FAULT", 5, "FAULT after the master was killed")
-        fault_t, fault = next((t, s) for t, s in observed.states if s["fsm_state"] == "FAULT")
-        after = max(0.0, fault["stamp_mono"] - signalled)  # at most the time since the kill
-        report.append(
-            f"master killed with SIGKILL mid-motion: FAULT {fault['fault']} "
-            f"{after * 1000:.0f} ms later (watchdog 100 ms)" + _preempted(killed, signalled)
-        )
-        if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + 2 * 0.005:
-            raise DemoError(f"FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
+        cause = observed.states[-1][1]["fault"]
+        report.append(f"master killed with SIGKILL mid-motion: FAULT {cause} (timed at the end)")
         report.doing = "the motors' speeds, then the reset"
         speeds = bench_speeds(sock)
         report.append(f"every motor stopped: board speeds {speeds}")
@@ -194,7 +191,6 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         if ctl.returncode != 0:
             raise DemoError("reset was refused")
         wait_until(lambda: observed.state() == "IDLE", 5, "IDLE after reset")
-        _ = fault_t
     finally:
         for child in reversed(children):
             if child.p.poll() is None:
@@ -202,6 +198,9 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
     # judged after the fact, from what the slave published and the recorder kept whole: the
     # live monitor only paces the steps, since at a console's priority it can lag seconds
     report.doing = "judging the recording and drawing its plot"
+    judge_kill(
+        recording, DEFAULT_INSTRUMENT, kill, "the master killed mid-motion", report, slack_s=0.010
+    )
     _judge_recording(recording, killed, report)
     _summarize_recording(recording, image, report)
 
@@ -277,13 +276,6 @@ def _judge_recording(recording: Path, killed: float, report: Report) -> None:
 
 def _interrupted(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
-
-
-def _preempted(before: float, after: float) -> str:
-    """A note when this process was preempted around the kill's signal (a busy machine)."""
-    if after - before < 0.002:
-        return ""
-    return f" (the demo was preempted {(after - before) * 1000:.0f} ms around the signal)"
 
 
 def _realtime_line(log: Path) -> str:

@@ -23,6 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flexbridge.console.record import read_messages
+from flexbridge.console.topics import parse_channel
+
 HEARTBEAT_S = 4.0
 """A demo that has said nothing for this long says what it is doing."""
 
@@ -172,6 +175,68 @@ class Observed:
 
 class DemoError(Exception):
     """A step did not behave."""
+
+
+def first_fault(reports: list[dict[str, Any]], since: float, who: str) -> dict[str, Any]:
+    """The first FAULT ``who``'s slave reported after ``since``, from its operating_state.
+
+    ``reports``: every operating_state an observer kept, in any order. The slave numbers
+    them (``seq``), so a gap is seen: when the reports just before the first FAULT one
+    kept are missing, the FAULT may have begun in that gap, and its time is not known.
+    A console starved by a busy machine loses reports that way, not the slave.
+
+    Raises:
+        DemoError: no FAULT after ``since``, or a gap just before the first one kept.
+    """
+    ordered = sorted(reports, key=lambda r: r["seq"])
+    for prev, r in zip([None, *ordered], ordered, strict=False):
+        if r["fsm_state"] != "FAULT" or r["stamp_mono"] < since:
+            continue
+        if prev is None or prev["seq"] != r["seq"] - 1:
+            kept = "none" if prev is None else f"seq {prev['seq']}"
+            raise DemoError(
+                f"{who}: the reports before its first FAULT one kept (seq {r['seq']}) are "
+                f"missing (the last kept: {kept}): when the FAULT began is not known"
+            )
+        return r
+    raise DemoError(f"{who}: no FAULT reported after {since:.3f} s")
+
+
+def judge_kill(
+    recording: Path,
+    inst: str,
+    kill: tuple[float, float],
+    what: str,
+    report: Report,
+    *,
+    slack_s: float,
+) -> None:
+    """``inst`` faulted for its master's death within the watchdog time of the kill.
+
+    Judged from the slave's own operating_state reports in the recording (the live view
+    only paces the steps: a starved console lags, or loses its session and with it the
+    FAULT's first report). ``kill``: (before, after) the signal, on the monotonic clock
+    the slave stamps with; ``what`` opens the report's line; ``slack_s``: what the FAULT
+    may take beyond the slave's 100 ms command timeout (its tick, the token's way).
+    """
+    reports = [
+        rec.data
+        for rec in read_messages(recording)
+        if parse_channel(rec.topic) == (inst, "operating_state")
+    ]
+    fault = first_fault(reports, kill[0], inst)
+    after = max(0.0, fault["stamp_mono"] - kill[1])  # at most the time since the kill
+    preempted = kill[1] - kill[0]
+    report.append(
+        f"{what}: {inst} FAULT {fault['fault']} {after * 1000:.0f} ms later (watchdog 100 ms)"
+        + (
+            f" (the demo was preempted {preempted * 1000:.0f} ms around the signal)"
+            if preempted >= 0.002
+            else ""
+        )
+    )
+    if fault["fault"] not in ("command_timeout", "master_lost") or after > 0.100 + slack_s:
+        raise DemoError(f"{inst}: FAULT {fault['fault']} {after * 1000:.0f} ms after the kill")
 
 
 def wait_until(pred: Any, timeout: float, what: str, observed: Observed | None = None) -> None:

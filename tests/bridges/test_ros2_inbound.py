@@ -82,6 +82,12 @@ class Streamer:
         self._thread.join()
 
 
+REPLAY_WINDOW_S = 3.0
+"""The bridge's replay window here: the first test's unstamped enable, sent at once, must
+arrive inside it. At 0.6 s it did not, once, beside two hogs and the judge: it reached
+the bridge later than that (and the bridge then took it, correctly)."""
+
+
 @pytest.fixture
 def rig(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str
@@ -100,7 +106,7 @@ def rig(
                 "ros2",
                 "--inbound",
                 "--replay-window-ms",
-                "600",
+                str(int(REPLAY_WINDOW_S * 1000)),
                 "--connect",
                 loopback_endpoint,
                 "--connect",
@@ -129,7 +135,7 @@ def test_a_crtk_client_enables_moves_scales_and_disables(
     inbound.expect("state_command_replay_window")
     wait_for(lambda: native.states, 5, "the slave's state")
     assert native.state().fsm_state == "IDLE"
-    time.sleep(0.7)
+    time.sleep(REPLAY_WINDOW_S + 0.1)  # past the window: unstamped commands are taken
     assert client.enable(5.0), "crtk's enable(): ENABLED within 5 s"
     wait_for(lambda: native.state().owner == "ros1", 5, "the slave's owner, natively")
     start = wait_for(lambda: native.measured, 5, "measured_js") and native.rod()
@@ -169,7 +175,7 @@ def test_wrong_joints_move_nothing_and_silence_holds_then_faults(
     rig: tuple[Proc, CrtkClient, Native, Streamer],
 ) -> None:
     inbound, client, native, streamer = rig
-    time.sleep(0.7)
+    time.sleep(REPLAY_WINDOW_S + 0.1)  # past the window: unstamped commands are taken
     assert client.enable(5.0)
     wait_for(lambda: native.state().owner == "ros1", 5, "the slave's owner, natively")
     start = wait_for(lambda: native.measured, 5, "measured_js") and native.rod()

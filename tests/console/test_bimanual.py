@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from flexbridge.common.messages import MeasuredJs, ServoJv
-from flexbridge.common.states import JOINT_NAMES
+from flexbridge.common.messages import MeasuredJs, OperatingState, ServoJv
+from flexbridge.common.states import JOINT_NAMES, CrtkState, FaultCause, FsmState
 from flexbridge.console.bimanual import _check_hand, _check_recording
-from flexbridge.console.procs import DemoError, Report
+from flexbridge.console.procs import DemoError, Report, judge_kill
 from flexbridge.console.record import Recorder
 
 
@@ -80,3 +80,49 @@ def test_the_hands_are_judged_from_the_recording_the_slaves_published(tmp_path: 
     assert any("left hand -> lap1: bend +20.0 deg" in line for line in report)
     with pytest.raises(DemoError, match=r"lap1: bend moved \+0\.0 deg"):
         _check_recording(_recording(tmp_path / "still.mcap", 0.0), Report(io.StringIO()))
+
+
+def _states(path: Path, seqs: list[int], fault_from: int, stamp: float) -> Path:
+    """lap2's operating_state reports ``seqs``, in TELEOP then FAULT from seq ``fault_from``
+    (stamped ``stamp`` + 0.1 s per seq after it)."""
+    rec = Recorder(path)
+    for seq in seqs:
+        faulted = seq >= fault_from
+        state = OperatingState(
+            stamp_mono=stamp + 0.1 * (seq - fault_from) if faulted else stamp - 0.01,
+            stamp_epoch=1.0,
+            seq=seq,
+            state=CrtkState.FAULT if faulted else CrtkState.ENABLED,
+            is_homed=True,
+            is_busy=False,
+            fsm_state=FsmState.FAULT if faulted else FsmState.TELEOP,
+            fault=FaultCause.MASTER_LOST if faulted else None,
+            fault_detail="master right's liveliness token is gone" if faulted else "",
+            owner=None if faulted else "right",
+            masters=() if faulted else ("right",),
+        )
+        rec.message("flexbridge", "lap2", "operating_state", state)
+    rec.finish()
+    return path
+
+
+KILLED = "right master killed with SIGKILL"
+
+
+def test_the_kill_is_timed_by_the_fault_the_recording_kept_whole(tmp_path: Path) -> None:
+    report = Report(io.StringIO())
+    kill = (100.0, 100.001)
+    whole = _states(tmp_path / "whole.mcap", [1, 2, 3, 4], 3, 100.006)
+    judge_kill(whole, "lap2", kill, KILLED, report, slack_s=0.020)
+    assert any("lap2 FAULT master_lost 5 ms later" in line for line in report)
+    # the FAULT's first report (seq 3) lost, as a starved console loses it: the next one,
+    # stamped 105 ms after the kill, must not be taken for the FAULT's time
+    gap = _states(tmp_path / "gap.mcap", [1, 2, 4], 3, 100.006)
+    with pytest.raises(DemoError, match=r"seq 4\) are missing \(the last kept: seq 2\)"):
+        judge_kill(gap, "lap2", kill, KILLED, report, slack_s=0.020)
+    late = _states(tmp_path / "late.mcap", [1, 2, 3], 3, 100.2)
+    with pytest.raises(DemoError, match="lap2: FAULT master_lost 199 ms after the kill"):
+        judge_kill(late, "lap2", kill, KILLED, report, slack_s=0.020)
+    none = _states(tmp_path / "none.mcap", [1, 2], 3, 100.0)
+    with pytest.raises(DemoError, match="no FAULT reported"):
+        judge_kill(none, "lap2", kill, KILLED, report, slack_s=0.020)
