@@ -139,7 +139,10 @@ def _ask(
         replies = session.liveliness().get(f"{prefix}/{instrument}/alive/**", timeout=timeout)
         tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
         found = gather(tokens, prefix)
-        deadline = time.monotonic() + min(timeout, 1.0)
+        # each seen slave's next operating_state, for up to the whole timeout again (it
+        # stops at the last one): a hard 1 s here missed them behind a router on a busy
+        # machine, and the instrument was listed with no state and no owner
+        deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with lock:
                 if all(i.id in states for i in found.values() if i.slaves):

@@ -246,7 +246,7 @@ def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
     )
     router = procs(flexbridge("router", "--config", str(config), "--listen", router_ep))
     router.expect("listening on")
-    slave = procs(flexbridge("slave", "--config", str(config)))
+    slave = procs(flexbridge("slave", "--config", str(config), *AS_DEPLOYED))
     slave.expect("INIT -> IDLE")
 
     def session(identity: str) -> Any:
@@ -266,7 +266,9 @@ def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
             time.sleep(0.02)
         time.sleep(0.5)
         assert heard.states and all(s.fsm_state == "IDLE" for s in heard.states)
-        master = procs(master_command(router_ep, 0, 0, 0, 0, extra=("--certs", str(certs))))
+        master = procs(
+            master_command(router_ep, 0, 0, 0, 0, extra=("--certs", str(certs), *AS_DEPLOYED))
+        )
         master.expect("ENABLED")  # the rostered master commands through the router
         wait_for(lambda: heard.states[-1].fsm_state == "TELEOP", 5, "TELEOP")
         # behind a router every token is seen: list names the monitor and the master
@@ -275,7 +277,15 @@ def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
         time.sleep(1.0)
         done = subprocess.run(
             flexbridge(
-                "list", "--json", "--instrument", "lap1", *secure, "--identity", "monitor.other"
+                "list",
+                "--json",
+                "--instrument",
+                "lap1",
+                "--timeout",  # it stops at the slave's state: a bound for a busy machine
+                "10",
+                *secure,
+                "--identity",
+                "monitor.other",
             ),
             capture_output=True,
             text=True,
@@ -284,7 +294,7 @@ def test_behind_a_router_the_rules_stop_a_monitors_forged_state(
         assert done.returncode == 0, done.stderr
         (lap1,) = json.loads(done.stdout)["instruments"]
         assert lap1["masters"] == ["m1"] and "nurse" in lap1["monitors"]
-        assert lap1["owner"] == "m1" and len(lap1["slaves"]) == 1
+        assert lap1["owner"] == "m1" and len(lap1["slaves"]) == 1, lap1
         assert json.loads(done.stdout)["routers"]
         monitor.kill()
 
