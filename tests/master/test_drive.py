@@ -26,7 +26,7 @@ from flexbridge.common.session import open_session
 from flexbridge.console.policy import DriveLink, DriveSettings, PolicyLinkError, Where
 from flexbridge.master.actions import END, exiting, parent_exiting, parse_action
 from tests.conftest import connector
-from tests.processes import Proc, flexbridge, wait_for
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()
 POLICY = Path(__file__).parent / "policy_proc.py"
@@ -63,7 +63,7 @@ class Seen:
 
 @pytest.fixture
 def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> Iterator[tuple[str, Seen]]:
-    proc = procs(flexbridge("slave", "--listen", loopback_endpoint))
+    proc = procs(flexbridge("slave", "--listen", loopback_endpoint, *AS_DEPLOYED))
     proc.expect("INIT -> IDLE")
     seen = Seen()
     with open_session(connector(loopback_endpoint)) as session:
@@ -89,6 +89,17 @@ def slave(procs: Callable[[list[str]], Proc], loopback_endpoint: str) -> Iterato
         yield loopback_endpoint, seen
     proc.kill(signal.SIGTERM)
     assert proc.p.wait(timeout=10) == 0
+
+
+def _idle_at_the_end(seen: Seen) -> None:
+    """The clean end's disable takes the slave to IDLE; else say what state it was left in."""
+    try:
+        wait_for(lambda: seen.state().fsm_state == "IDLE", 5, "disable at the clean end")
+    except AssertionError:
+        s = seen.state()
+        raise AssertionError(
+            f"no IDLE after the clean end: {s.fsm_state} {s.fault or ''} {s.fault_detail}"
+        ) from None
 
 
 def _stream(link: DriveLink, velocity: tuple[float, float, float, float], seconds: float) -> None:
@@ -125,7 +136,7 @@ def test_a_policy_moves_the_instrument_and_a_stalled_one_is_held_still(
         ended = link.stop()
     assert ended is not None and ended["how"] == END
     assert ended["held"] > 20 and ended["moved"] > 20 and ended["malformed"] == 0
-    wait_for(lambda: seen.state().fsm_state == "IDLE", 5, "disable at the clean end")
+    _idle_at_the_end(seen)
 
 
 def test_a_killed_policy_stops_the_instrument_and_faults_the_slave(
@@ -184,7 +195,7 @@ def test_bad_actions_are_dropped_counted_and_never_move(
     assert ended["malformed"] == 9 and ended["actions"] == 0 and ended["moved"] == 0
     assert drive.p.wait(timeout=10) == 0
     assert not seen.moving_after(start)
-    wait_for(lambda: seen.state().fsm_state == "IDLE", 5, "disable at the clean end")
+    _idle_at_the_end(seen)
 
 
 def test_a_bound_not_below_the_slaves_timeout_is_refused(
