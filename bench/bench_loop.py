@@ -374,7 +374,7 @@ def callback_rows() -> list[list[str]]:
     for name, fn in (
         ("liveliness: token appears", lambda: inbox.on_liveliness("m2", True)),
         ("state_command: validate and queue", on_state_command),
-        ("info: the cached reply", slave.info_payload),
+        ("info: the cached reply", slave.reports.info_payload),
     ):
         t = per_call_s(fn)
         rows.append([name, f"{t * 1e6:.2f}", f"{t / baseline:.1f}x"])

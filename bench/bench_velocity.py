@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from bench._timing import spread, table, verdict
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.control import tendon_slopes
+from flexbridge.slave.counters import Counters
 from flexbridge.slave.drive import Drive
 from flexbridge.slave.estimate import joint_velocities
 from flexbridge.slave.motors import MotorBank
@@ -108,7 +109,7 @@ def step_run(
     bank.configure()
     sensing = Sensing(cfg, bank, bench, clock)
     sensing.prime()
-    drive = Drive(cfg, bank, lambda _name: None)
+    drive = Drive(cfg, bank, Counters())
     target = fraction * full_speed(joint, cfg)
     velocity = tuple(target if j == joint else 0.0 for j in range(4))
     period = 1.0 / cfg.loop.rate_hz

@@ -23,6 +23,7 @@ from typing import Any, ClassVar, Self, TypeVar
 import msgpack
 
 from flexbridge.common import fields
+from flexbridge.common.counters import Counter
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.fields import spec
 from flexbridge.common.states import (
@@ -632,40 +633,7 @@ def _boards(name: str, value: Any) -> tuple[BoardStatus, ...]:
     return tuple(out)
 
 
-DIAGNOSTICS_COUNTERS = (
-    "rejected_malformed",
-    "rejected_stale_seq",
-    "rejected_not_owner",
-    "rejected_too_many_masters",
-    "rejected_identity",
-    "rejected_no_token",
-    "rejected_seq_jump",
-    "rejected_state_command",
-    "commands_applied",
-    "commands_early",
-    "deadman_released",
-    "watchdog_timeouts",
-    "master_lost",
-    "i2c_errors",
-    "encoder_faults",
-    "encoder_edges_missed",
-    "limit_hits",
-    "state_commands_accepted",
-    "state_commands_refused",
-    "faults",
-    "publish_errors",
-    "board_timeouts_cleared",
-    "silences_master_side",
-    "silences_link_side",
-    "silences_lost",
-    "silences_unsent",
-    "silences_held_up",
-    "twin_slaves",
-    "rejected_link_pong",
-    "link_holds",
-    "scale_changes",
-    "rejected_set_scale",
-)
+DIAGNOSTICS_COUNTERS = tuple(c.value for c in Counter)
 """Every counter the slave reports in ``diagnostics.counters``, each always present
 (their meanings: docs/protocol.md)."""
 

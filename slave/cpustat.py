@@ -4,7 +4,7 @@ A tick that runs late lost the time to someone: other programs (the CPUs were bu
 hypervisor (steal), or nobody on this machine (the CPUs were idle while the late thread
 was due: the host held the whole virtual machine back). :class:`CpuClock` reads the
 machine's totals in a few microseconds (one ``pread`` of a kept descriptor), so the loop
-can sample every tick and explain a late one; :func:`flexbridge.slave.watchdog.stall_cause`
+can sample every tick and explain a late one; :func:`flexbridge.slave.stall.stall_cause`
 turns two samples into words.
 """
 

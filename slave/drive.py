@@ -10,16 +10,21 @@ writes the speeds that changed.
 
 from __future__ import annotations
 
+import logging
 import math
-from collections.abc import Callable
 
+from flexbridge.common.counters import Counter
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
+from flexbridge.common.messages import SetScaleReply
 from flexbridge.common.states import ZERO, FsmState, Vector
 from flexbridge.slave import control, fsm
 from flexbridge.slave.config import SlaveConfig
+from flexbridge.slave.counters import Counters
 from flexbridge.slave.estimate import Estimate
-from flexbridge.slave.inbox import Arrival
+from flexbridge.slave.inbox import Arrival, ScaleRequest
 from flexbridge.slave.motors import MotorBank
+
+log = logging.getLogger("flexbridge.slave")
 
 
 def scale_refusal(scale: float, sender: str, machine: fsm.Machine, lo: float, hi: float) -> str:
@@ -35,10 +40,10 @@ def scale_refusal(scale: float, sender: str, machine: fsm.Machine, lo: float, hi
 class Drive:
     """The command applied now, the control law and what it last sent."""
 
-    def __init__(self, cfg: SlaveConfig, bank: MotorBank, count: Callable[[str], None]) -> None:
-        """A drive of ``bank``'s motors; ``count`` raises a diagnostics counter."""
+    def __init__(self, cfg: SlaveConfig, bank: MotorBank, counters: Counters) -> None:
+        """A drive of ``bank``'s motors; it raises ``counters``."""
         self.bank = bank
-        self._count = count
+        self._count = counters.add
         self.scale_bounds = (cfg.teleop.scale_min, cfg.teleop.scale_max)
         self.default_scale = cfg.teleop.scale
         self.scale = cfg.teleop.scale
@@ -79,15 +84,36 @@ class Drive:
         else:
             self.scale = self.default_scale
 
+    def set_scale(self, queued: ScaleRequest, machine: fsm.Machine) -> None:
+        """Carry out (or refuse) a set_scale request, and answer it."""
+        req = queued.request
+        lo, hi = self.scale_bounds
+        why = scale_refusal(req.scale, req.sender, machine, lo, hi)
+        if why:
+            self._count(Counter.REJECTED_SET_SCALE)
+            log.warning("set_scale %g from %s refused: %s", req.scale, req.sender, why)
+        else:
+            if req.scale != self.scale:  # the teleop report publishes the change
+                self._count(Counter.SCALE_CHANGES)
+            log.info(
+                "set_scale: %s set the motion scale %g -> %g", req.sender, self.scale, req.scale
+            )
+            self.scale = req.scale
+        queued.answer(SetScaleReply(accepted=not why, scale=self.scale, reason=why))
+
+    def refuse(self, queued: ScaleRequest, why: str) -> None:
+        """Answer a set_scale request with a refusal (the slave is stopping)."""
+        queued.answer(SetScaleReply(accepted=False, scale=self.scale, reason=why))
+
     def command(self, machine: fsm.Machine, arrival: Arrival | None) -> Vector:
         """The joint velocities asked for now; ``arrival`` is a newly arrived owner command."""
         teleop = machine.state is FsmState.TELEOP
         if arrival is not None and teleop:
             self.last_cmd = arrival
             self.last_cmd_t = arrival.t
-            self._count("commands_applied")
+            self._count(Counter.COMMANDS_APPLIED)
             if not arrival.command.deadman:
-                self._count("deadman_released")
+                self._count(Counter.DEADMAN_RELEASED)
         last = self.last_cmd
         held = machine.paused or (last is not None and not last.command.deadman)
         if not teleop or last is None or held:
@@ -115,5 +141,5 @@ class Drive:
             speed_scale=speed_scale,
         )
         if any(self.output.limited) and not any(before.limited):
-            self._count("limit_hits")
+            self._count(Counter.LIMIT_HITS)
         return self.bank.command(self.output.speeds, now)

@@ -17,17 +17,21 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
+from flexbridge.common.counters import Counter
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import (
-    DIAGNOSTICS_COUNTERS,
     ServoJv,
     SetScale,
     SetScaleReply,
     StateCommand,
     StateCommandReply,
 )
+
+if TYPE_CHECKING:
+    from flexbridge.slave.counters import Counters
 
 log = logging.getLogger("flexbridge.slave")
 
@@ -38,8 +42,6 @@ SEQ_RATE_MAX_HZ = 2000.0
 """A master's seq may not run ahead of its own stamps faster than this (plus SEQ_SLACK):
 a seq far ahead of the last one is a forgery or a corruption, never a gap in the link."""
 SEQ_SLACK = 64
-COUNTERS = DIAGNOSTICS_COUNTERS
-"""Every counter in ``diagnostics.counters`` (documented in docs/protocol.md)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,13 +113,12 @@ Event = StateRequest | ScaleRequest | OwnerLost | TwinSeen
 class Inbox:
     """Everything Zenoh's threads hand to the loop; every method is thread-safe and brief."""
 
-    def __init__(self, keys: Keys, clock: Callable[[], float]) -> None:
-        """An empty inbox for the instrument of ``keys``; every counter starts at zero."""
+    def __init__(self, keys: Keys, clock: Callable[[], float], counters: Counters) -> None:
+        """An empty inbox for the instrument of ``keys``; it raises ``counters``."""
         self._keys = keys
         self._clock = clock
         self._lock = threading.Lock()
-        self.counters: collections.Counter[str] = collections.Counter()
-        """Every counter of ``diagnostics`` (guarded by the lock: raise them by :meth:`count`)."""
+        self._count = counters.add
         self.wake = threading.Event()
         self._latest: dict[str, Arrival] = {}
         self._last_seq: dict[str, int] = {}
@@ -125,11 +126,6 @@ class Inbox:
         self._owner: str | None = None
         self._pending: Arrival | None = None
         self._events: collections.deque[Event] = collections.deque()
-
-    def count(self, name: str, n: int = 1) -> None:
-        """Raise a counter."""
-        with self._lock:
-            self.counters[name] += n
 
     # --- from Zenoh ---
 
@@ -142,12 +138,12 @@ class Inbox:
         try:
             cmd = ServoJv.decode(payload)
         except ProtocolError:
-            self.count("rejected_malformed")
+            self._count(Counter.REJECTED_MALFORMED)
             return
         with self._lock:
             refused = self._refusal(cmd, key_id)
             if refused:
-                self.counters[refused] += 1
+                self._count(refused)
                 return
             self._last_seq[cmd.master] = cmd.seq
             arrival = Arrival(cmd, t)
@@ -155,28 +151,28 @@ class Inbox:
             if self._owner is None:
                 return
             if cmd.master != self._owner:
-                self.counters["rejected_not_owner"] += 1
+                self._count(Counter.REJECTED_NOT_OWNER)
                 return
             self._pending = arrival
         self.wake.set()
 
-    def _refusal(self, cmd: ServoJv, key_id: str | None) -> str | None:  # noqa: PLR0911 - one return per rule
+    def _refusal(self, cmd: ServoJv, key_id: str | None) -> Counter | None:  # noqa: PLR0911 - one return per rule
         """The counter of the rule ``cmd`` breaks, or None (call with the lock held)."""
         if cmd.master != key_id:
-            return "rejected_identity"
+            return Counter.REJECTED_IDENTITY
         if cmd.master not in self._alive:
-            return "rejected_no_token"
+            return Counter.REJECTED_NO_TOKEN
         if cmd.master not in self._latest and len(self._latest) >= MAX_MASTERS:
-            return "rejected_too_many_masters"
+            return Counter.REJECTED_TOO_MANY_MASTERS
         last = self._last_seq.get(cmd.master)
         if last is None:
             return None
         if cmd.seq <= last:
-            return "rejected_stale_seq"
+            return Counter.REJECTED_STALE_SEQ
         before = self._latest.get(cmd.master)
         span = max(0.0, cmd.stamp_mono - before.command.stamp_mono) if before else 0.0
         if cmd.seq - last > SEQ_SLACK + span * SEQ_RATE_MAX_HZ:
-            return "rejected_seq_jump"
+            return Counter.REJECTED_SEQ_JUMP
         return None
 
     def state_command(self, key: str, payload: bytes | None) -> tuple[StateCommand, str]:
@@ -192,7 +188,7 @@ class Inbox:
         try:
             return self._state_command(key, payload)
         except ProtocolError:
-            self.count("rejected_state_command")
+            self._count(Counter.REJECTED_STATE_COMMAND)
             raise
 
     def _state_command(self, key: str, payload: bytes | None) -> tuple[StateCommand, str]:
@@ -204,7 +200,7 @@ class Inbox:
             raise ProtocolError(f"{key}: not a state command key")
         commands, sender = allowed
         if command.sender != sender:
-            self.count("rejected_identity")
+            self._count(Counter.REJECTED_IDENTITY)
             raise ProtocolError(
                 f"sender = {command.sender!r} but the key is {sender!r}'s: a command is "
                 "accepted only on its sender's own key"
@@ -233,7 +229,7 @@ class Inbox:
                     "accepted only on its sender's own key"
                 )
         except ProtocolError:
-            self.count("rejected_set_scale")
+            self._count(Counter.REJECTED_SET_SCALE)
             raise
         return request
 
@@ -266,7 +262,7 @@ class Inbox:
     def on_twin(self, token: str) -> None:
         """Another slave's token for this instrument appeared."""
         with self._lock:
-            self.counters["twin_slaves"] += 1
+            self._count(Counter.TWIN_SLAVES)
             self._events.append(TwinSeen(token))
         self.wake.set()
 
@@ -327,8 +323,3 @@ class Inbox:
                 for a in self._latest.values()
                 if now - a.t <= fresh_s
             )
-
-    def snapshot_counters(self) -> dict[str, int]:
-        """A copy of every counter."""
-        with self._lock:
-            return {name: int(self.counters[name]) for name in COUNTERS}

@@ -21,6 +21,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass
 
+from flexbridge.common.counters import Counter
 from flexbridge.common.link import LinkStats, RoundTrips
 from flexbridge.common.messages import LinkPing, LinkPong
 from flexbridge.slave.config import LinkSettings
@@ -133,23 +134,23 @@ class Prober:
             self._by_seq[sent.seq] = sent
             return LinkPing(stamp_mono=now, seq=sent.seq, nonce=sent.nonce)
 
-    def answer(self, pong: LinkPong, key_id: str | None, now: float) -> str | None:
+    def answer(self, pong: LinkPong, key_id: str | None, now: float) -> Counter | None:
         """Time one answer; the counter of the rule it breaks, or None when it counts."""
         if pong.master != key_id:
-            return "rejected_identity"
+            return Counter.REJECTED_IDENTITY
         with self._lock:
             sent = self._by_seq.get(pong.seq)
             if sent is None or sent.nonce != pong.nonce:
-                return "rejected_link_pong"  # never sent, too old, or forged
+                return Counter.REJECTED_LINK_PONG  # never sent, too old, or forged
             seen = self._answered.get(pong.master)
             if seen is None:
                 if len(self._answered) >= MAX_PEERS:
-                    return "rejected_too_many_masters"
+                    return Counter.REJECTED_TOO_MANY_MASTERS
                 seen = self._answered[pong.master] = set()
                 self._trips[pong.master] = RoundTrips(self.cfg.window_s)
                 self._first[pong.master] = pong.seq
             if pong.seq in seen:
-                return "rejected_link_pong"  # a replay
+                return Counter.REJECTED_LINK_PONG  # a replay
             seen.add(pong.seq)
             self._trips[pong.master].add(now, now - sent.t)
             return None

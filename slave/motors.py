@@ -11,7 +11,8 @@ every cycle at 1 kHz. Each cycle the bank:
   4-byte read), or one motor's current sense;
 * reads the gripper's current every cycle, for the grasp-force estimate.
 
-Status flags are turned into fault causes by :func:`fault_from_status` (pure).
+Status flags are turned into fault causes by
+:func:`~flexbridge.slave.board_status.fault_from_status` (pure).
 """
 
 from __future__ import annotations
@@ -22,44 +23,21 @@ from dataclasses import dataclass, field
 
 from flexbridge.common.messages import BoardStatus
 from flexbridge.common.states import FaultCause
+from flexbridge.slave.board_status import fault_from_status
 from flexbridge.slave.config import MotorSettings, SlaveConfig
 from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.driver import BoardSetup, FirmwareVersion, Motoron
 from flexbridge.slave.motoron.errors import MotorBusError
-from flexbridge.slave.watchdog import frame_due
 
 _NACK = (errno.EREMOTEIO, errno.EIO, errno.ENXIO)
 _CHANGES_KEPT = 64
 """Speed changes kept per motor between two reads (a read takes them all, every cycle)."""
 
-# latched bits that mean the board stopped by itself or saw garbage
-_LATCHED_ERRORS = int(
-    p.Status.PROTOCOL_ERROR
-    | p.Status.CRC_ERROR
-    | p.Status.COMMAND_TIMEOUT_LATCHED
-    | p.Status.MOTOR_FAULT_LATCHED
-    | p.Status.NO_POWER_LATCHED
-)
 
-
-def fault_from_status(
-    flags: int, vin: float | None, min_vin_v: float
-) -> tuple[FaultCause, str] | None:
-    """The fault a board's status word and VIN report, most specific first, or None."""
-    s = p.Status
-    if flags & s.RESET:
-        return FaultCause.BOARD_RESET, "the board reset (its reset flag is set)"
-    if flags & (s.MOTOR_FAULTING | s.MOTOR_FAULT_LATCHED):
-        return FaultCause.MOTOR_FAULT, "a motor driver reports a fault"
-    if flags & (s.NO_POWER | s.NO_POWER_LATCHED):
-        return FaultCause.NO_POWER, "no motor power"
-    if vin is not None and vin < min_vin_v:
-        return FaultCause.LOW_VIN, f"VIN {vin:.1f} V is under the minimum {min_vin_v:g} V"
-    if flags & _LATCHED_ERRORS:
-        names = [f.name or "" for f in s if f & _LATCHED_ERRORS and flags & f]
-        return FaultCause.LATCHED_ERROR, "latched " + ", ".join(n.lower() for n in names)
-    return None
+def frame_due(target: list[int], sent: list[int], since_sent_s: float, keepalive_s: float) -> bool:
+    """A board's speeds are sent when they changed or the keep-alive interval has passed."""
+    return target != sent or since_sent_s >= keepalive_s
 
 
 def is_nack(e: MotorBusError) -> bool:

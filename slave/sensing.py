@@ -6,7 +6,7 @@ either side of the read, for milliseconds on a busy machine. Each motor's rate c
 from the times of its encoder's edges (:mod:`.velocity`), which the source stamps
 (the kernel, on the Pi), or else from the reads' midpoints. From two reads come the
 joints' estimate (:mod:`.estimate`), and the plausibility checks of
-:mod:`.watchdog` (a jump over the longest the interval can have been, motion that the
+:mod:`.plausibility` (a jump over the longest the interval can have been, motion that the
 speeds sent should have made over its best estimate). A check that fails is returned as
 what it found, never acted on here: the supervisor decides what it means.
 """
@@ -16,8 +16,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from flexbridge.common.counters import Counter
 from flexbridge.common.states import FaultCause
-from flexbridge.slave import watchdog
+from flexbridge.slave import motor_model, plausibility, verdict
 from flexbridge.slave.config import ROTATION_ROLES, SlaveConfig
 from flexbridge.slave.encoders import EncoderError, EncoderSource
 from flexbridge.slave.estimate import Estimate, estimate
@@ -65,10 +66,10 @@ class Implausible:
 
     role: str
     board: int
-    verdict: watchdog.Verdict
+    verdict: verdict.Verdict
 
 
-Finding = watchdog.Verdict | Implausible
+Finding = verdict.Verdict | Implausible
 """What a read can find: an encoder jump (a fault), or motion that went unseen."""
 
 
@@ -89,7 +90,7 @@ class Sensing:
         self.clock = clock
         e, b = cfg.encoders, cfg.boards
         self.limits = {
-            role: watchdog.MotionCheck(
+            role: plausibility.MotionCheck(
                 bound=e.unseen_travel_deg if role in ROTATION_ROLES else e.unseen_travel_mm,
                 credit=e.speed_credit,
                 accel=b.accel,
@@ -105,7 +106,7 @@ class Sensing:
         self.counts: dict[str, int] = {}
         self.read_t = ReadTime(0.0, 0.0)
         """When the encoders were last read (loop clock)."""
-        self.motion = {role: watchdog.MotionWatch() for role in bank.motors}
+        self.motion = {role: plausibility.MotionWatch() for role in bank.motors}
         self._sent = dict.fromkeys(bank.motors, 0)
         """Each motor's speed in effect at the last read (the start of the next interval)."""
         self.rps: dict[str, float] = dict.fromkeys(bank.motors, 0.0)
@@ -142,7 +143,7 @@ class Sensing:
         """The motors (of ``board``, or all) stopped: their predictions start again from rest."""
         for role, m in self.bank.motors.items():
             if board is None or m.board == board:
-                self.motion[role] = watchdog.MotionWatch()
+                self.motion[role] = plausibility.MotionWatch()
                 self.bank.take_changes(role, float("inf"))
                 self._sent[role] = self.bank.sent_speed(role)
 
@@ -204,18 +205,18 @@ class Sensing:
         for role, m in self.bank.motors.items():
             delta = counts[role] - self.counts[role]
             limits = self.limits[role]
-            jump = watchdog.jump_verdict(role, delta, longest_dt, limits.jump_counts_per_s)
+            jump = plausibility.jump_verdict(role, delta, longest_dt, limits.jump_counts_per_s)
             if jump is not None:
                 return jump
             board = self.bank.boards[m.board]
-            self.motion[role], unseen = watchdog.check_motion(
+            self.motion[role], unseen = plausibility.check_motion(
                 self.motion[role],
                 segments=segments[role],
                 measured=m.transmission.rate(delta),  # the travel of delta counts
                 vin_v=board.vin,
                 motor=m,
                 limits=limits,
-                held=watchdog.is_held(
+                held=motor_model.is_held(
                     self.bank.current_a.get(role, 0.0),
                     self.motion[role].speed,
                     board.vin,
@@ -227,13 +228,13 @@ class Sensing:
                 return Implausible(role, m.board, self._stuck(role, unseen))
         return None
 
-    def _stuck(self, role: str, unseen: float) -> watchdog.Verdict:
+    def _stuck(self, role: str, unseen: float) -> verdict.Verdict:
         unit = "deg" if role in ROTATION_ROLES else "mm"
-        return watchdog.Verdict(
+        return verdict.Verdict(
             FaultCause.ENCODER_STUCK,
             f"{role} encoder stuck or slipping: the speeds sent should have moved it "
             f"{unseen:.2f} {unit} more than its encoder reports (bound "
             f"{self.limits[role].bound:g} {unit}; sent speed "
             f"{self.bank.sent_speed(role):+d} of 800)",
-            "encoder_faults",
+            Counter.ENCODER_FAULTS,
         )

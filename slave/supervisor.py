@@ -1,12 +1,14 @@
 """The supervisor: the state machine carried out, and every fault named in one place.
 
-It applies the pure state machine (:mod:`.fsm`) and does what each outcome asks: the
-motors stopped first, the owner told to the inbox, the state's line in the journal and in
-systemd's status. It runs INIT's checks, answers state requests (with an audit entry for
-each), and turns every judgment into a FAULT with its true cause: the watchdog's verdicts
-(command silence, the owner's token, stalls, a board's own timeout), what sensing found,
-and any exception, in :meth:`Supervisor.faults_named`, the one place an exception becomes
-a named FAULT.
+It applies the pure state machine (:mod:`.fsm`) and stops the motors first when an
+outcome asks for it; everything else an outcome means for the other parts (the owner told
+to the inbox, the drive's new state, a state request's audit record and reply, the info
+reply encoded again) it returns as :data:`Effect` values, in order, for the node to carry
+out (:meth:`Supervisor.take_effects`). It runs INIT's checks, answers state requests,
+and turns every judgment into a FAULT with its true cause: the safety judgments'
+verdicts (command silence, the owner's token, stalls, a board's own timeout), what
+sensing found, and any exception, in :meth:`Supervisor.faults_named`, the one place an
+exception becomes a named FAULT.
 """
 
 from __future__ import annotations
@@ -14,22 +16,21 @@ from __future__ import annotations
 import contextlib
 import logging
 import traceback
-from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
-from flexbridge.common.errors import ProtocolError
-from flexbridge.common.messages import AuditEntry, SetScaleReply, StateCommandReply
+from flexbridge.common.counters import Counter
+from flexbridge.common.messages import StateCommandReply
 from flexbridge.common.states import Command, FaultCause, FsmState, crtk_view
-from flexbridge.slave import fsm, watchdog
-from flexbridge.slave.drive import scale_refusal
+from flexbridge.common.systemd import Notifier
+from flexbridge.slave import board_status, fsm, silence, stall
+from flexbridge.slave.counters import Counters
 from flexbridge.slave.encoders import EncoderError
-from flexbridge.slave.inbox import Arrival, OwnerLost, ScaleRequest, StateRequest, TwinSeen
+from flexbridge.slave.inbox import Arrival, Inbox, OwnerLost, StateRequest, TwinSeen
 from flexbridge.slave.motoron.errors import BoardCheckError, MotorBusError
-from flexbridge.slave.motors import is_nack
-from flexbridge.slave.sensing import Finding, Implausible
-
-if TYPE_CHECKING:  # the slave owns its supervisor; the type is only annotated here
-    from flexbridge.slave.node import Slave
+from flexbridge.slave.motors import MotorBank, is_nack
+from flexbridge.slave.sensing import Finding, Implausible, Sensing
+from flexbridge.slave.verdict import Verdict
 
 log = logging.getLogger("flexbridge.slave")
 
@@ -37,55 +38,145 @@ SILENCE_MEMORY_S = 10.0
 """How long after a command_timeout the slave waits for the master, to say who was silent."""
 
 
-class Supervisor:
-    """The slave's state machine and its judgments, carried out on the slave's parts."""
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """The machine changed: the owner, the drive and the reports follow.
 
-    def __init__(self, slave: Slave) -> None:
-        """The supervisor of ``slave``, in INIT."""
-        self.slave = slave
+    ``stopped``: the motors were stopped for it (the control law's state is gone).
+    """
+
+    before: fsm.Machine
+    after: fsm.Machine
+    stopped: bool
+
+
+@dataclass(frozen=True, slots=True)
+class AuditRecord:
+    """One state command and what became of it (diagnostics/audit)."""
+
+    stamp_mono: float
+    command: Command
+    sender: str
+    identity: str | None
+    accepted: bool
+    fsm_state: FsmState
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Answer:
+    """A state request's reply, sent once its audit record is out."""
+
+    request: StateRequest
+    outcome: fsm.Outcome
+    machine: fsm.Machine
+
+    def send(self) -> None:
+        """Reply to the request."""
+        m, o = self.machine, self.outcome
+        crtk, _ = crtk_view(m.state, paused=m.paused)
+        self.request.answer(
+            StateCommandReply(
+                command=self.request.command.command,
+                accepted=o.accepted,
+                state=crtk,
+                fsm_state=m.state,
+                reason=o.reason,
+            )
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class InfoChanged:
+    """INIT ran: the info reply must be encoded again (the boards' firmware, the limits)."""
+
+
+Effect = Transition | AuditRecord | Answer | InfoChanged
+"""What a decision of the supervisor asks of the other parts, in the order it was taken."""
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """The supervisor's bounds, from the configuration."""
+
+    command_timeout_s: float
+    board_timeout_s: float
+    period_s: float
+    simulated: bool
+    instrument: str
+
+
+class Supervisor:
+    """The slave's state machine and its judgments; its effects are returned, not applied."""
+
+    def __init__(
+        self,
+        limits: Limits,
+        *,
+        bank: MotorBank,
+        sensing: Sensing,
+        heard: Inbox,
+        counters: Counters,
+        notifier: Notifier,
+        clock: Callable[[], float],
+    ) -> None:
+        """A supervisor in INIT.
+
+        ``bank``: stopped first on a FAULT, configured and read by INIT and the board's
+        judgment; ``sensing``: primed by INIT; ``heard``: only asked who is alive and
+        what each master last sent.
+        """
+        self.limits = limits
+        self.bank = bank
+        self.sensing = sensing
+        self.heard = heard
+        self.counters = counters
+        self.notifier = notifier
+        self.clock = clock
         self.machine = fsm.Machine()
         self.homed = False
-        self.timeout_s = slave.cfg.watchdog.command_timeout_ms / 1000.0
-        self._audit_seq = 0
+        self.transitions = 0
+        """How many times the machine changed: the reports publish each change."""
+        self._effects: list[Effect] = []
         self._silence: tuple[Arrival, float] | None = None
         """The owner's last command before a command_timeout, and when the fault was."""
+
+    def take_effects(self) -> list[Effect]:
+        """The effects of the decisions since the last call, in order."""
+        effects, self._effects = self._effects, []
+        return effects
 
     # --- the state machine, carried out ---
 
     def apply(self, event: fsm.Event) -> fsm.Outcome:
-        """Step the state machine and carry out its outcome."""
-        s = self.slave
+        """Step the state machine; stop the motors first when the outcome asks for it."""
         before = self.machine
         self.machine, outcome = fsm.step(before, event)
         if outcome.stop_motors:
             self._stop_motors()
         m = self.machine
         if m.state is FsmState.FAULT and before.state is not FsmState.FAULT:
-            s.inbox.count("faults")
+            self.counters.add(Counter.FAULTS)
             log.error("FAULT: %s (%s)", m.fault, m.fault_detail)
-            s.notifier.status(f"FAULT {m.fault}: {m.fault_detail[:120]}")
+            self.notifier.status(f"FAULT {m.fault}: {m.fault_detail[:120]}")
+        if m != before or outcome.stop_motors:
+            self._effects.append(Transition(before, m, outcome.stop_motors))
         if m != before:
-            s.inbox.set_owner(m.owner)
-            s.reports.changed = True
-            heard = None
-            if m.state is FsmState.TELEOP:
-                latest = s.inbox.latest(m.owner or "")
-                heard = latest.t if latest else s.clock()
-            s.drive.new_state(heard)
+            self.transitions += 1
             log.info("state %s -> %s", before.state, m.state)
             if m.state is not FsmState.FAULT:
                 owner = f", owner {m.owner}" if m.owner else ""
-                s.notifier.status(f"{m.state}{owner}")
+                self.notifier.status(f"{m.state}{owner}")
         return outcome
 
     def fault(self, cause: FaultCause, detail: str) -> None:
         """Enter FAULT with ``cause`` (a no-op if already there)."""
         self.apply(fsm.FaultEvent(cause, detail))
 
-    def verdict(self, verdict: watchdog.Verdict) -> None:
+    def verdict(self, verdict: Verdict) -> None:
         """Enter FAULT for a judgment, raising its counter."""
-        if verdict.counter:
-            self.slave.inbox.count(verdict.counter)
+        if verdict.counter is not None:
+            self.counters.add(verdict.counter)
         self.fault(verdict.cause, verdict.detail)
 
     @contextlib.contextmanager
@@ -104,10 +195,9 @@ class Supervisor:
         and logs what a FAULT line alone would not tell (the traceback of an internal error).
         """
         if isinstance(e, MotorBusError):
-            self.slave.inbox.count("i2c_errors")
-            return (FaultCause.BOARD_MISSING if init and is_nack(e) else FaultCause.I2C_ERROR), str(
-                e
-            )
+            self.counters.add(Counter.I2C_ERRORS)
+            cause = FaultCause.BOARD_MISSING if init and is_nack(e) else FaultCause.I2C_ERROR
+            return cause, str(e)
         if init:
             if isinstance(e, BoardCheckError):
                 return e.cause, str(e)
@@ -119,33 +209,30 @@ class Supervisor:
         return FaultCause.INTERNAL_ERROR, f"{where}: {type(e).__name__}: {e}"
 
     def _stop_motors(self) -> None:
-        s = self.slave
-        s.drive.reset()
         if self.machine.state is FsmState.FAULT:
-            failed = s.bank.stop()
+            failed = self.bank.stop()
             if failed:
-                s.inbox.count("i2c_errors", len(failed))
+                self.counters.add(Counter.I2C_ERRORS, len(failed))
             return
         try:
-            s.bank.command({}, s.clock(), force=True)
+            self.bank.command({}, self.clock(), force=True)
         except MotorBusError as e:
-            s.bank.stop()
+            self.bank.stop()
             self.fault(*self.named(e, "stopping the motors"))
 
     def initialize(self) -> None:
         """INIT's checks; ends in IDLE or FAULT."""
-        s = self.slave
         cause: FaultCause | None = None
         detail = ""
         try:
-            s.bank.configure()
-            s.sensing.prime()
+            self.bank.configure()
+            self.sensing.prime()
         except Exception as e:
             cause, detail = self.named(e, "INIT", init=True)
-        s.sensing.at_rest()
+        self.sensing.at_rest()
         if cause is None:
             self.homed = True
-            for address, board in s.bank.boards.items():
+            for address, board in self.bank.boards.items():
                 log.debug(
                     "INIT: board 0x%02X firmware %s, VIN %s V, flags 0x%04X",
                     address,
@@ -153,149 +240,104 @@ class Supervisor:
                     board.vin,
                     board.flags,
                 )
-            log.debug("INIT: encoder counts %s", s.sensing.counts)
+            log.debug("INIT: encoder counts %s", self.sensing.counts)
         self.apply(fsm.InitDone(cause, detail))
-        s.reports.refresh_info()
+        self._effects.append(InfoChanged())
 
     # --- state requests and events ---
 
-    def events(self) -> None:
-        """Handle what the inbox queued: state requests, a twin slave, the owner's loss."""
-        s = self.slave
-        for event in s.inbox.take_events():
-            if isinstance(event, StateRequest):
-                self._handle(event)
-            elif isinstance(event, ScaleRequest):
-                self._set_scale(event)
-            elif isinstance(event, TwinSeen):
-                log.error("another slave declared itself for %s: %s", s.keys.base, event.token)
-                self.fault(
-                    FaultCause.TWIN_SLAVE,
-                    f"another slave declared itself for instrument {s.keys.instrument} "
-                    f"({event.token}): two slaves must never answer one master",
+    def on_event(self, event: StateRequest | OwnerLost | TwinSeen) -> None:
+        """Handle one event the inbox queued: a state request, a twin slave, the owner's loss."""
+        if isinstance(event, StateRequest):
+            self._handle(event)
+        elif isinstance(event, TwinSeen):
+            instrument = self.limits.instrument
+            log.error("another slave declared itself for %s: %s", instrument, event.token)
+            self.fault(
+                FaultCause.TWIN_SLAVE,
+                f"another slave declared itself for instrument {self.limits.instrument} "
+                f"({event.token}): two slaves must never answer one master",
+            )
+        elif self._teleop_of(event.master):
+            self.verdict(
+                Verdict(
+                    FaultCause.MASTER_LOST,
+                    f"master {event.master}'s liveliness token is gone",
+                    Counter.MASTER_LOST,
                 )
-            elif isinstance(event, OwnerLost) and self._teleop_of(event.master):
-                self.verdict(
-                    watchdog.Verdict(
-                        FaultCause.MASTER_LOST,
-                        f"master {event.master}'s liveliness token is gone",
-                        "master_lost",
-                    )
-                )
+            )
 
     def _teleop_of(self, master: str) -> bool:
         return self.machine.state is FsmState.TELEOP and master == self.machine.owner
 
     def _handle(self, request: StateRequest) -> None:
-        s = self.slave
         cmd = request.command
-        now = s.clock()
-        alive = s.inbox.is_alive(cmd.sender)
+        now = self.clock()
+        timeout_s = self.limits.command_timeout_s
+        alive = self.heard.is_alive(cmd.sender)
         if cmd.command in (Command.ENABLE, Command.RESUME):
-            latest = s.inbox.latest(cmd.sender)
-            streaming = latest is not None and now - latest.t <= self.timeout_s
+            latest = self.heard.latest(cmd.sender)
+            streaming = latest is not None and now - latest.t <= timeout_s
             neutral = latest is not None and latest.command.is_neutral
         else:
             streaming = True
-            neutral = s.inbox.inputs_neutral(now, self.timeout_s)
+            neutral = self.heard.inputs_neutral(now, timeout_s)
         outcome = self.apply(fsm.CommandEvent(cmd.command, cmd.sender, neutral, alive, streaming))
-        s.inbox.count("state_commands_accepted" if outcome.accepted else "state_commands_refused")
+        self.counters.add(
+            Counter.STATE_COMMANDS_ACCEPTED if outcome.accepted else Counter.STATE_COMMANDS_REFUSED
+        )
         if outcome.reinitialize:
             self.initialize()
-        crtk, _ = crtk_view(self.machine.state, paused=self.machine.paused)
-        self._audit(request, outcome)
-        request.answer(
-            StateCommandReply(
+        who = cmd.sender + (f" (certificate {request.identity})" if request.identity else "")
+        said = "accepted" if outcome.accepted else f"refused: {outcome.reason}"
+        (log.info if outcome.accepted else log.warning)(
+            "audit: %s from %s %s; now %s", cmd.command, who, said, self.machine.state
+        )
+        self._effects.append(
+            AuditRecord(
+                stamp_mono=self.clock(),
                 command=cmd.command,
+                sender=cmd.sender,
+                identity=request.identity,
                 accepted=outcome.accepted,
-                state=crtk,
                 fsm_state=self.machine.state,
                 reason=outcome.reason,
             )
         )
-
-    def _set_scale(self, queued: ScaleRequest) -> None:
-        s, req = self.slave, queued.request
-        lo, hi = s.drive.scale_bounds
-        why = scale_refusal(req.scale, req.sender, self.machine, lo, hi)
-        if why:
-            s.inbox.count("rejected_set_scale")
-            log.warning("set_scale %g from %s refused: %s", req.scale, req.sender, why)
-        else:
-            if req.scale != s.drive.scale:  # the teleop report publishes the change
-                s.inbox.count("scale_changes")
-            log.info(
-                "set_scale: %s set the motion scale %g -> %g", req.sender, s.drive.scale, req.scale
-            )
-            s.drive.scale = req.scale
-        queued.answer(SetScaleReply(accepted=not why, scale=s.drive.scale, reason=why))
-
-    def _audit(self, request: StateRequest, outcome: fsm.Outcome) -> None:
-        """One line in the journal and one message on diagnostics/audit, per state command."""
-        s = self.slave
-        cmd = request.command
-        who = cmd.sender + (f" (certificate {request.identity})" if request.identity else "")
-        verdict = "accepted" if outcome.accepted else f"refused: {outcome.reason}"
-        (log.info if outcome.accepted else log.warning)(
-            "audit: %s from %s %s; now %s", cmd.command, who, verdict, self.machine.state
-        )
-        self._audit_seq += 1
-        entry = AuditEntry(
-            stamp_mono=s.clock(),
-            stamp_epoch=s.wall_clock(),
-            seq=self._audit_seq,
-            command=cmd.command,
-            sender=cmd.sender,
-            identity=request.identity,
-            accepted=outcome.accepted,
-            fsm_state=self.machine.state,
-            reason=outcome.reason[:256],
-        )
-        try:
-            s.outbox.put(s.keys.audit, entry.encode())
-        except ProtocolError:
-            s.inbox.count("publish_errors")
-
-    def refuse_waiting(self, why: str) -> None:
-        """Answer every state request still queued with a refusal (the slave is stopping)."""
-        for event in self.slave.inbox.take_events():
-            if isinstance(event, StateRequest):
-                event.answer(None, why)
-            elif isinstance(event, ScaleRequest):
-                s = self.slave
-                event.answer(SetScaleReply(accepted=False, scale=s.drive.scale, reason=why))
+        self._effects.append(Answer(request, outcome, self.machine))
 
     # --- judgments ---
 
-    def judge(self, found: Finding | None) -> None:
+    def judge(self, found: Finding | None, last_stall: tuple[float, float] | None) -> None:
         """Act on what sensing found: an encoder jump, or motion that its board may explain."""
         if isinstance(found, Implausible):
-            s = self.slave
-            s.bank.read_status(found.board)
-            if self.judge_board(found.board, s.clock()):
+            self.bank.read_status(found.board)
+            if self.judge_board(found.board, self.clock(), last_stall):
                 return  # the board explains it: it stopped or failed
             self.verdict(found.verdict)
         elif found is not None:
             self.verdict(found)
 
-    def judge_board(self, address: int, now: float) -> bool:
-        """Act on a board's last status read; True when it showed something to act on."""
-        s = self.slave
-        board = s.bank.boards[address]
+    def judge_board(self, address: int, now: float, last_stall: tuple[float, float] | None) -> bool:
+        """Act on a board's last status read; True when it showed something to act on.
+
+        ``last_stall``: (seconds ago, seconds late) of the loop's worst recent late tick.
+        """
+        board = self.bank.boards[address]
         unfed = board.unfed_s(now)
-        action = watchdog.board_timeout_action(
+        action = board_status.board_timeout_action(
             self.machine.state,
             board.flags,
             address,
             unfed_s=unfed,
-            board_timeout_s=s.cfg.boards.command_timeout_ms / 1000.0,
-            last_stall=s.stats.last_stall(now),
-            simulated=s.hardware == "sim",
+            board_timeout_s=self.limits.board_timeout_s,
+            last_stall=last_stall,
+            simulated=self.limits.simulated,
         )
         if action == "clear":
-            s.bank.rearm(address)
-            s.sensing.at_rest(address)  # it stopped: the prediction starts again from rest
-            s.inbox.count("board_timeouts_cleared")
+            self.bank.rearm(address)
+            self.sensing.at_rest(address)  # it stopped: the prediction starts again from rest
+            self.counters.add(Counter.BOARD_TIMEOUTS_CLEARED)
             log.warning(
                 "board 0x%02X: its own command timeout latched while IDLE (the slave sent it "
                 "nothing for %.0f ms); every speed was zero already: cleared",
@@ -303,63 +345,64 @@ class Supervisor:
                 unfed * 1000,
             )
             return True
-        if isinstance(action, watchdog.Verdict):
+        if isinstance(action, Verdict):
             self.verdict(action)
             return True
-        found = s.bank.status_fault(address)
+        found = self.bank.status_fault(address)
         if found is None:
             return False
         cause, detail = found
         self.fault(cause, f"board 0x{address:02X}: {detail}")
         return True
 
-    def watch(self, now: float, arrival: Arrival | None, late_s: float) -> None:
-        """The owner's silence and liveliness, judged in TELEOP."""
+    def watch(self, now: float, heard_t: float, late_s: float) -> None:
+        """The owner's silence and liveliness, judged in TELEOP.
+
+        ``heard_t``: when the owner was last heard (its newest command's arrival).
+        """
         if self.machine.state is not FsmState.TELEOP:
             return
-        s = self.slave
         owner = self.machine.owner or ""
-        heard = arrival.t if arrival is not None else s.drive.last_cmd_t
-        verdict = watchdog.link_verdict(
+        found = silence.link_verdict(
             owner,
-            alive=s.inbox.is_alive(owner),
-            silent_s=now - heard,
-            timeout_s=self.timeout_s,
+            alive=self.heard.is_alive(owner),
+            silent_s=now - heard_t,
+            timeout_s=self.limits.command_timeout_s,
             tick_late_s=late_s,
-            period_s=s.period_s,
+            period_s=self.limits.period_s,
         )
-        if verdict is not None:
-            if verdict.cause is FaultCause.COMMAND_TIMEOUT:
-                last = s.inbox.latest(owner)
+        if found is not None:
+            if found.cause is FaultCause.COMMAND_TIMEOUT:
+                last = self.heard.latest(owner)
                 self._silence = (last, now) if last is not None else None
-            self.verdict(verdict)
+            self.verdict(found)
 
     def explain_silence(self, now: float) -> None:
         """After a command_timeout: once the master is heard again, say which side was silent."""
         if self._silence is None:
             return
         before, when = self._silence
-        latest = self.slave.inbox.latest(before.command.master)
+        latest = self.heard.latest(before.command.master)
         if latest is None or latest.t <= before.t:
             if now - when > SILENCE_MEMORY_S:
                 self._silence = None  # it never came back: nothing more to tell
             return
         self._silence = None
-        silence = watchdog.explain_silence(
+        told = silence.explain_silence(
             before.command.master,
             seq_gap=latest.command.seq - before.command.seq,
             stamp_gap_s=latest.command.stamp_mono - before.command.stamp_mono,
             arrival_gap_s=latest.t - before.t,
         )
-        self.slave.inbox.count(f"silences_{silence.side}_side")
-        self.slave.inbox.count(f"silences_{silence.kind}")
-        log.warning("command_timeout explained: %s", silence.text)
+        for counter in told.counters:
+            self.counters.add(counter)
+        log.warning("command_timeout explained: %s", told.text)
 
     def late(self, late_s: float, overrun_s: float, cause: str) -> None:
         """A cycle ran ``late_s`` late, over ``overrun_s``: a FAULT where a joint may move."""
-        verdict = watchdog.overrun_verdict(late_s, overrun_s, self.machine.state, cause)
-        if verdict is not None:
-            self.verdict(verdict)
+        found = stall.overrun_verdict(late_s, overrun_s, self.machine.state, cause)
+        if found is not None:
+            self.verdict(found)
         else:
             log.warning(
                 "the slave stalled: a cycle ran %.1f ms late in %s: %s (every "

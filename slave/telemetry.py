@@ -1,11 +1,17 @@
-"""Telemetry: the slave's messages, when each is due, and the one outbox they leave by.
+"""Telemetry: the slave's messages, built from one value per tick, and when each is due.
 
-operating_state on every change and at ``publish.state_rate_hz``; setpoint_js,
-measured_js, jaw/measured_js and jaw/scissor at ``publish.telemetry_rate_hz`` (and
-setpoint_js at once for a command applied between ticks, the master's round trip);
-diagnostics at ``publish.diagnostics_rate_hz``. Every publication goes through the
-:class:`Outbox`, which counts a failure once and never lets it stop the loop. The loop's
-timing (:class:`LoopStats`) and ``--trace`` (:class:`Trace`) are kept here too.
+The node hands :class:`Telemetry` a :class:`Snapshot` (the machine, the owner's latest
+command, the estimate, the control output, the currents, and when diagnostics are due the
+counters, the boards and the loop's timing); it returns the messages due, encoded, and
+keeps every sequence number. It is the one place the slave's publications are built:
+operating_state on every change and at ``publish.state_rate_hz``; teleop on every change;
+setpoint_js, measured_js, jaw/measured_js and jaw/scissor at ``publish.telemetry_rate_hz``
+(and setpoint_js at once for a command applied between ticks, the master's round trip);
+diagnostics at ``publish.diagnostics_rate_hz``; the link's verdict and each state
+command's audit record. (link/ping is the prober's: its seq is the key a pong is matched
+by.) Every publication goes through the :class:`Outbox`, which counts a failure once and
+never lets it stop the loop. The loop's timing (:class:`LoopStats`) and ``--trace``
+(:class:`Trace`) are kept here too.
 """
 
 from __future__ import annotations
@@ -14,15 +20,18 @@ import collections
 import logging
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from flexbridge.common import __version__
 from flexbridge.common.config import to_dict
+from flexbridge.common.counters import Counter
 from flexbridge.common.errors import ProtocolError
 from flexbridge.common.messages import (
     STATE_PAYLOADS,
+    AuditEntry,
+    BoardStatus,
     Diagnostics,
     Info,
     JawMeasuredJs,
@@ -35,10 +44,20 @@ from flexbridge.common.messages import (
     Teleop,
 )
 from flexbridge.common.states import JAW_NAME, JOINT_NAMES, FsmState, crtk_view
-from flexbridge.slave.estimate import efforts, grasp_force_n, jaw_rate, joint_velocities
-
-if TYPE_CHECKING:  # the slave owns its telemetry; the type is only annotated here
-    from flexbridge.slave.node import Slave
+from flexbridge.slave import fsm
+from flexbridge.slave.config import SlaveConfig
+from flexbridge.slave.control import ControlOutput
+from flexbridge.slave.counters import Counters
+from flexbridge.slave.estimate import (
+    Estimate,
+    efforts,
+    grasp_force_n,
+    jaw_rate,
+    joint_velocities,
+)
+from flexbridge.slave.inbox import Arrival
+from flexbridge.slave.link import LinkVerdict
+from flexbridge.slave.supervisor import AuditRecord
 
 log = logging.getLogger("flexbridge.slave")
 
@@ -104,6 +123,14 @@ class LoopStats:
         if w is None or now - w[0] > STALL_MEMORY_S or late_s >= w[1]:
             self.worst_late = (now, late_s)
 
+    def window(self) -> tuple[float, float]:
+        """(mean, worst) period since the last call, in seconds; starts a new window."""
+        periods = self.periods
+        mean = sum(periods) / len(periods) if periods else 0.0
+        worst = max(periods) if periods else 0.0
+        periods.clear()
+        return mean, worst
+
     def last_stall(self, now: float) -> tuple[float, float] | None:
         """(seconds ago, seconds late) of the worst recent late tick, if any."""
         w = self.worst_late
@@ -120,9 +147,9 @@ class Outbox:
     slave is not attached to a session) nor after :meth:`close`.
     """
 
-    def __init__(self, count: Callable[[str], None], trace: Trace | None) -> None:
-        """An outbox with no publisher yet; ``count`` raises a diagnostics counter."""
-        self._count = count
+    def __init__(self, counters: Counters, trace: Trace | None) -> None:
+        """An outbox with no publisher yet; a failure raises ``publish_errors``."""
+        self._count = counters.add
         self._trace = trace
         self._publishers: dict[str, Any] = {}
 
@@ -147,7 +174,7 @@ class Outbox:
         try:
             pub.put(payload)
         except Exception:  # a publication must never stop the loop
-            self._count("publish_errors")
+            self._count(Counter.PUBLISH_ERRORS)
             log.exception("publishing %s failed", key)
             return False
         if self._trace is not None:
@@ -155,24 +182,93 @@ class Outbox:
         return True
 
 
-class Telemetry:
-    """The slave's messages, built from its parts, and when each is due."""
+@dataclass(frozen=True, slots=True)
+class Health:
+    """What diagnostics reports: taken only when they are due.
 
-    def __init__(self, slave: Slave) -> None:
-        """Telemetry of ``slave`` (read, never changed, but for the sequence numbers)."""
-        self.slave = slave
-        self.cfg = slave.cfg
-        self.keys = slave.keys
-        self.wall_clock = slave.wall_clock
+    Attributes:
+        counters: every diagnostics counter, by its wire name.
+        boards: every board's status.
+        period_mean_s: the loop's mean period since the last report.
+        period_max_s: its longest.
+        overruns: late ticks since start.
+    """
+
+    counters: dict[str, int]
+    boards: tuple[BoardStatus, ...]
+    period_mean_s: float
+    period_max_s: float
+    overruns: int
+
+
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """The slave at one instant, as its messages report it.
+
+    Attributes:
+        now: the loop clock (every message's ``stamp_mono``).
+        epoch: the wall clock (``stamp_epoch``).
+        machine: the state machine.
+        transitions: how many times it changed since start (a change is published at once).
+        homed: INIT's pose is the reference.
+        masters: the live masters, sorted.
+        owner_latest: in TELEOP, the owner's newest valid command.
+        applied_cmd: in TELEOP, the owner's command applied now.
+        scale: the motion scale in force.
+        output: the control law's last output.
+        estimate: the encoders' estimate (None before INIT read them).
+        rps: each motor's measured shaft speed.
+        current_a: each motor's current, where it is read.
+        health: the diagnostics' part, when they are due (None otherwise).
+    """
+
+    now: float
+    epoch: float
+    machine: fsm.Machine
+    transitions: int
+    homed: bool
+    masters: tuple[str, ...]
+    owner_latest: Arrival | None
+    applied_cmd: Arrival | None
+    scale: float
+    output: ControlOutput
+    estimate: Estimate | None
+    rps: Mapping[str, float]
+    current_a: Mapping[str, float]
+    health: Health | None = None
+
+
+class Telemetry:
+    """The slave's messages, from one :class:`Snapshot` each, and when each is due."""
+
+    def __init__(
+        self,
+        cfg: SlaveConfig,
+        counters: Counters,
+        *,
+        hardware: str,
+        slider_limits_m: tuple[float, float],
+    ) -> None:
+        """Telemetry by ``cfg``; an encoding failure raises ``publish_errors``."""
+        self.cfg = cfg
+        self.keys = cfg.instrument.keys
+        self._count = counters.add
+        self.hardware = hardware
+        self.slider_limits_m = slider_limits_m
+        self.timeout_s = cfg.watchdog.command_timeout_ms / 1000.0
+        self.scale_bounds = (cfg.teleop.scale_min, cfg.teleop.scale_max)
+        self._motors = dict(cfg.motors.enabled())
         self._state_seq = 0
+        self._teleop_seq = 0
+        self._link_seq = 0
+        self._audit_seq = 0
         self._last_state_pub = -1e9
         self._last_telemetry = -1e9
         self._last_diag = -1e9
-        self.changed = True
-        """The state changed since operating_state was last published: publish it now."""
-        self._info: bytes | None = None
-        self._teleop_seq = 0
+        self._published_transitions = -1
         self._teleop_last: tuple[object, ...] | None = None
+        self._info: bytes | None = None
+        self._firmware: dict[int, object] = {}
 
     def published_keys(self) -> dict[str, type[Message]]:
         """Every key the slave publishes on, and its message type."""
@@ -180,52 +276,50 @@ class Telemetry:
         state = {f"{k.base}/{cls.KEY}": cls for cls in STATE_PAYLOADS}
         return {**state, k.link_quality("slave"): LinkQuality}
 
-    def operating_state(self, now: float) -> OperatingState:
-        """The operating_state message for now."""
-        s = self.slave
-        m = s.supervisor.machine
+    # --- the messages, one per function ---
+
+    def operating_state(self, snap: Snapshot) -> OperatingState:
+        """The operating_state message."""
+        m = snap.machine
         crtk, busy = crtk_view(m.state, paused=m.paused)
         self._state_seq += 1
         return OperatingState(
-            stamp_mono=now,
-            stamp_epoch=self.wall_clock(),
+            stamp_mono=snap.now,
+            stamp_epoch=snap.epoch,
             seq=self._state_seq,
             state=crtk,
-            is_homed=s.supervisor.homed,
+            is_homed=snap.homed,
             is_busy=busy,
             fsm_state=m.state,
             fault=m.fault,
             fault_detail=m.fault_detail[:200],
             owner=m.owner,
-            masters=s.inbox.alive_masters()[:32],
+            masters=snap.masters[:32],
         )
 
-    def teleop_view(self, now: float) -> tuple[str | None, bool, bool, float]:
-        """(owner, operator present, following, scale): what ``teleop`` reports now.
+    def teleop_view(self, snap: Snapshot) -> tuple[str | None, bool, bool, float]:
+        """(owner, operator present, following, scale): what ``teleop`` reports.
 
         The operator is present while the owner's latest command, within the command
         timeout, holds the deadman; the instrument follows while, besides, it is in TELEOP
         and not paused.
         """
-        s = self.slave
-        m = s.supervisor.machine
+        m = snap.machine
         owner = m.owner if m.state is FsmState.TELEOP else None
-        latest = s.inbox.latest(owner) if owner else None
+        latest = snap.owner_latest if owner else None
         present = (
-            latest is not None
-            and latest.command.deadman
-            and now - latest.t <= s.supervisor.timeout_s
+            latest is not None and latest.command.deadman and snap.now - latest.t <= self.timeout_s
         )
-        return owner, present, present and not m.paused, s.drive.scale
+        return owner, present, present and not m.paused, snap.scale
 
-    def teleop(self, now: float) -> Teleop:
-        """The teleop message for now."""
-        owner, present, following, scale = self.teleop_view(now)
-        lo, hi = self.slave.drive.scale_bounds
+    def teleop(self, snap: Snapshot) -> Teleop:
+        """The teleop message."""
+        owner, present, following, scale = self.teleop_view(snap)
+        lo, hi = self.scale_bounds
         self._teleop_seq += 1
         return Teleop(
-            stamp_mono=now,
-            stamp_epoch=self.wall_clock(),
+            stamp_mono=snap.now,
+            stamp_epoch=snap.epoch,
             seq=self._teleop_seq,
             master=owner,
             operator_present=present,
@@ -235,38 +329,35 @@ class Telemetry:
             scale_max=hi,
         )
 
-    def setpoint(self, now: float) -> SetpointJs:
-        """The velocities applied now, with the applied command's seq, stamp and master.
+    def setpoint(self, snap: Snapshot) -> SetpointJs:
+        """The velocities applied, with the applied command's seq, stamp and master.
 
         Outside TELEOP no command is applied: seq, cmd_stamp_mono and master are then None.
         """
-        s = self.slave
-        teleop = s.supervisor.machine.state is FsmState.TELEOP
-        last = s.drive.last_cmd
+        teleop = snap.machine.state is FsmState.TELEOP
+        last = snap.applied_cmd
         cmd = last.command if teleop and last is not None else None
         return SetpointJs(
-            stamp_mono=now,
-            stamp_epoch=self.wall_clock(),
+            stamp_mono=snap.now,
+            stamp_epoch=snap.epoch,
             name=JOINT_NAMES,
-            velocity=s.drive.output.applied,
-            limited=s.drive.output.limited,
+            velocity=snap.output.applied,
+            limited=snap.output.limited,
             seq=cmd.seq if cmd else None,
             cmd_stamp_mono=cmd.stamp_mono if cmd else None,
             master=cmd.master if cmd else None,
         )
 
-    def messages(self, now: float) -> list[tuple[str, bytes]]:
-        """setpoint_js (first), measured_js, jaw/measured_js and jaw/scissor for now."""
-        s = self.slave
-        out: list[tuple[str, bytes]] = [(self.keys.setpoint_js, self.setpoint(now).encode())]
-        est = s.sensing.est
+    def messages(self, snap: Snapshot) -> list[tuple[str, bytes]]:
+        """setpoint_js (first), measured_js, jaw/measured_js and jaw/scissor."""
+        out: list[tuple[str, bytes]] = [(self.keys.setpoint_js, self.setpoint(snap).encode())]
+        est = snap.estimate
         if est is None:
             return out
-        epoch = self.wall_clock()
-        c = self.cfg
-        duty = s.drive.output.duty
-        velocity = joint_velocities(s.sensing.rps, c.motors, est.position[0], c.bending.geometry)
-        effort = efforts(s.bank.current_a, duty, c.motors, c.bending.geometry)
+        now, epoch, c = snap.now, snap.epoch, self.cfg
+        duty = snap.output.duty
+        velocity = joint_velocities(snap.rps, c.motors, est.position[0], c.bending.geometry)
+        effort = efforts(snap.current_a, duty, c.motors, c.bending.geometry)
         try:
             measured = MeasuredJs(
                 stamp_mono=now,
@@ -278,13 +369,13 @@ class Telemetry:
             )
             out.append((self.keys.measured_js, measured.encode()))
         except ProtocolError:
-            s.inbox.count("publish_errors")
+            self._count(Counter.PUBLISH_ERRORS)
         if est.jaw is None:
             return out
-        current = s.bank.current_a.get("gripper")
+        current = snap.current_a.get("gripper")
         force = None
         if current is not None:
-            gripper = s.bank.motors["gripper"]
+            gripper = self._motors["gripper"]
             force = grasp_force_n(current, duty.get("gripper", 0.0) < 0, est.jaw, gripper)
         rate = jaw_rate(est.jaw, velocity[2] if velocity else None, c.gripper.geometry)
         try:
@@ -308,100 +399,148 @@ class Telemetry:
             )
             out.append((self.keys.jaw_scissor, scissor.encode()))
         except ProtocolError:
-            s.inbox.count("publish_errors")
+            self._count(Counter.PUBLISH_ERRORS)
         return out
 
-    def diagnostics(self, now: float) -> Diagnostics:
-        """The diagnostics message for now (resets the period window)."""
-        s = self.slave
-        stats = s.stats
-        periods = stats.periods
-        mean = sum(periods) / len(periods) if periods else 0.0
-        worst = max(periods) if periods else 0.0
-        periods.clear()
-        counters = s.inbox.snapshot_counters()
-        counters["i2c_errors"] = max(counters["i2c_errors"], s.bank.errors())
-        counters["encoder_edges_missed"] = s.encoders.errors()
+    def diagnostics(self, snap: Snapshot) -> Diagnostics:
+        """The diagnostics message (the snapshot must hold its :class:`Health`).
+
+        Raises:
+            ValueError: the snapshot was taken without its health.
+        """
+        h = snap.health
+        if h is None:
+            raise ValueError("a diagnostics report needs a snapshot taken with its health")
         log.debug(
             "loop: period mean %.2f ms, max %.2f ms, overruns %d; nonzero counters %s",
-            mean * 1000,
-            worst * 1000,
-            stats.overruns,
-            {k: v for k, v in counters.items() if v},
+            h.period_mean_s * 1000,
+            h.period_max_s * 1000,
+            h.overruns,
+            {k: v for k, v in h.counters.items() if v},
         )
         return Diagnostics(
-            stamp_mono=now,
-            stamp_epoch=self.wall_clock(),
+            stamp_mono=snap.now,
+            stamp_epoch=snap.epoch,
             loop_rate_hz=self.cfg.loop.rate_hz,
-            loop_period_mean_ms=min(mean * 1000, 60_000.0),
-            loop_period_max_ms=min(worst * 1000, 60_000.0),
-            loop_overruns=stats.overruns,
-            counters=counters,
-            boards=s.bank.statuses(),
+            loop_period_mean_ms=min(h.period_mean_s * 1000, 60_000.0),
+            loop_period_max_ms=min(h.period_max_s * 1000, 60_000.0),
+            loop_overruns=h.overruns,
+            counters=h.counters,
+            boards=h.boards,
         )
 
-    def info(self) -> Info:
-        """The reply of the info queryable."""
-        s = self.slave
+    def link_quality(
+        self, now: float, epoch: float, peer: str | None, v: LinkVerdict
+    ) -> tuple[str, bytes]:
+        """The slave's verdict on the followed master's link (link/quality/slave)."""
+        self._link_seq += 1
+        msg = LinkQuality(
+            stamp_mono=now,
+            stamp_epoch=epoch,
+            seq=self._link_seq,
+            observer="slave",
+            peer=peer,
+            window_s=self.cfg.link.window_s,
+            samples=v.stats.samples,
+            rtt_p50_s=v.stats.rtt_p50_s,
+            rtt_p90_s=v.stats.rtt_p90_s,
+            jitter_s=v.stats.jitter_s,
+            loss=v.loss,
+            speed_scale=v.scale,
+            reason=v.reason,
+        )
+        return self.keys.link_quality("slave"), msg.encode()
+
+    def audit(self, record: AuditRecord, epoch: float) -> tuple[str, bytes] | None:
+        """A state command's audit entry (diagnostics/audit); None when it cannot be encoded."""
+        self._audit_seq += 1
+        entry = AuditEntry(
+            stamp_mono=record.stamp_mono,
+            stamp_epoch=epoch,
+            seq=self._audit_seq,
+            command=record.command,
+            sender=record.sender,
+            identity=record.identity,
+            accepted=record.accepted,
+            fsm_state=record.fsm_state,
+            reason=record.reason[:256],
+        )
+        try:
+            return self.keys.audit, entry.encode()
+        except ProtocolError:
+            self._count(Counter.PUBLISH_ERRORS)
+            return None
+
+    def info(self, firmware: Mapping[int, object]) -> Info:
+        """The reply of the info queryable; ``firmware``: each board's, by address."""
         c = self.cfg
-        limits = s.drive.limits
+        lower, upper = self.slider_limits_m
         return Info(
             instrument=c.instrument.id,
             software={
                 "flexbridge": __version__,
                 "python": platform.python_version(),
-                "hardware": s.hardware,
-                "firmware": {
-                    f"0x{a:02X}": str(b.firmware) if b.firmware else None
-                    for a, b in s.bank.boards.items()
-                },
+                "hardware": self.hardware,
+                "firmware": {f"0x{a:02X}": str(f) if f else None for a, f in firmware.items()},
             },
             config=to_dict(c),
             model={
                 "gripper": to_dict(c.gripper.geometry),
                 "bending": to_dict(c.bending.geometry),
                 "body": to_dict(c.body),
-                "slider_limits_m": [limits.lower[2], limits.upper[2]],
+                "slider_limits_m": [lower, upper],
             },
         )
 
-    def refresh_info(self) -> None:
+    def refresh_info(self, firmware: Mapping[int, object]) -> None:
         """Encode the info reply again (after INIT), so that a query is answered at once."""
+        self._firmware = dict(firmware)
         try:
-            self._info = self.info().encode()
+            self._info = self.info(firmware).encode()
         except ProtocolError:
             self._info = None
 
     def info_payload(self) -> bytes:
-        """The info reply's bytes, encoded once per INIT (a query is answered at once)."""
-        if self._info is None:
-            self._info = self.info().encode()
-        return self._info
+        """The info reply's bytes, encoded at INIT (a query is answered at once).
 
-    def echo(self, now: float) -> None:
-        """Publish setpoint_js at once for a command just applied (the master's RTT)."""
-        self.slave.outbox.put(self.keys.setpoint_js, self.setpoint(now).encode())
+        Raises:
+            ProtocolError: it could not be encoded.
+        """
+        info = self._info
+        if info is None:
+            info = self.info(self._firmware).encode()
+        return info
 
-    def publish(self, now: float) -> None:
-        """Publish what is due: operating_state, the telemetry, diagnostics."""
-        outbox, k, rates = self.slave.outbox, self.keys, self.cfg.publish
-        if not outbox.is_open:
-            return
-        view = self.teleop_view(now)
+    # --- when each is due ---
+
+    def diagnostics_due(self, now: float) -> bool:
+        """Whether :meth:`due` at ``now`` reports diagnostics (take the health then)."""
+        return now - self._last_diag >= 1.0 / self.cfg.publish.diagnostics_rate_hz
+
+    def echo(self, snap: Snapshot) -> tuple[str, bytes]:
+        """setpoint_js at once, for a command just applied (the master's round trip)."""
+        return self.keys.setpoint_js, self.setpoint(snap).encode()
+
+    def due(self, snap: Snapshot) -> list[tuple[str, bytes]]:
+        """The messages due at the snapshot's time.
+
+        operating_state, teleop, the telemetry, diagnostics: in that order.
+        """
+        k, rates, now = self.keys, self.cfg.publish, snap.now
+        out: list[tuple[str, bytes]] = []
+        view = self.teleop_view(snap)
         periodic = now - self._last_state_pub >= 1.0 / rates.state_rate_hz
-        if self.changed or periodic:
-            outbox.put(k.operating_state, self.operating_state(now).encode())
+        if snap.transitions != self._published_transitions or periodic:
+            out.append((k.operating_state, self.operating_state(snap).encode()))
             self._last_state_pub = now
-            self.changed = False
+            self._published_transitions = snap.transitions
         if periodic or view != self._teleop_last:
-            outbox.put(k.teleop, self.teleop(now).encode())
+            out.append((k.teleop, self.teleop(snap).encode()))
             self._teleop_last = view
         if now - self._last_telemetry >= 1.0 / rates.telemetry_rate_hz - 1e-4:
-            trace = self.slave.trace
-            for key, payload in self.messages(now):
-                if outbox.put(key, payload) and trace is not None and key == k.measured_js:
-                    trace.measured_stamps.append(now)
+            out.extend(self.messages(snap))
             self._last_telemetry = now
-        if now - self._last_diag >= 1.0 / rates.diagnostics_rate_hz:
-            outbox.put(k.diagnostics, self.diagnostics(now).encode())
+        if snap.health is not None and self.diagnostics_due(now):
+            out.append((k.diagnostics, self.diagnostics(snap).encode()))
             self._last_diag = now
+        return out

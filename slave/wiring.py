@@ -9,11 +9,20 @@ at INIT. Everything declared is undeclared in reverse order when the block ends.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Iterator
+from typing import Any
 
+from flexbridge.common.counters import Counter
 from flexbridge.common.errors import IdentityInUseError, ProtocolError
-from flexbridge.common.messages import Info, LinkPing, LinkPong, SetScaleReply, StateCommandReply
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import (
+    Info,
+    LinkPing,
+    LinkPong,
+    Message,
+    SetScaleReply,
+    StateCommandReply,
+)
 from flexbridge.common.session import (
     Declarations,
     command_qos,
@@ -21,18 +30,19 @@ from flexbridge.common.session import (
     payload_encoding,
     state_qos,
 )
+from flexbridge.common.states import Command
+from flexbridge.slave.counters import Counters
+from flexbridge.slave.inbox import Inbox
+from flexbridge.slave.link import Prober
+from flexbridge.slave.telemetry import Outbox
 
-if TYPE_CHECKING:  # the slave owns its wiring; the type is only annotated here
-    from flexbridge.slave.node import Slave
 
-
-def _refuse_twin(slave: Slave, live: Any) -> None:
+def _refuse_twin(k: Keys, live: Any) -> None:
     """Refuse to start beside a live slave of the same instrument.
 
     Raises:
         IdentityInUseError: another slave's token answers.
     """
-    k = slave.keys
     twins = [str(r.ok.key_expr) for r in live.get(k.alive_slaves, timeout=0.5) if r.ok]
     if twins:
         raise IdentityInUseError(
@@ -45,47 +55,61 @@ def _refuse_twin(slave: Slave, live: Any) -> None:
 class _Callbacks:
     """Zenoh's side of the slave: each method is one subscriber's or queryable's callback."""
 
-    def __init__(self, slave: Slave, own_token: str) -> None:
-        self.slave = slave
-        self.keys = slave.keys
+    def __init__(
+        self,
+        *,
+        keys: Keys,
+        inbox: Inbox,
+        prober: Prober,
+        counters: Counters,
+        clock: Callable[[], float],
+        identity_of: Callable[[Command, str], str | None] | None,
+        info_payload: Callable[[], bytes],
+        own_token: str,
+    ) -> None:
+        self.keys = keys
+        self.inbox = inbox
+        self.prober = prober
+        self.counters = counters
+        self.clock = clock
+        self.identity_of = identity_of
+        self.info_payload = info_payload
         self.own_token = own_token
 
     def servo(self, sample: Any) -> None:
         key_id = self.keys.last_chunk(str(sample.key_expr), "servo_jv")
-        self.slave.inbox.on_servo_jv(key_id, bytes(sample.payload.to_bytes()))
+        self.inbox.on_servo_jv(key_id, bytes(sample.payload.to_bytes()))
 
     def master_token(self, sample: Any) -> None:
         master = self.keys.last_chunk(str(sample.key_expr), "alive/master")
         if master is not None:
             alive = is_put(sample)
-            self.slave.inbox.on_liveliness(master, alive)
+            self.inbox.on_liveliness(master, alive)
             if not alive:
-                self.slave.link.prober.forget(master)
+                self.prober.forget(master)
 
     def slave_token(self, sample: Any) -> None:
         key = str(sample.key_expr)
         if key != self.own_token and is_put(sample):
-            self.slave.inbox.on_twin(key)
+            self.inbox.on_twin(key)
 
     def pong(self, sample: Any) -> None:
-        s = self.slave
-        now = s.clock()
+        now = self.clock()
         try:
             pong = LinkPong.decode(bytes(sample.payload.to_bytes()))
         except ProtocolError:
-            s.inbox.count("rejected_malformed")
+            self.counters.add(Counter.REJECTED_MALFORMED)
             return
         key_id = self.keys.last_chunk(str(sample.key_expr), "link/pong")
-        refused = s.link.prober.answer(pong, key_id, now)
-        if refused:
-            s.inbox.count(refused)
+        refused = self.prober.answer(pong, key_id, now)
+        if refused is not None:
+            self.counters.add(refused)
 
     def state_command(self, query: Any) -> None:
-        s = self.slave
         payload = query.payload
         try:
             raw = None if payload is None else bytes(payload.to_bytes())
-            command, sender = s.inbox.state_command(str(query.key_expr), raw)
+            command, sender = self.inbox.state_command(str(query.key_expr), raw)
         except ProtocolError as e:
             with query:
                 query.reply_err(str(e).encode())
@@ -102,15 +126,14 @@ class _Callbacks:
                         encoding=payload_encoding(StateCommandReply),
                     )
 
-        identity = s.identity_of(command.command, sender) if s.identity_of else None
-        s.inbox.submit(command, respond, identity)
+        identity = self.identity_of(command.command, sender) if self.identity_of else None
+        self.inbox.submit(command, respond, identity)
 
     def set_scale(self, query: Any) -> None:
-        s = self.slave
         payload = query.payload
         try:
             raw = None if payload is None else bytes(payload.to_bytes())
-            request = s.inbox.set_scale(str(query.key_expr), raw)
+            request = self.inbox.set_scale(str(query.key_expr), raw)
         except ProtocolError as e:
             with query:
                 query.reply_err(str(e).encode())
@@ -122,14 +145,14 @@ class _Callbacks:
                     query.key_expr, reply.encode(), encoding=payload_encoding(SetScaleReply)
                 )
 
-        s.inbox.submit_scale(request, respond)
+        self.inbox.submit_scale(request, respond)
 
     def info(self, query: Any) -> None:
         with query:
             try:
                 query.reply(
                     query.key_expr,
-                    self.slave.reports.info_payload(),
+                    self.info_payload(),
                     encoding=payload_encoding(Info),
                 )
             except ProtocolError as e:
@@ -137,17 +160,41 @@ class _Callbacks:
 
 
 @contextlib.contextmanager
-def attached(slave: Slave, session: Any) -> Iterator[None]:
+def attached(
+    session: Any,
+    *,
+    keys: Keys,
+    inbox: Inbox,
+    prober: Prober,
+    counters: Counters,
+    clock: Callable[[], float],
+    identity_of: Callable[[Command, str], str | None] | None,
+    info_payload: Callable[[], bytes],
+    published: dict[str, type[Message]],
+    outbox: Outbox,
+) -> Iterator[None]:
     """Declare the slave's subscribers, queryables, publishers and token on ``session``.
+
+    What arrives goes to ``inbox`` (commands, tokens, requests) and ``prober`` (pongs);
+    ``published`` (key -> message type) and link/ping are declared and handed to ``outbox``.
 
     Raises:
         IdentityInUseError: another slave of the same instrument is alive.
     """
-    k = slave.keys
+    k = keys
     own_token = k.alive_slave(str(session.zid()))  # a twin's session id differs
     live = session.liveliness()
-    _refuse_twin(slave, live)
-    on = _Callbacks(slave, own_token)
+    _refuse_twin(k, live)
+    on = _Callbacks(
+        keys=keys,
+        inbox=inbox,
+        prober=prober,
+        counters=counters,
+        clock=clock,
+        identity_of=identity_of,
+        info_payload=info_payload,
+        own_token=own_token,
+    )
     with Declarations() as declared:
         try:
             declared.add(session.declare_subscriber(k.servo_jv_all, on.servo))
@@ -165,12 +212,12 @@ def attached(slave: Slave, session: Any) -> Iterator[None]:
                     )
                 )
             }
-            for key, cls in slave.reports.published_keys().items():
+            for key, cls in published.items():
                 publishers[key] = declared.add(
                     session.declare_publisher(key, encoding=payload_encoding(cls), **state_qos())
                 )
             declared.add(live.declare_token(own_token))
-            slave.outbox.open(publishers)
+            outbox.open(publishers)
             yield
         finally:
-            slave.outbox.close()
+            outbox.close()

@@ -94,7 +94,7 @@ def test_config_examples_in_the_docs_load() -> None:
 
 
 def test_docs_name_every_diagnostics_counter() -> None:
-    from flexbridge.slave.inbox import COUNTERS
+    from flexbridge.common.messages import DIAGNOSTICS_COUNTERS as COUNTERS
 
     protocol = (ROOT / "docs" / "protocol.md").read_text()
     missing = [c for c in COUNTERS if f"`{c}`" not in protocol]

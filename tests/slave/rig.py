@@ -166,11 +166,11 @@ class Rig:
 
     @property
     def state(self) -> str:
-        return str(self.slave.machine.state)
+        return str(self.slave.supervisor.machine.state)
 
     @property
     def fault(self) -> str | None:
-        f = self.slave.machine.fault
+        f = self.slave.supervisor.machine.fault
         return None if f is None else str(f)
 
     def speeds(self) -> list[int]:
@@ -182,4 +182,4 @@ class Rig:
         return self.bench.plant.channels[role].travel
 
     def counter(self, name: str) -> int:
-        return self.slave.inbox.snapshot_counters()[name]
+        return self.slave.counters.snapshot()[name]

@@ -11,11 +11,12 @@ import pytest
 from smbus2 import i2c_msg
 
 from flexbridge.common.states import FaultCause
+from flexbridge.slave.board_status import fault_from_status
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.i2c import LoggingBus
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.errors import MotorBusError
-from flexbridge.slave.motors import MotorBank, fault_from_status, is_nack
+from flexbridge.slave.motors import MotorBank, is_nack
 from flexbridge.slave.sim.bench import InjectError, SimBench
 from flexbridge.slave.sim.remote import BenchLinkError, BenchServer, RemoteBench
 from tests.slave.rig import FakeClock

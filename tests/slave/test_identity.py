@@ -88,7 +88,7 @@ def test_a_twin_slave_faults_with_a_named_cause_and_stops_the_motors() -> None:
     rig.slave.inbox.on_twin("flexbridge/lap1/alive/slave/0123abcd")
     rig.tick()
     assert rig.fault == "twin_slave"
-    assert "0123abcd" in rig.slave.machine.fault_detail
+    assert "0123abcd" in rig.slave.supervisor.machine.fault_detail
     assert rig.counter("twin_slaves") == 1
     rig.run(0.1)
     assert rig.speeds() == [0] * 6

@@ -117,7 +117,7 @@ def test_probes_left_unanswered_are_loss_from_the_masters_first_answer() -> None
 def _cut_to(rig: Rig, q4: float) -> float:
     rig.velocity = (0.0, 0.0, 0.0, q4)
     rig.run(0.3)
-    return rig.slave.applied[3]
+    return rig.slave.drive.output.applied[3]
 
 
 def test_the_slave_scales_the_speed_limits_with_the_round_trip() -> None:
@@ -140,7 +140,7 @@ def test_a_link_over_the_bound_holds_still_without_a_fault_and_recovers_slowly()
     rig.rtt = 0.400
     rig.run(1.0)
     assert rig.slave.link.scale == 0.0 and rig.slave.link.reason.startswith("hold")
-    assert rig.slave.applied == (0.0, 0.0, 0.0, 0.0)
+    assert rig.slave.drive.output.applied == (0.0, 0.0, 0.0, 0.0)
     assert rig.state == "TELEOP" and rig.counter("link_holds") == 1
     rig.rtt = 0.0
     rig.run(2.5)  # the slow answers leave the window

@@ -43,7 +43,7 @@ def test_init_configures_every_board_and_reaches_idle() -> None:
         assert board.status & 0x0200 == 0  # reset flag cleared
         assert board.error_mask == 0x061F
         assert board.command_timeout_units == 25  # 100 ms in 4 ms units
-    assert rig.slave.homed
+    assert rig.slave.supervisor.homed
 
 
 def test_enable_needs_a_live_master_streaming_neutral_input() -> None:
@@ -66,7 +66,7 @@ def test_enable_needs_a_live_master_streaming_neutral_input() -> None:
     reply = rig.command(Command.ENABLE)
     assert reply.accepted
     assert rig.state == "TELEOP"
-    assert rig.slave.machine.owner == "m1"
+    assert rig.slave.supervisor.machine.owner == "m1"
 
 
 def test_commanded_motion_moves_the_plant_and_disable_stops_it() -> None:
@@ -76,8 +76,8 @@ def test_commanded_motion_moves_the_plant_and_disable_stops_it() -> None:
     rig.run(1.0)
     opened = rig.travel("gripper")
     assert opened == pytest.approx(1.0, abs=0.1)  # 1 mm/s for 1 s, less the ramp
-    assert rig.slave.est is not None
-    assert rig.slave.est.position[2] == pytest.approx(opened / 1000, abs=1e-5)
+    assert rig.slave.sensing.est is not None
+    assert rig.slave.sensing.est.position[2] == pytest.approx(opened / 1000, abs=1e-5)
     assert rig.command(Command.DISABLE).accepted
     rig.run(0.1)
     assert rig.state == "IDLE"
@@ -94,7 +94,7 @@ def test_bending_drives_both_tendons_antagonistically() -> None:
     assert pulled > 1.0
     # the extension tendon pays out less than the flexion tendon pulls (taut) ...
     assert 0 < paid < pulled
-    est = rig.slave.est
+    est = rig.slave.sensing.est
     assert est is not None
     # ... and about as much less as the geometry and pretension say
     target = extension_displacement_mm(est.position[0], rig.cfg.bending.geometry) - 0.2
@@ -117,9 +117,9 @@ def test_joint_limit_zeroes_that_joint_only_and_is_not_a_fault() -> None:
     rig.velocity = (0.0, 0.0, -0.001, 1.0)  # close a closed gripper, turn the rod
     rig.run(0.3)
     assert rig.state == "TELEOP"
-    assert rig.slave.limited[2] is True
-    assert rig.slave.applied[2] == 0.0
-    assert rig.slave.applied[3] == 1.0
+    assert rig.slave.drive.output.limited[2] is True
+    assert rig.slave.drive.output.applied[2] == 0.0
+    assert rig.slave.drive.output.applied[3] == 1.0
     assert rig.travel("gripper") == pytest.approx(0.0, abs=0.01)
     assert rig.travel("rod") > 5.0  # deg
     assert rig.counter("limit_hits") == 1
@@ -133,7 +133,7 @@ def test_rotation_stops_at_its_configured_limit() -> None:
     rig.run(1.5)
     assert rig.state == "TELEOP"
     assert 20.0 <= rig.travel("rod") < 22.0
-    assert rig.slave.limited[3]
+    assert rig.slave.drive.output.limited[3]
 
 
 def test_link_loss_faults_within_the_timeout_and_stops_every_motor() -> None:
@@ -185,10 +185,10 @@ def test_deadman_released_means_zero_velocity() -> None:
     assert rig.travel("gripper") == 0.0
     assert rig.counter("deadman_released") > 0
     # releasing the deadman is not CRTK's pause: the instrument stays ENABLED, holding still
-    assert rig.slave.operating_state(rig.clock.t).state == "ENABLED"
+    assert rig.slave.reports.operating_state(rig.slave.snapshot(rig.clock.t)).state == "ENABLED"
     rig.deadman = True
     rig.run(0.05)
-    assert rig.slave.operating_state(rig.clock.t).state == "ENABLED"
+    assert rig.slave.reports.operating_state(rig.slave.snapshot(rig.clock.t)).state == "ENABLED"
 
 
 def test_pause_holds_every_joint_until_resume_and_resume_needs_neutral_input() -> None:
@@ -206,7 +206,7 @@ def test_pause_holds_every_joint_until_resume_and_resume_needs_neutral_input() -
     assert held < moved + 0.05
     rig.run(0.3)  # the master keeps commanding OPEN: nothing moves
     assert rig.travel("gripper") == pytest.approx(held, abs=1e-3)  # coasting to rest
-    assert rig.slave.operating_state(rig.clock.t).state == "PAUSED"
+    assert rig.slave.reports.operating_state(rig.slave.snapshot(rig.clock.t)).state == "PAUSED"
     reply = rig.command(Command.RESUME)
     assert not reply.accepted and "neutral" in reply.reason
     rig.velocity = (0.0, 0.0, 0.0, 0.0)
@@ -284,7 +284,7 @@ def _fault_then_reset(rig: Rig, inject: tuple[object, ...], cause: str) -> None:
     rig.run(0.1)
     rig.bench.inject(*inject)  # type: ignore[arg-type]
     rig.run(0.5)
-    assert rig.fault == cause, rig.slave.machine.fault_detail
+    assert rig.fault == cause, rig.slave.supervisor.machine.fault_detail
     rig.velocity = (0.0, 0.0, 0.0, 0.0)
     rig.run(0.05)
     assert rig.speeds() == [0] * 6
@@ -321,7 +321,7 @@ def test_a_missing_board_at_start_is_named() -> None:
     rig.bench.inject("nack", 0x12)
     rig.tick()
     assert rig.fault == "board_missing"
-    assert "0x12" in rig.slave.machine.fault_detail
+    assert "0x12" in rig.slave.supervisor.machine.fault_detail
     rig.bench.inject("clear")
     assert rig.command(Command.RESET).accepted
     assert rig.state == "IDLE"
@@ -389,13 +389,13 @@ def test_a_loop_overrun_beyond_its_bound_faults_the_running_loop() -> None:
             time.sleep(0.02)
         encoders.delay_s = 0.080  # over the 50 ms bound
         deadline = time.monotonic() + 2.0
-        while slave.machine.state is FsmState.TELEOP and time.monotonic() < deadline:
+        while slave.supervisor.machine.state is FsmState.TELEOP and time.monotonic() < deadline:
             time.sleep(0.01)
         # the stall is inside a tick's encoder read: the next tick runs late (loop_overrun),
         # or, when the read stalled the boards past their own timeout, the board reads in
         # the same tick find it first (board_timeout); both must name the slave's stall
-        assert slave.machine.fault in (FaultCause.LOOP_OVERRUN, FaultCause.BOARD_TIMEOUT)
-        assert "the slave stalled" in slave.machine.fault_detail
+        assert slave.supervisor.machine.fault in (FaultCause.LOOP_OVERRUN, FaultCause.BOARD_TIMEOUT)
+        assert "the slave stalled" in slave.supervisor.machine.fault_detail
         # the late tick is counted when it runs: after a board_timeout found in the stalled
         # tick itself, that is the next tick, which this thread can outrun on a busy machine
         deadline = time.monotonic() + 2.0
@@ -431,8 +431,8 @@ channel = 2
     rig.run(0.5)
     assert rig.state == "TELEOP"
     assert rig.travel("flexion") > 0.5
-    assert rig.slave.est is not None
-    assert rig.slave.est.position[0] > 0.1
+    assert rig.slave.sensing.est is not None
+    assert rig.slave.sensing.est.position[0] > 0.1
     assert "extension" not in rig.bench.plant.channels
 
 
@@ -467,7 +467,7 @@ def test_telemetry_messages_are_valid_and_echo_the_command() -> None:
     rig.enable()
     rig.velocity = OPEN
     rig.run(0.5)
-    out = dict(rig.slave.telemetry(rig.clock.t))
+    out = dict(rig.slave.reports.messages(rig.slave.snapshot(rig.clock.t)))
     k = rig.cfg.instrument.keys
     setpoint = SetpointJs.decode(out[k.setpoint_js])
     assert setpoint.seq == rig.seq
@@ -484,7 +484,7 @@ def test_telemetry_messages_are_valid_and_echo_the_command() -> None:
     assert jaw.effort == (0.0,) and scissor.grasp_force == 0.0  # opening: no grasp
     assert setpoint.stamp_mono == rig.clock.t
     assert abs(setpoint.stamp_epoch - time.time()) < 60
-    diag = rig.slave.diagnostics(rig.clock.t)
+    diag = rig.slave.reports.diagnostics(rig.slave.snapshot(rig.clock.t, health=True))
     assert [b.address for b in diag.boards] == [0x10, 0x11, 0x12]
     assert all(b.vin == pytest.approx(12.0, abs=0.1) for b in diag.boards)
 
@@ -501,7 +501,9 @@ def test_grasp_force_appears_when_the_jaws_squeeze() -> None:
     rig.run(0.5)
     assert rig.state == "TELEOP"  # a stalled gripper is a grasp, not a stuck encoder
     jaw = JawMeasuredJs.decode(
-        dict(rig.slave.telemetry(rig.clock.t))[rig.cfg.instrument.keys.jaw_measured_js]
+        dict(rig.slave.reports.messages(rig.slave.snapshot(rig.clock.t)))[
+            rig.cfg.instrument.keys.jaw_measured_js
+        ]
     )
     assert len(jaw.effort) == 1
     assert jaw.effort[0] > 1.0

@@ -58,8 +58,8 @@ def test_a_stuck_encoder_faults_within_the_documented_travel(role: str, level: i
     while rig.state == "TELEOP":
         rig.tick()
         assert rig.clock.t < 1e4
-    assert rig.fault == "encoder_stuck", rig.slave.machine.fault_detail
-    assert role in rig.slave.machine.fault_detail
+    assert rig.fault == "encoder_stuck", rig.slave.supervisor.machine.fault_detail
+    assert role in rig.slave.supervisor.machine.fault_detail
     moved = abs(rig.travel(role) - start)
     # the documented worst case (docs/slave.md): the bound plus one cycle at the joint's speed
     per_cycle = abs(_travel_rate(rig, role, duty)) * rig.period
@@ -77,7 +77,7 @@ def test_an_encoder_stuck_before_a_start_from_rest_faults_within_the_bound(role:
     while rig.state == "TELEOP":
         rig.tick()
         assert rig.clock.t < 1e4
-    assert rig.fault == "encoder_stuck", rig.slave.machine.fault_detail
+    assert rig.fault == "encoder_stuck", rig.slave.supervisor.machine.fault_detail
     # from rest, one more cycle: a motor starting draws the current of one held, and a
     # held motor's travel is not judged (docs/slave.md)
     per_cycle = abs(_travel_rate(rig, role, 1.0)) * rig.period
@@ -99,7 +99,7 @@ def test_a_slipping_encoder_faults(role: str) -> None:
     rig.bench.inject("slip", role, 0.3)
     rig.run(1.0)
     assert rig.fault == "encoder_stuck"
-    assert "stuck or slipping" in rig.slave.machine.fault_detail
+    assert "stuck or slipping" in rig.slave.supervisor.machine.fault_detail
 
 
 def test_slow_motion_at_very_low_duty_for_long_is_not_a_fault() -> None:
@@ -136,8 +136,8 @@ def test_a_board_timeout_in_teleop_is_a_fault_that_names_the_stall() -> None:
         rig.clock.t += rig.period
         rig.send()
         rig.slave.tick(rig.clock.t, late_s=0.150 if _ == 0 else 0.0)
-    assert rig.fault == "board_timeout", rig.slave.machine.fault_detail
-    detail = rig.slave.machine.fault_detail
+    assert rig.fault == "board_timeout", rig.slave.supervisor.machine.fault_detail
+    detail = rig.slave.supervisor.machine.fault_detail
     assert "the slave stalled" in detail
     assert "simulated bench" in detail  # the sim's boards share the stalled process
 
@@ -174,13 +174,13 @@ def test_a_real_silence_is_named_as_the_masters() -> None:
     rig.streaming = False
     rig.run(0.2)
     assert rig.fault == "command_timeout"
-    detail = rig.slave.machine.fault_detail
+    detail = rig.slave.supervisor.machine.fault_detail
     assert "master m1" in detail
     assert "the slave's loop was on time" in detail
 
 
 def _setpoint(rig: Rig) -> SetpointJs:
-    return SetpointJs.decode(rig.slave.setpoint(rig.clock.t).encode())
+    return SetpointJs.decode(rig.slave.reports.setpoint(rig.slave.snapshot(rig.clock.t)).encode())
 
 
 def test_setpoint_says_no_command_is_applied_outside_teleop() -> None:
@@ -305,7 +305,7 @@ def test_encoders_that_cannot_be_read_fault_with_the_reason_and_stop_the_motors(
     encoders.fail = True
     rig.tick()
     assert rig.fault == "internal_error"
-    assert "encoders cannot be read: OSError" in rig.slave.machine.fault_detail
+    assert "encoders cannot be read: OSError" in rig.slave.supervisor.machine.fault_detail
     rig.run(0.05)
     assert rig.speeds() == [0] * 6
 
@@ -320,7 +320,7 @@ def test_a_slow_gentle_grasp_is_not_a_stuck_encoder(speed_m_s: float) -> None:
     grip.travel_min = grip.travel - 0.02  # an object between the jaws, just closer
     rig.velocity = (0.0, 0.0, -speed_m_s, 0.0)
     rig.run(5.0)  # squeezing it all that time, at a low duty for the slow ones
-    assert rig.state == "TELEOP", rig.slave.machine.fault_detail
+    assert rig.state == "TELEOP", rig.slave.supervisor.machine.fault_detail
     assert grip.travel == pytest.approx(grip.travel_min)
 
 
@@ -385,7 +385,7 @@ def test_full_speed_reversals_on_a_starved_slave_are_not_a_stuck_encoder(sim_tau
         rig = Rig(dataclasses.replace(CFG, sim=sim))
         rig.enable()
         worst = _reversals(rig, 4.0, seed)
-        assert rig.state == "TELEOP", rig.slave.machine.fault_detail
+        assert rig.state == "TELEOP", rig.slave.supervisor.machine.fault_detail
         assert worst < 0.6 * bound("rod"), worst
 
 
@@ -393,5 +393,5 @@ def test_a_rod_encoder_stuck_during_reversals_on_a_starved_slave_still_faults() 
     rig = Rig()
     rig.enable()
     _reversals(rig, 4.0, seed=1, stuck_at=1.3)
-    assert rig.fault == "encoder_stuck", rig.slave.machine.fault_detail
-    assert "rod encoder stuck" in rig.slave.machine.fault_detail
+    assert rig.fault == "encoder_stuck", rig.slave.supervisor.machine.fault_detail
+    assert "rod encoder stuck" in rig.slave.supervisor.machine.fault_detail

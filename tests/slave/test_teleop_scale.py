@@ -28,7 +28,7 @@ def ask(rig: Rig, scale: float, sender: str = Rig.MASTER) -> SetScaleReply:
 
 
 def teleop(rig: Rig) -> Teleop:
-    return rig.slave.reports.teleop(rig.clock.t)
+    return rig.slave.reports.teleop(rig.slave.snapshot(rig.clock.t))
 
 
 def test_the_owner_scales_its_commands_and_the_limits_still_apply() -> None:
@@ -36,16 +36,16 @@ def test_the_owner_scales_its_commands_and_the_limits_still_apply() -> None:
     rig.enable()
     rig.velocity = ROD
     rig.run(0.2)
-    assert rig.slave.applied[3] == pytest.approx(1.0)
+    assert rig.slave.drive.output.applied[3] == pytest.approx(1.0)
     reply = ask(rig, 0.5)
     assert reply.accepted and reply.scale == 0.5
     rig.run(0.2)
-    assert rig.slave.applied[3] == pytest.approx(0.5)
+    assert rig.slave.drive.output.applied[3] == pytest.approx(0.5)
     assert rig.counter("scale_changes") == 1
     # a command beyond the speed cap, scaled, is still capped (rod_max_speed 3 rad/s)
     rig.velocity = (0.0, 0.0, 0.0, 10.0)
     rig.run(0.05)
-    assert rig.slave.applied[3] == pytest.approx(3.0)
+    assert rig.slave.drive.output.applied[3] == pytest.approx(3.0)
 
 
 def test_only_the_owner_in_teleop_sets_the_scale_within_its_bounds() -> None:

@@ -9,20 +9,29 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from flexbridge.common.states import FaultCause, FsmState
-from flexbridge.slave import control, watchdog
+from flexbridge.slave import (
+    board_status,
+    control,
+    motor_model,
+    motors,
+    plausibility,
+    silence,
+    stall,
+    verdict,
+)
 from flexbridge.slave.config import MotorSettings, SlaveConfig
 from flexbridge.slave.cpustat import CpuClock, CpuTimes
 from flexbridge.slave.motoron import protocol as p
+from flexbridge.slave.plausibility import MotionCheck, MotionWatch
 from flexbridge.slave.schedule import FixedRate
-from flexbridge.slave.watchdog import MotionCheck, MotionWatch
 
 HEAD = SlaveConfig().motors.head
 CHECK = MotionCheck(bound=3.0, credit=0.5, accel=140, decel=300)
 TIMED_OUT = int(p.Status.COMMAND_TIMEOUT_LATCHED | p.Status.ERROR_ACTIVE)
 
 
-def link(owner: str, *, silent_s: float, tick_late_s: float) -> watchdog.Verdict | None:
-    return watchdog.link_verdict(
+def link(owner: str, *, silent_s: float, tick_late_s: float) -> verdict.Verdict | None:
+    return silence.link_verdict(
         owner,
         alive=True,
         silent_s=silent_s,
@@ -32,8 +41,8 @@ def link(owner: str, *, silent_s: float, tick_late_s: float) -> watchdog.Verdict
     )
 
 
-def board(state: FsmState, *, simulated: bool = False) -> watchdog.Verdict | str | None:
-    return watchdog.board_timeout_action(
+def board(state: FsmState, *, simulated: bool = False) -> verdict.Verdict | str | None:
+    return board_status.board_timeout_action(
         state,
         TIMED_OUT,
         0x10,
@@ -64,7 +73,7 @@ def test_a_silence_the_slave_caused_by_running_late_is_judged_on_the_next_tick()
 
 
 def test_a_lost_token_is_master_lost_whatever_the_silence() -> None:
-    v = watchdog.link_verdict(
+    v = silence.link_verdict(
         "m1", alive=False, silent_s=0.0, timeout_s=0.1, tick_late_s=0.0, period_s=0.005
     )
     assert v is not None
@@ -72,32 +81,32 @@ def test_a_lost_token_is_master_lost_whatever_the_silence() -> None:
 
 
 def test_an_overrun_faults_only_while_the_instrument_moves() -> None:
-    assert watchdog.overrun_verdict(0.049, 0.05, FsmState.TELEOP) is None
-    v = watchdog.overrun_verdict(0.080, 0.05, FsmState.TELEOP)
+    assert stall.overrun_verdict(0.049, 0.05, FsmState.TELEOP) is None
+    v = stall.overrun_verdict(0.080, 0.05, FsmState.TELEOP)
     assert v is not None
     assert v.cause is FaultCause.LOOP_OVERRUN
     assert "the slave stalled" in v.detail
     assert "80.0 ms late" in v.detail
     for state in (FsmState.IDLE, FsmState.INIT, FsmState.FAULT):
-        assert watchdog.overrun_verdict(0.5, 0.05, state) is None
+        assert stall.overrun_verdict(0.5, 0.05, state) is None
 
 
 def test_a_board_timeout_is_cleared_in_idle_and_a_named_fault_in_teleop() -> None:
     assert board(FsmState.IDLE) == "clear"
     v = board(FsmState.TELEOP)
-    assert isinstance(v, watchdog.Verdict)
+    assert isinstance(v, verdict.Verdict)
     assert v.cause is FaultCause.BOARD_TIMEOUT
     assert "board 0x10" in v.detail
     assert "nothing for 134 ms: the slave stalled" in v.detail
     assert "120 ms late" in v.detail
     assert "simulated" not in v.detail
     sim = board(FsmState.TELEOP, simulated=True)
-    assert isinstance(sim, watchdog.Verdict)
+    assert isinstance(sim, verdict.Verdict)
     assert "simulated bench" in sim.detail
 
 
 def test_a_board_fed_in_time_that_timed_out_blames_the_bus() -> None:
-    v = watchdog.board_timeout_action(
+    v = board_status.board_timeout_action(
         FsmState.TELEOP,
         TIMED_OUT,
         0x11,
@@ -106,7 +115,7 @@ def test_a_board_fed_in_time_that_timed_out_blames_the_bus() -> None:
         last_stall=None,
         simulated=False,
     )
-    assert isinstance(v, watchdog.Verdict)
+    assert isinstance(v, verdict.Verdict)
     assert "did not arrive" in v.detail
 
 
@@ -118,7 +127,7 @@ def test_other_board_errors_are_not_a_timeout_to_clear() -> None:
         p.Status.CRC_ERROR,
     ):
         flags = TIMED_OUT | int(extra)
-        action = watchdog.board_timeout_action(
+        action = board_status.board_timeout_action(
             FsmState.IDLE,
             flags,
             0x10,
@@ -129,7 +138,7 @@ def test_other_board_errors_are_not_a_timeout_to_clear() -> None:
         )
         assert action is None  # fault_from_status names these
     assert (
-        watchdog.board_timeout_action(
+        board_status.board_timeout_action(
             FsmState.IDLE,
             0,
             0x10,
@@ -143,9 +152,9 @@ def test_other_board_errors_are_not_a_timeout_to_clear() -> None:
 
 
 def test_frames_are_due_on_change_or_keepalive() -> None:
-    assert watchdog.frame_due([10, 0], [0, 0], 0.001, 0.02)
-    assert not watchdog.frame_due([0, 0], [0, 0], 0.019, 0.02)
-    assert watchdog.frame_due([0, 0], [0, 0], 0.020, 0.02)
+    assert motors.frame_due([10, 0], [0, 0], 0.001, 0.02)
+    assert not motors.frame_due([0, 0], [0, 0], 0.019, 0.02)
+    assert motors.frame_due([0, 0], [0, 0], 0.020, 0.02)
 
 
 def test_the_ramp_follows_the_motoron_limits() -> None:
@@ -166,7 +175,7 @@ def test_the_ramp_follows_the_motoron_limits() -> None:
 )
 def test_travel_rate_inverts_the_feedforward(duty: float, vin: float, static: float) -> None:
     m = dataclasses.replace(HEAD, static_duty=static)
-    rate = watchdog.travel_rate(duty * 800, m, vin)
+    rate = motor_model.travel_rate(duty * 800, m, vin)
     if rate == 0.0:
         assert abs(duty) <= static
         return
@@ -196,10 +205,12 @@ def _run(
         step = 0.0
         for _ in range(round(dt / fine)):
             board = p.ramp(board, target, fine, accel=(140, 140), decel=(300, 300))
-            rate += (watchdog.travel_rate(board, motor, 12.0) - rate) * fine / motor.time_constant_s
+            rate += (
+                (motor_model.travel_rate(board, motor, 12.0) - rate) * fine / motor.time_constant_s
+            )
             step += rate * fine
         true += 0.0 if stalled else step
-        w, unseen = watchdog.check_motion(
+        w, unseen = plausibility.check_motion(
             w,
             segments=((dt, target),),
             measured=0.0 if stalled else step * seen,
@@ -219,7 +230,7 @@ def test_a_stuck_encoder_faults_within_the_bound_at_any_duty(speed: int) -> None
     assert unseen is not None, f"speed {speed}: never detected"
     assert unseen >= 3.0
     # the joint really moved about the bound: at most one step of travel beyond it
-    rate = abs(watchdog.travel_rate(speed, HEAD, 12.0))
+    rate = abs(motor_model.travel_rate(speed, HEAD, 12.0))
     assert abs(at_fault) <= 3.0 + rate * 0.005 + 1e-9
 
 
@@ -243,10 +254,10 @@ def test_a_stalled_motor_is_not_expected_to_move() -> None:
 
 def test_an_encoder_jump_is_judged_over_the_time_between_reads() -> None:
     # 6 counts over the 5 ms between two reads is a plausible 1200 counts/s ...
-    assert watchdog.jump_verdict("head", 6, 0.005, 5400.0) is None
+    assert plausibility.jump_verdict("head", 6, 0.005, 5400.0) is None
     # ... the same 6 counts really read 0.8 ms apart would be too fast for any motor
-    assert watchdog.jump_verdict("head", 6, 0.0008, 5400.0) is not None
-    v = watchdog.jump_verdict("head", -360, 0.005, 5400.0)
+    assert plausibility.jump_verdict("head", 6, 0.0008, 5400.0) is not None
+    v = plausibility.jump_verdict("head", -360, 0.005, 5400.0)
     assert v is not None
     assert v.cause is FaultCause.ENCODER_JUMP
     assert "-360 counts" in v.detail
@@ -269,10 +280,10 @@ def test_the_schedule_is_absolute_and_skips_what_cannot_be_caught_up() -> None:
 
 
 def test_the_side_that_was_silent_is_told_by_the_masters_own_stamps() -> None:
-    s = watchdog.explain_silence("m1", seq_gap=1, stamp_gap_s=0.140, arrival_gap_s=0.142)
+    s = silence.explain_silence("m1", seq_gap=1, stamp_gap_s=0.140, arrival_gap_s=0.142)
     assert (s.kind, s.side) == ("unsent", "master")
     assert "sent nothing for 140 ms" in s.text
-    s = watchdog.explain_silence("m1", seq_gap=1, stamp_gap_s=0.010, arrival_gap_s=0.130)
+    s = silence.explain_silence("m1", seq_gap=1, stamp_gap_s=0.010, arrival_gap_s=0.130)
     assert (s.kind, s.side) == ("held_up", "link")
     assert "arrived 130 ms apart" in s.text
 
@@ -280,10 +291,10 @@ def test_the_side_that_was_silent_is_told_by_the_masters_own_stamps() -> None:
 def test_a_seq_that_jumped_tells_commands_lost_from_commands_never_sent() -> None:
     # a 2.3 s cut: the master kept sending at 100 Hz, and the first command to arrive after
     # it is stamped 2.3 s after the last one before: by the stamps alone, an idle master
-    s = watchdog.explain_silence("m1", seq_gap=231, stamp_gap_s=2.3, arrival_gap_s=2.3)
+    s = silence.explain_silence("m1", seq_gap=231, stamp_gap_s=2.3, arrival_gap_s=2.3)
     assert (s.kind, s.side) == ("lost", "link")
     assert "230 of its commands never arrived" in s.text
-    s = watchdog.explain_silence("m1", seq_gap=-40, stamp_gap_s=5.0, arrival_gap_s=5.0)
+    s = silence.explain_silence("m1", seq_gap=-40, stamp_gap_s=5.0, arrival_gap_s=5.0)
     assert (s.kind, s.side) == ("unsent", "master")
     assert "new run" in s.text
 
@@ -293,7 +304,7 @@ def test_a_motor_is_held_when_its_current_says_so_and_the_sense_can_tell() -> No
     step = p.CURRENT_MA_PER_COUNT / 1000
 
     def held(counts: int, speed: int) -> bool:
-        return watchdog.is_held(counts * step, speed, 12.0, m, fraction=0.5)
+        return motor_model.is_held(counts * step, speed, 12.0, m, fraction=0.5)
 
     assert held(6, 400)  # held at half duty: 0.9 A reads 6 steps
     assert not held(1, 400)  # turning freely: the no-load current, one step
@@ -309,7 +320,7 @@ def test_a_stall_is_blamed_on_whoever_took_the_time() -> None:
     window, cpus = 0.100, 2  # a 100 ms tick window on two CPUs: 200 ms of CPU time
 
     def cause(busy: float, idle: float, steal: float, own: float) -> str:
-        return watchdog.stall_cause(CpuTimes(busy, idle, steal, own), window, cpus)
+        return stall.stall_cause(CpuTimes(busy, idle, steal, own), window, cpus)
 
     assert cause(0.01, 0.19, 0.0, 0.005).startswith("the machine paused")
     assert "other programs kept the CPUs busy (92%" in cause(0.195, 0.005, 0.0, 0.01)
@@ -317,19 +328,19 @@ def test_a_stall_is_blamed_on_whoever_took_the_time() -> None:
     assert "the slave's own threads held the CPU (70 ms)" in cause(0.08, 0.06, 0.0, 0.07)
     # the accounting lags: only half the window counted yet, all of it busy elsewhere
     assert "other programs kept the CPUs busy (97%" in cause(0.098, 0.0, 0.0, 0.003)
-    assert watchdog.stall_cause(None, window, cpus).startswith("no CPU accounting")
+    assert stall.stall_cause(None, window, cpus).startswith("no CPU accounting")
     # the way out: the machine's pause is the machine's; others' load, realtime priority
-    assert cause(0.01, 0.19, 0.0, 0.005).endswith(watchdog.MACHINE_PAUSED)
-    assert cause(0.05, 0.05, 0.10, 0.0).endswith(watchdog.MACHINE_PAUSED)
+    assert cause(0.01, 0.19, 0.0, 0.005).endswith(stall.MACHINE_PAUSED)
+    assert cause(0.05, 0.05, 0.10, 0.0).endswith(stall.MACHINE_PAUSED)
     assert "--realtime-priority" not in cause(0.195, 0.005, 0.0, 0.01)  # it has it already
-    unprioritized = watchdog.stall_cause(
+    unprioritized = stall.stall_cause(
         CpuTimes(0.195, 0.005, 0.0, 0.01), window, cpus, realtime=False
     )
     assert unprioritized.endswith(
         "start it with --realtime-priority 20 (docs/slave.md, "
         "Realtime scheduling) and other programs cannot hold it back"
     )
-    v = watchdog.overrun_verdict(0.08, 0.05, FsmState.TELEOP, "the machine paused")
+    v = stall.overrun_verdict(0.08, 0.05, FsmState.TELEOP, "the machine paused")
     assert v is not None
     assert v.detail.endswith("(bound 50 ms): the machine paused")
 
@@ -354,7 +365,7 @@ def test_travel_in_the_grasp_direction_is_never_unseen() -> None:
     closing = dataclasses.replace(CHECK, grasp_direction=1)  # +speed closes here
     w = MotionWatch()
     for _ in range(1000):
-        w, unseen = watchdog.check_motion(
+        w, unseen = plausibility.check_motion(
             w,
             segments=((0.005, 400),),
             measured=0.0,
@@ -366,7 +377,7 @@ def test_travel_in_the_grasp_direction_is_never_unseen() -> None:
         assert unseen is None
     w = MotionWatch()  # the other way the same encoder is judged as ever
     for _ in range(1000):
-        w, unseen = watchdog.check_motion(
+        w, unseen = plausibility.check_motion(
             w,
             segments=((0.005, -400),),
             measured=0.0,
@@ -387,7 +398,7 @@ def test_motion_against_the_command_is_lag_not_evidence_against_the_encoder() ->
     reversal faulted encoder_stuck)."""
 
     def step(measured: float) -> MotionWatch:
-        return watchdog.check_motion(
+        return plausibility.check_motion(
             MotionWatch(speed=100.0),  # the board's ramp is past zero, the new way
             segments=((0.005, 300),),
             measured=measured,
