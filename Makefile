@@ -22,11 +22,12 @@ LR_BIN        := $(LEROBOT_VENV)/bin
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 LEROBOT_REQS  := integrations/lerobot/requirements.txt
 
-.PHONY: help venv lock test lint format bench stress demo wheelhouse clean lerobot lerobot-venv
+.PHONY: help venv lock test test-unit lint format bench stress demo wheelhouse clean lerobot lerobot-venv
 
 help:
 	@echo "make demo    the end-to-end demo on this machine"
 	@echo "make test    the test suite"
+	@echo "make test-unit  the suite without the tests that start processes (under a minute)"
 	@echo "make lint    ruff and mypy"
 	@echo "make bench   benchmarks, printed as tables"
 	@echo "make stress  the demo and an idle slave beside CPU hogs (long: see bench/stress.py)"
@@ -41,7 +42,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 venv: $(BIN)/python
-	@find common master slave console tools -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
+	@find common master slave console bridges learning demos tools -type f \( -name '*.py' -o -name 'py.typed' \) | LC_ALL=C sort > $(PKG_LIST).new
 	@if [ ! -f $(STAMP) ] || ! cmp -s $(PKG_LIST).new $(PKG_LIST) || [ pyproject.toml -nt $(STAMP) ] || [ $(CONSTRAINTS) -nt $(STAMP) ]; then \
 		echo "installing flexbridge[$(DEV_EXTRAS)] into $(VENV), pinned by $(CONSTRAINTS) (the first time: a minute or two, about 500 MB)"; \
 		start=$$(date +%s); \
@@ -63,10 +64,13 @@ lock:
 test: venv
 	$(BIN)/python -m pytest
 
+test-unit: venv
+	$(BIN)/python -m pytest -m "not process"
+
 lint: venv
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy -p flexbridge.common -p flexbridge.master -p flexbridge.slave -p flexbridge.console -p flexbridge.tools
+	$(BIN)/mypy -p flexbridge.common -p flexbridge.master -p flexbridge.slave -p flexbridge.console -p flexbridge.bridges -p flexbridge.learning -p flexbridge.demos -p flexbridge.tools
 	$(BIN)/mypy tests bench
 	$(BIN)/lint-imports
 

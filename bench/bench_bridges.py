@@ -24,11 +24,11 @@ from pathlib import Path
 from typing import Any
 
 from bench._timing import per_call_s, table
+from flexbridge.bridges.recording import recorder
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import Message
 from flexbridge.common.session import open_session
-from flexbridge.console.record import Recorder
 
 MIX_PER_S = 4 * 100 + 10
 """Messages per second of the slave's telemetry at its default rates."""
@@ -67,8 +67,8 @@ def _foxglove_sink(mix: list[tuple[str, Message]]) -> tuple[Any, Any]:
     from websockets.sync.client import connect
     from websockets.typing import Subprotocol
 
-    from flexbridge.console.foxglove import LiveView
-    from tests.conftest import free_port
+    from flexbridge.bridges.foxglove import LiveView
+    from flexbridge.demos.children import free_port
 
     port = free_port()
     context = foxglove.Context()
@@ -106,12 +106,12 @@ def _foxglove_sink(mix: list[tuple[str, Message]]) -> tuple[Any, Any]:
 
 def rows() -> list[list[str]]:
     """One row per sink: us per message, vs the recorder, share of a core at the mix rate."""
-    from flexbridge.console.ros2bridge import Republisher
+    from flexbridge.bridges.ros2bridge import Republisher
 
     mix = _mix()
     out: list[tuple[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        rec = Recorder(Path(tmp) / "json.mcap")
+        rec = recorder(Path(tmp) / "json.mcap")
         out.append(
             (
                 "recorder, JSON (baseline)",
@@ -119,7 +119,7 @@ def rows() -> list[list[str]]:
             )
         )
         rec.finish()
-        ros_rec = Recorder(Path(tmp) / "ros2.mcap", profile="ros2")
+        ros_rec = recorder(Path(tmp) / "ros2.mcap", profile="ros2")
         out.append(
             (
                 "recorder, ros2 profile (CDR)",

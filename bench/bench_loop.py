@@ -36,7 +36,7 @@ from bench._timing import pct, per_call_s, table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import ServoJv, StateCommand
-from flexbridge.common.realtime import leave_realtime
+from flexbridge.common.realtime import DEPLOYED_PRIORITY, leave_realtime
 from flexbridge.common.security import RosterSettings, SlaveSecuritySettings, profile_for
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.common.states import Command
@@ -174,7 +174,7 @@ def slave_loop(rate_hz: float, seconds: float, priority: int = 0) -> tuple[list[
 
 
 HOGS = 2
-RT_PRIORITY = 20
+RT_PRIORITY = DEPLOYED_PRIORITY
 LoopRun = Callable[[float, float], tuple[list[float], float]]
 
 
@@ -257,7 +257,7 @@ def latency(
     ``certs``: a folder of certificates (``slave.lap1``, ``master.m1``): both sessions
     then run the security profile, mutual TLS and the slave's access rules.
     """
-    from tests.conftest import free_port
+    from flexbridge.demos.children import free_port
 
     proto = "tls" if certs else "tcp"
     endpoint = f"{proto}/127.0.0.1:{free_port()}"

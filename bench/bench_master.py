@@ -108,7 +108,7 @@ def baseline(n: int) -> tuple[list[float], float]:
 def master(n: int) -> tuple[list[float], float, int]:
     """The master's loop on the same device: latencies, CPU per report, commands sent."""
     from flexbridge.common.session import open_session
-    from tests.conftest import free_port
+    from flexbridge.demos.children import free_port
 
     dev = PipeDevice()
     source = SpaceMouseInput(lambda: dev, logical_max_override=350)

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 from bench._timing import spread, table, verdict
+from flexbridge.bridges.model3d import DEFAULT_RATE_HZ, TRANSFORMS, Model3d
+from flexbridge.bridges.recording import recorder
 from flexbridge.common.messages import JawMeasuredJs, MeasuredJs, Message
-from flexbridge.console.model3d import DEFAULT_RATE_HZ, TRANSFORMS, Model3d
-from flexbridge.console.record import Recorder
 
 SECONDS = 30.0
 """Telemetry recorded per configuration and round (3,000 cycles)."""
@@ -58,7 +58,7 @@ def _record(
     path: Path, cycles: list[list[tuple[str, Message]]], rate: float | None
 ) -> tuple[float, float]:
     """(seconds per telemetry message, bytes of file per second of telemetry)."""
-    rec = Recorder(path, model_rate_hz=rate)
+    rec = recorder(path, model_rate_hz=rate)
     n = 0
     t0 = time.process_time()
     for cycle in cycles:

@@ -1,7 +1,7 @@
 """How fast a stalled or killed policy stops the instrument (``flexbridge drive``).
 
 Real processes on loopback: a slave on the sim bench, and a policy process that drives
-it through :class:`flexbridge.console.policy.DriveLink` at 30 Hz (its drive child is the
+it through :class:`flexbridge.learning.policy.DriveLink` at 30 Hz (its drive child is the
 master). Each round, interleaved:
 
 * stall: the policy stops sending; the time from its last action to the slave's first
@@ -46,7 +46,7 @@ FAULTS: list[str] = []
 POLICY = textwrap.dedent(
     """
     import sys, time
-    from flexbridge.console.policy import DriveLink, DriveSettings, Where
+    from flexbridge.learning.policy import DriveLink, DriveSettings, Where
     heavy = bytearray(int(sys.argv[2]) << 20)  # a policy's memory: torch and its model
     heavy[::4096] = b"\x01" * len(range(0, len(heavy), 4096))
     link = DriveLink(Where((sys.argv[1],)), DriveSettings(watch_policy=sys.argv[3] == "1"))

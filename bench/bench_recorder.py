@@ -41,7 +41,7 @@ RATES = {
 
 CHILD = r"""
 import json, os, sys, tempfile
-from flexbridge.console.record import Recorder
+from flexbridge.bridges.recording import recorder
 from flexbridge.console.topics import TOPICS, as_json
 from tests.messages import EXAMPLES
 
@@ -55,7 +55,7 @@ def rss():
 msgs = {t: EXAMPLES[TOPICS[t]] for t in rates}
 folder = tempfile.mkdtemp()
 path = os.path.join(folder, "soak.mcap")
-rec = Recorder(path) if write else None
+rec = recorder(path) if write else None
 if rec is not None:
     rec._stop.set()  # the flushes are this loop's, one per simulated second
 sink = 0

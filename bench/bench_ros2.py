@@ -26,14 +26,14 @@ import numpy as np
 
 from bench._procs import flex, free_port, start_slave, wait_line, wait_until
 from bench._timing import pct, spread, table, verdict
+from flexbridge.bridges.ros2types import INBOUND_TOPICS, JOINT_STATE, STRING_STAMPED, ros_topics
+from flexbridge.bridges.ros2types import typestore as ros_store
 from flexbridge.common.client import request_state
 from flexbridge.common.config import InstrumentSettings, ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import OperatingState, SetpointJs
 from flexbridge.common.session import open_session
 from flexbridge.common.states import Command
-from flexbridge.console.ros2types import INBOUND_TOPICS, JOINT_STATE, STRING_STAMPED, ros_topics
-from flexbridge.console.ros2types import typestore as ros_store
 from flexbridge.master.actions import ActionFeed, ActionMaster
 from flexbridge.master.config import MasterConfig
 

@@ -35,6 +35,7 @@ from typing import Any
 
 from bench._procs import flex, free_port, wait_line
 from bench._timing import pct, spread, table, verdict
+from flexbridge.common.realtime import DEPLOYED_PRIORITY
 from flexbridge.master.sim import SPLIT_PERIOD_S
 
 SCRIPT = """format = "split"
@@ -170,7 +171,7 @@ machine, no controller, no telemetry: what remains of flexbridge's figure above 
 flexbridge's own work."""
 
 
-RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", "20"))
+RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", str(DEPLOYED_PRIORITY)))
 """SCHED_FIFO priority of the slave, the master and the floor's processes, as deployed
 (the unit and the demo run at 20; 0 for none). Without it the tail is the scheduler's:
 the slave's period p99 was 8.7 ms at 200 Hz, and 5.3 ms with it, in the same session."""

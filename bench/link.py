@@ -97,8 +97,8 @@ def run_one(
     """One impairment: the figures of the steady state, then of the cut."""
     from flexbridge.common.config import ZenohSettings
     from flexbridge.common.session import open_session
+    from flexbridge.demos.children import free_port
     from flexbridge.tools.netem import ask
-    from tests.conftest import free_port
 
     slave_port, proxy_port = free_port(), free_port()
     slave_ep = f"tcp/127.0.0.1:{slave_port}"

@@ -25,9 +25,15 @@ from pathlib import Path
 
 from flexbridge.common.args import whole_number
 
+DEPLOYED_PRIORITY = 20
+"""The SCHED_FIFO priority the deployed slave and master run at (the systemd units, the
+demo, the process tests and the benchmarks): below the kernel's threaded interrupt
+handlers (SCHED_FIFO 50), so the I2C and GPIO interrupts are still served first, and
+above every normal program."""
+
 HOW_TO_GRANT = (
     "grant it with an rtprio limit for the user (/etc/security/limits.conf: "
-    "'USER - rtprio 20', then log in again), with CAP_SYS_NICE "
+    f"'USER - rtprio {DEPLOYED_PRIORITY}', then log in again), with CAP_SYS_NICE "
     "(systemd: AmbientCapabilities=CAP_SYS_NICE), or run as root"
 )
 

@@ -1,5 +1,8 @@
-"""The console: monitors, control, recording, plots, replay and the end-to-end demo.
+"""The console: watching the instrument and keeping its recordings.
 
-Everything here is a Zenoh client of the slave and the masters; it imports neither
-``flexbridge.master`` nor ``flexbridge.slave`` (the demo starts them as processes).
+Watching (watch, topics, monitor, ctl, listing) and recordings (record, recover, replay,
+plot). Everything here is a Zenoh client of the slave and the masters; it imports neither
+``flexbridge.master`` nor ``flexbridge.slave`` and never commands motion but for the
+operator's state requests (``flexbridge ctl``). The bridges, the learning side and the
+demos are packages of their own above it.
 """

@@ -1,4 +1,4 @@
-"""``flexbridge record``: every topic, as MCAP that Foxglove opens as it is.
+"""The recorder: every topic, as MCAP that Foxglove opens as it is, and reading it back.
 
 Each topic (``servo_jv/<master>``, ``operating_state``, ``measured_js``,
 ``jaw/measured_js``, ``jaw/scissor``, ``setpoint_js``, ``diagnostics``,
@@ -6,8 +6,13 @@ Each topic (``servo_jv/<master>``, ``operating_state``, ``measured_js``,
 one, one MCAP channel per key expression, with JSON-encoded messages and a JSON schema
 per message type. The log time is the receive time (wall clock, ns); the publish time is
 the message's ``stamp_epoch`` (the sender's wall clock) where it has one. The file is
-created 0600. The JSON profile also writes each instrument's 3D model
-(:mod:`flexbridge.console.model3d`) unless told ``--no-3d``.
+created 0600.
+
+The recorder knows only its own JSON form; it takes the rest as plug-ins, never importing
+them: a :class:`Form` writes each message in another profile's encoding instead (the
+``ros2`` profile's CDR, :mod:`flexbridge.bridges.recording`), and each :class:`Derive`
+adds channels derived from the messages beside them (the instrument's 3D model). The
+``flexbridge record`` command (:mod:`flexbridge.tools.record`) puts them together.
 
 Durability: the chunk in progress is closed, written and flushed (and fsynced) at least
 every second, so a crash or a pulled plug loses at most the last second and the rest of
@@ -19,54 +24,27 @@ readable. At the end it prints per-topic counts and the sequence gaps it saw (th
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import errno
 import json
 import os
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from mcap.records import Channel
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from flexbridge.common.args import (
-    add_console_arguments,
-    add_instrument_arguments,
-    console_network,
-    error,
-    seconds,
-)
-from flexbridge.common.errors import ConfigError, FlexbridgeError
-from flexbridge.common.keys import Keys
+from flexbridge.common.errors import FlexbridgeError
 from flexbridge.common.messages import SCHEMA_VERSION, Message, OperatingState, ServoJv
-from flexbridge.common.session import open_session
-from flexbridge.common.signals import stop_on_signals
-from flexbridge.console.model3d import (
-    DEFAULT_RATE_HZ,
-    SCHEMAS,
-    Model3d,
-    add_rate_argument,
-    fetch_geometry,
-)
-from flexbridge.console.recover import RecoverError, default_output, recover
-from flexbridge.console.ros2types import RosTopic, msgdef, ros_forms, ros_topics, typestore
 from flexbridge.console.topics import ALIVE, TOPICS, as_json, json_schema, parse_channel
-from flexbridge.console.watch import Watch, presence_name
 
 FLUSH_S = 1.0
-PROGRESS_S = 10.0
-"""How often a running recording says how much it holds (stderr)."""
-PROFILES = ("json", "ros2")
-"""``json``: every topic, JSON with JSON schemas (profile-less MCAP, Foxglove opens it);
-``ros2``: the state as CDR ROS 2 messages (ros2-profile MCAP, ros2 bag and rosbags read it)."""
 CLOCKS = {
     "log_time": "the recorder's wall clock when the message arrived (ns since the Unix epoch)",
     "publish_time": (
@@ -85,6 +63,53 @@ ALIVE_SCHEMA = {
 
 class RecordError(FlexbridgeError):
     """The recording cannot be written (exists already, disk full, ...)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    """One message for the file, encoded already.
+
+    Attributes:
+        key: its channel: a key expression (Foxglove's topic is it with a leading slash)
+            or a ROS topic name.
+        topic: what the summary counts it as.
+        payload: the encoded message.
+        schema_name: its schema's name.
+        schema: its schema (a JSON schema, a ROS message definition).
+        stamp: the publish time (wall clock, s); None: the receive time.
+        sequence: its seq, 0 without one.
+    """
+
+    key: str
+    topic: str
+    payload: bytes
+    schema_name: str
+    schema: bytes
+    stamp: float | None
+    sequence: int = 0
+
+
+class Form(Protocol):
+    """A profile other than JSON: how each message is written instead (a plug-in)."""
+
+    profile: str
+    """Its name (``--profile``), and the file's MCAP profile."""
+    message_encoding: str
+    """MCAP's message encoding of its channels (``cdr``)."""
+    schema_encoding: str
+    """MCAP's schema encoding (``ros2msg``)."""
+
+    def entries(self, prefix: str, instrument: str, topic: str, msg: Any) -> list[Entry]:
+        """The message in this form; none when it has no form here (counted as skipped)."""
+        ...
+
+
+class Derive(Protocol):
+    """Channels derived from the messages, written beside them (a plug-in of the JSON form)."""
+
+    def derive(self, prefix: str, instrument: str, msg: Message) -> list[Entry]:
+        """The derived messages that ``msg`` makes due (often none)."""
+        ...
 
 
 @dataclass
@@ -110,35 +135,25 @@ class Recorder:
         path: str | Path,
         *,
         stream: IO[bytes] | None = None,
-        profile: str = "json",
-        model_rate_hz: float | None = DEFAULT_RATE_HZ,
+        form: Form | None = None,
+        derive: Sequence[Derive] = (),
     ) -> None:
         """Create ``path`` (never overwriting) and start the file.
 
         ``stream`` writes somewhere else than a new file at ``path`` (the file seam, for
-        tests of a full disk); ``path`` then only names it in messages. ``profile``: one
-        of ``PROFILES``. ``model_rate_hz``: the json profile also writes the instrument's
-        3D model (:mod:`flexbridge.console.model3d`) at this rate at most; None: not.
+        tests of a full disk); ``path`` then only names it in messages. ``form``: the
+        profile, JSON when None; ``derive``: the JSON form's derived channels.
 
         Raises:
             RecordError: the file exists or cannot be created.
         """
-        if profile not in PROFILES:
-            raise RecordError(f"--profile {profile}: must be one of {', '.join(PROFILES)}")
-        self.profile = profile
+        self.form = form
+        self.profile = form.profile if form is not None else "json"
+        self.derive = tuple(derive) if form is None else ()
         self.skipped = 0
-        """Messages the profile has no form for (ros2: commands, diagnostics, liveliness)."""
+        """Messages the form has none for (ros2: commands, diagnostics, liveliness)."""
         self.dropped = 0
         """Messages that arrived but were dropped before the file (:attr:`Watch.dropped`)."""
-        self._ros_topics: dict[tuple[str, str], dict[str, RosTopic]] = {}
-        if model_rate_hz is not None and not 0 < model_rate_hz <= 1000:
-            raise RecordError(f"--3d-rate {model_rate_hz:g}: must be above 0 and at most 1000")
-        self.model_rate_hz = model_rate_hz if profile == "json" else None
-        self.models: dict[tuple[str, str], Model3d] = {}
-        self.on_new_model: Callable[[str, str, Model3d], object] | None = None
-        """Called with (prefix, instrument, model) for each instrument's new model (the
-        recorder's command asks the slave for its geometry there)."""
-        """ros2: each instrument's topic names, worked out on its first message."""
         self.path = Path(path)
         self.paths: list[Path] = []
         """Every file written, in order (more than one when :meth:`rotate` split it)."""
@@ -173,11 +188,8 @@ class Recorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         profile = self.profile
-        self._guard(
-            lambda: self._writer.start(
-                profile="ros2" if profile == "ros2" else "", library="flexbridge"
-            )
-        )
+        mcap_profile = profile if self.form is not None else ""
+        self._guard(lambda: self._writer.start(profile=mcap_profile, library="flexbridge"))
         meta = {**CLOCKS, "wire_version": str(SCHEMA_VERSION), "profile": profile}
         self._guard(lambda: self._writer.add_metadata("flexbridge.clocks", meta))
 
@@ -219,31 +231,21 @@ class Recorder:
     def _channel(self, key: str, schema_name: str, schema: bytes) -> int:
         found = self._channels.get(key)
         if found is None:
-            ros2 = self.profile == "ros2"
+            form = self.form
             sid = self._schemas.get(schema_name)
             if sid is None:
-                encoding = "ros2msg" if ros2 else "jsonschema"
+                encoding = form.schema_encoding if form is not None else "jsonschema"
                 sid = self._writer.register_schema(schema_name, encoding, schema)
                 self._schemas[schema_name] = sid
             # topics as Foxglove and ROS name them: the key with a leading slash
             topic = key if key.startswith("/") else "/" + key
-            found = self._writer.register_channel(topic, "cdr" if ros2 else "json", sid)
+            message_encoding = form.message_encoding if form is not None else "json"
+            found = self._writer.register_channel(topic, message_encoding, sid)
             self._channels[key] = found
         return found
 
-    def write(
-        self,
-        key: str,
-        topic: str,
-        payload: bytes,
-        *,
-        schema_name: str,
-        schema: bytes,
-        stamp: float | None,
-        sequence: int = 0,
-        received_ns: int | None = None,
-    ) -> None:
-        """One message on channel ``key``, already encoded for the profile.
+    def write(self, entry: Entry, received_ns: int | None = None) -> None:
+        """One message, already encoded for the profile.
 
         ``received_ns``: when it arrived (wall clock, ns); now by default.
         """
@@ -251,14 +253,16 @@ class Recorder:
             if self._closed or self.error:
                 return
             now_ns = time.time_ns() if received_ns is None else received_ns
-            pub_ns = round(stamp * 1e9) if stamp else now_ns
+            pub_ns = round(entry.stamp * 1e9) if entry.stamp else now_ns
 
             def put() -> None:
-                channel = self._channel(key, schema_name, schema)
-                self._writer.add_message(channel, now_ns, payload, pub_ns, sequence % 2**32)
+                channel = self._channel(entry.key, entry.schema_name, entry.schema)
+                self._writer.add_message(
+                    channel, now_ns, entry.payload, pub_ns, entry.sequence % 2**32
+                )
 
             if self._guard(put):
-                self.counts[topic] = self.counts.get(topic, 0) + 1
+                self.counts[entry.topic] = self.counts.get(entry.topic, 0) + 1
 
     def message(
         self, prefix: str, instrument: str, topic: str, msg: Any, received_ns: int | None = None
@@ -273,79 +277,36 @@ class Recorder:
             self.gaps.see(key, msg.seq)
         elif isinstance(msg, OperatingState):
             self.gaps.see(key, msg.seq)
-        if self.profile == "ros2":
-            self._ros2(prefix, instrument, topic, msg, received_ns)
+        if self.form is not None:
+            entries = self.form.entries(prefix, instrument, topic, msg)
+            if not entries:
+                self.skipped += 1
+            for entry in entries:
+                self.write(entry, received_ns)
             return
         if topic == ALIVE:
+            alive = json.dumps(dict(msg)).encode()
+            schema = schema_bytes("Liveliness", ALIVE_SCHEMA)
             self.write(
-                f"{prefix}/{instrument}/alive",
-                ALIVE,
-                json.dumps(dict(msg)).encode(),
-                schema_name="Liveliness",
-                schema=_schema_bytes("Liveliness", ALIVE_SCHEMA),
-                stamp=None,
-                received_ns=received_ns,
+                Entry(f"{prefix}/{instrument}/alive", ALIVE, alive, "Liveliness", schema, None),
+                received_ns,
             )
             return
         assert isinstance(msg, Message)
-        cls = type(msg)
-        self.write(
+        name = type(msg).__name__
+        entry = Entry(
             key,
             topic,
             json.dumps(as_json(msg)).encode(),
-            schema_name=cls.__name__,
-            schema=_schema_bytes(cls.__name__, json_schema(cls)),
-            stamp=getattr(msg, "stamp_epoch", None),
-            sequence=getattr(msg, "seq", None) or 0,
-            received_ns=received_ns,
+            name,
+            schema_bytes(name, json_schema(type(msg))),
+            getattr(msg, "stamp_epoch", None),
+            getattr(msg, "seq", None) or 0,
         )
-        if self.model_rate_hz is not None:
-            self._model3d(prefix, instrument, msg, received_ns)
-
-    def _model3d(self, prefix: str, instrument: str, msg: Message, received_ns: int | None) -> None:
-        """The 3D model's messages that ``msg`` makes due, beside it in the file."""
-        model = self.models.get((prefix, instrument))
-        if model is None:
-            assert self.model_rate_hz is not None
-            model = self.models[(prefix, instrument)] = Model3d(
-                instrument, rate_hz=self.model_rate_hz
-            )
-            if self.on_new_model is not None:
-                self.on_new_model(prefix, instrument, model)
-        for topic, data, epoch in model.see(msg):
-            name, schema = SCHEMAS[topic]
-            self.write(
-                f"{prefix}/{instrument}/{topic}",
-                topic,
-                json.dumps(data).encode(),
-                schema_name=name,
-                schema=_schema_bytes(name, schema),
-                stamp=epoch,
-                received_ns=received_ns,
-            )
-
-    def _ros2(
-        self, prefix: str, instrument: str, topic: str, msg: Any, received_ns: int | None
-    ) -> None:
-        """The state as CDR on the ROS 2 topic names; what has no ROS form is skipped."""
-        forms = ros_forms(msg, topic, instrument) if isinstance(msg, Message) else []
-        if not forms:
-            self.skipped += 1
-            return
-        topics = self._ros_topics.get((prefix, instrument))
-        if topics is None:  # once per instrument, not per message
-            topics = self._ros_topics[(prefix, instrument)] = ros_topics(Keys(instrument, prefix))
-        for suffix, ros_type, cdr in forms:
-            self.write(
-                topics[suffix].topic,
-                topic,
-                cdr,
-                schema_name=ros_type,
-                schema=msgdef(ros_type).encode(),
-                stamp=msg.stamp_epoch,
-                sequence=getattr(msg, "seq", None) or 0,
-                received_ns=received_ns,
-            )
+        self.write(entry, received_ns)
+        for derive in self.derive:
+            for derived in derive.derive(prefix, instrument, msg):
+                self.write(derived, received_ns)
 
     def flush(self) -> None:
         """Close the chunk in progress, write it and fsync."""
@@ -449,66 +410,11 @@ def of_instrument(
             yield inst, topic, rec
 
 
-def build_parser(prog: str) -> argparse.ArgumentParser:
-    """The command line of ``flexbridge record``."""
-    parser = argparse.ArgumentParser(
-        prog=prog, description="Record every topic as MCAP (Foxglove opens it)."
-    )
-    parser.add_argument(
-        "out",
-        nargs="?",
-        help="the .mcap file to create (never overwritten); with --recover, where the "
-        "recovered file goes (default: NAME.recovered.mcap beside it)",
-    )
-    parser.add_argument(
-        "--recover",
-        metavar="FILE",
-        help="make a recording cut short by a crash whole: every message up to the crash "
-        "into a complete MCAP file that every reader opens (the original is left as it is)",
-    )
-    parser.add_argument(
-        "--duration", type=seconds, help="seconds to record (default: until SIGINT)"
-    )
-    parser.add_argument(
-        "--split-minutes",
-        type=seconds,
-        metavar="M",
-        help="close the file every M minutes and go on in OUT-001.mcap, OUT-002.mcap, ... "
-        "(each file whole; MCAP's summary keeps about 4 MB an hour in memory until its file "
-        "closes)",
-    )
-    add_instrument_arguments(parser, every=True)
-    parser.add_argument(
-        "--profile",
-        choices=PROFILES,
-        default="json",
-        help="json (default): every topic, for Foxglove; ros2: the state as ROS 2 messages "
-        "(JointState, CRTK OperatingState) for ros2 bag and rosbags",
-    )
-    parser.add_argument(
-        "--dataset",
-        metavar="DIR",
-        help="also make a LeRobot dataset of the session in DIR once the recording ends "
-        "(flexbridge dataset; the --dataset-* options below are its options)",
-    )
-    parser.add_argument(
-        "--no-3d",
-        action="store_true",
-        help="json profile: leave out the instrument's 3D model (3d/transforms, 3d/scene, "
-        "3d/robot_description), which Foxglove's 3D panel draws",
-    )
-    add_rate_argument(parser)
-    from flexbridge.console.dataset import add_dataset_arguments  # noqa: PLC0415 - a cycle
-
-    add_dataset_arguments(parser.add_argument_group("dataset (with --dataset)"), "dataset-")
-    add_console_arguments(parser)
-    return parser
-
-
 _SCHEMA_CACHE: dict[str, bytes] = {}
 
 
-def _schema_bytes(name: str, schema: dict[str, Any]) -> bytes:
+def schema_bytes(name: str, schema: dict[str, Any]) -> bytes:
+    """A JSON schema's bytes, encoded once per name."""
     found = _SCHEMA_CACHE.get(name)
     if found is None:
         found = _SCHEMA_CACHE[name] = json.dumps(schema).encode()
@@ -527,7 +433,8 @@ def summary(rec: Recorder) -> str:
     """Per-topic counts and gaps, for the end of a recording."""
     files = ", ".join(str(p) for p in rec.paths)
     lines = [f"wrote {files} (profile {rec.profile})"]
-    for topic in [*TOPICS, ALIVE, *SCHEMAS]:
+    known = [*TOPICS, ALIVE]
+    for topic in [*known, *sorted(t for t in rec.counts if t not in known)]:
         if topic in rec.counts:
             lines.append(f"  {topic:<18} {rec.counts[topic]:>8}")
     if rec.skipped:
@@ -541,146 +448,6 @@ def summary(rec: Recorder) -> str:
     return "\n".join(lines)
 
 
-def _refused(args: argparse.Namespace) -> str | None:
-    """What is wrong with the command line for a recording, or None."""
-    if args.out is None:
-        return "the .mcap file to create is missing (or --recover FILE)"
-    for flag, value in (("--duration", args.duration), ("--split-minutes", args.split_minutes)):
-        if value is not None and value <= 0:
-            return f"{flag} {value}: must be > 0"
-    if args.dataset is not None:
-        if args.profile != "json":
-            return "--dataset needs --profile json (the dataset is made from the JSON messages)"
-        if Path(args.dataset).exists():
-            return f"--dataset {args.dataset}: exists already (a dataset is never overwritten)"
-    return None
-
-
-def _dataset(prog: str, rec: Recorder, args: argparse.Namespace) -> int:
-    """Make the dataset of what was recorded (``--dataset``)."""
-    from flexbridge.console.dataset import (  # noqa: PLC0415 - it imports this module
-        DatasetError,
-        describe,
-        options,
-        write_dataset,
-    )
-
-    try:
-        path, episodes = write_dataset(
-            rec.paths,
-            args.dataset,
-            instrument=None if args.all else args.instrument,
-            **options(args, "dataset_"),
-        )
-    except (DatasetError, RecordError, FileExistsError) as e:
-        return error(prog, f"the recording is whole, but no dataset was made: {e}", 1)
-    print(describe(path, episodes))
-    return 0
-
-
-def main(argv: Sequence[str] | None = None, prog: str = "flexbridge record") -> int:  # noqa: PLR0911 - one exit per outcome
-    """Entry point of ``flexbridge record``."""
-    args = build_parser(prog).parse_args(argv)
-    if args.recover is not None:
-        return _recover(prog, Path(args.recover), args.out)
-    refused = _refused(args)
-    if refused:
-        return error(prog, refused, 2)
-    try:
-        settings, profile = console_network(args)
-        if args.profile == "ros2":
-            typestore()  # before the file exists: the extra it needs is there
-        rec = Recorder(
-            args.out, profile=args.profile, model_rate_hz=None if args.no_3d else args.rate_3d
-        )
-    except (ConfigError, RecordError, ValueError) as e:
-        return error(prog, e, 2)
-    instrument = None if args.all else args.instrument
-    try:
-        with stop_on_signals() as stop, open_session(settings, "console", profile) as session:
-            rec.on_new_model = lambda prefix, inst, model: fetch_geometry(
-                session, Keys(inst, prefix), model, stop=stop
-            )
-            watch = Watch(
-                session,
-                args.prefix,
-                instrument,
-                lambda i, t, now, m: rec.message(args.prefix, i, t, m, wall_ns(now)),
-                presence=presence_name("record", profile.identity),
-            )
-            print(
-                f"recording {args.prefix}/{instrument or '*'} to {args.out}",
-                file=sys.stderr,
-                flush=True,
-            )
-            _until_done(rec, args, stop, watch)
-            watch.close()
-            rec.dropped = watch.dropped
-    finally:
-        rec.finish()
-        if not any(t != ALIVE for t in rec.counts):
-            for path in rec.paths:  # an empty recording is no recording
-                path.unlink(missing_ok=True)
-    if not any(t != ALIVE for t in rec.counts):
-        where = ", ".join(settings.connect or settings.listen) or "the default endpoint"
-        print(
-            f"{prog}: error: nothing recorded: no message from {args.prefix}/"
-            f"{instrument or '*'} (is the slave running, reachable at {where}, and the "
-            f"instrument id right?); {args.out} removed",
-            file=sys.stderr,
-        )
-        return 1
-    print(summary(rec))
-    if rec.error:
-        return error(prog, f"{rec.error}", 1)
-    if args.dataset is not None:
-        return _dataset(prog, rec, args)
-    return 0
-
-
 def wall_ns(monotonic_s: float) -> int:
     """The wall clock (ns since the epoch) at an instant of ``time.monotonic()``."""
     return time.time_ns() - round((time.monotonic() - monotonic_s) * 1e9)
-
-
-def _until_done(
-    rec: Recorder, args: argparse.Namespace, stop: threading.Event, watch: Watch
-) -> None:
-    """Record until a signal, the duration or an error; split and say how much, on time."""
-    deadline = time.monotonic() + args.duration if args.duration else float("inf")
-    next_progress = time.monotonic() + PROGRESS_S
-    split_s = args.split_minutes * 60.0 if args.split_minutes else None
-    next_split = time.monotonic() + split_s if split_s else float("inf")
-    while not stop.is_set() and time.monotonic() < deadline and not rec.error:
-        stop.wait(min(0.2, max(0.0, deadline - time.monotonic())))
-        if split_s is not None and time.monotonic() >= next_split:
-            next_split += split_s
-            rec.rotate(part_path(Path(args.out), len(rec.paths)))
-            print(f"recording: now in {rec.path}", file=sys.stderr, flush=True)
-        if time.monotonic() >= next_progress:
-            next_progress += PROGRESS_S
-            total = sum(rec.counts.values())
-            lost = watch.dropped
-            behind = f", {lost} dropped (the recorder fell behind)" if lost else ""
-            print(f"recording: {total} messages so far{behind}", file=sys.stderr, flush=True)
-
-
-def _recover(prog: str, src: Path, out: str | None) -> int:
-    """``--recover``: the recording at ``src`` written whole; what was found, on stdout."""
-    dst = Path(out) if out else default_output(src)
-    try:
-        check_recording(src)
-        found = recover(src, dst)
-    except (RecordError, RecoverError) as e:
-        return error(prog, e, 2)
-    span = (found.last_ns - found.first_ns) / 1e9 if found.messages else 0.0
-    ending = (
-        "it ended inside a record (a crash): the torn tail was dropped"
-        if found.torn
-        else "it ended whole"
-    )
-    print(
-        f"recovered {found.messages} messages on {found.channels} channels ({span:.1f} s) "
-        f"from {src} into {dst}; {ending}"
-    )
-    return 0

@@ -73,7 +73,7 @@ def checked_velocity(values: list[object]) -> tuple[Vector | None, str]:
     """(the four velocities, "") or (None, why): finite numbers within the wire bounds.
 
     The one check of a program's action, on the drive's input and on the policy's side
-    (:func:`flexbridge.console.policy.action_vector`); the slave's tighter limits apply after.
+    (:func:`flexbridge.learning.policy.action_vector`); the slave's tighter limits apply after.
     """
     out: list[float] = []
     for x, joint in zip(values, JOINTS, strict=True):

@@ -1,9 +1,12 @@
-"""The master side's command lines: ``flexbridge master`` and ``flexbridge spacemouse``."""
+"""The master side's command lines: ``flexbridge master``, ``drive`` and ``spacemouse``.
+
+Only the command lines: the runtime they share with the bridges' and the policies'
+masters is :mod:`.runtime`.
+"""
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import logging
@@ -11,7 +14,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,15 +24,11 @@ from flexbridge.common.args import (
     error,
     positive_int,
     seconds,
-    security_from_args,
-    settings_from_args,
 )
 from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
-from flexbridge.common.security import profile_for
-from flexbridge.common.session import open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.master.actions import DEFAULT_DRIVE_ID, DEFAULT_MAX_AGE_MS
 from flexbridge.master.config import MasterConfig
@@ -42,6 +41,13 @@ from flexbridge.master.device import (
     opener,
 )
 from flexbridge.master.input import SpaceMouseInput
+from flexbridge.master.runtime import (
+    Events,
+    configured,
+    enable_when_idle,
+    running,
+    slave_command_timeout_ms,
+)
 from flexbridge.master.spacemouse import AXES, Buttons, Motion, decode, normalize
 
 
@@ -113,49 +119,6 @@ def build_master_parser(prog: str) -> argparse.ArgumentParser:
     add_zenoh_arguments(parser)
     add_security_arguments(parser)
     return parser
-
-
-def configured(args: argparse.Namespace) -> MasterConfig:
-    """The master's config: the file, then the network, security, id and priority options.
-
-    Raises:
-        ConfigError: a bad file, value or id.
-    """
-    cfg = load(MasterConfig, args.config)
-    cfg = dataclasses.replace(
-        cfg,
-        zenoh=settings_from_args(args, cfg.zenoh),
-        security=security_from_args(args, cfg.security),
-    )
-    if args.id is not None:
-        from flexbridge.common.config import id_problem  # noqa: PLC0415
-
-        why = id_problem(args.id)
-        if why:
-            raise ConfigError(f"--id {args.id}: {why}")
-        cfg = dataclasses.replace(cfg, master=dataclasses.replace(cfg.master, id=args.id))
-    if args.realtime_priority is not None:
-        cfg = dataclasses.replace(
-            cfg,
-            master=dataclasses.replace(cfg.master, realtime_priority=args.realtime_priority),
-        )
-    return cfg
-
-
-@contextlib.contextmanager
-def running(cfg: MasterConfig, master: Any) -> Iterator[tuple[threading.Event, Any]]:
-    """A master attached to its session under its own profile, with the stop signals.
-
-    Yields (the stop event, the session).
-    """
-    with (
-        stop_on_signals() as stop,
-        open_session(
-            cfg.zenoh, "master", profile_for(cfg.security, "master", cfg.master.id)
-        ) as session,
-        master.attached(session),
-    ):
-        yield stop, session
 
 
 def master_main(argv: Sequence[str] | None = None, prog: str = "flexbridge master") -> int:
@@ -251,69 +214,6 @@ def build_drive_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
-class Events:
-    """The drive's events, one JSON object per line on stdout (the policy's side reads them)."""
-
-    def __init__(self, out: Any = None) -> None:
-        """Events to ``out`` (default stdout)."""
-        self.out = out if out is not None else sys.stdout
-        self._lock = threading.Lock()
-
-    def emit(self, event: str, **fields: Any) -> None:
-        """One event."""
-        with self._lock:
-            try:
-                self.out.write(json.dumps({"event": event, **fields}) + "\n")
-                self.out.flush()
-            except (OSError, ValueError):  # the reader is gone: the feed's end says so
-                pass
-
-
-def slave_command_timeout_ms(session: Any, cfg: MasterConfig) -> float | None:
-    """The slave's watchdog timeout from its ``info``, or None when it does not answer."""
-    from flexbridge.common.client import NoReplyError, request_info  # noqa: PLC0415
-    from flexbridge.common.errors import ProtocolError  # noqa: PLC0415
-
-    try:
-        info = request_info(session, cfg.instrument.keys, timeout_s=2.0)
-    except (NoReplyError, ProtocolError):
-        return None
-    value = info.config.get("watchdog", {}).get("command_timeout_ms")
-    return float(value) if isinstance(value, int | float) else None
-
-
-def _enable_when_idle(
-    master: Any, session: Any, events: Events, timeout_s: float, stop: threading.Event
-) -> None:
-    """Ask ``enable`` once the slave is IDLE and this master's stream has begun."""
-    from flexbridge.common.client import NoReplyError, request_state  # noqa: PLC0415
-    from flexbridge.common.errors import ProtocolError  # noqa: PLC0415
-    from flexbridge.common.states import Command  # noqa: PLC0415
-
-    deadline = time.monotonic() + timeout_s
-    while not stop.is_set() and (master.slave.state != "IDLE" or master.seq < 3):
-        if time.monotonic() > deadline:
-            heard = master.slave.state not in ("?", "", None)
-            reason = (
-                f"the slave is {master.slave.state} after {timeout_s:g} s; enable needs IDLE"
-                if heard
-                else f"no state heard from the slave in {timeout_s:g} s: not running, not "
-                f"reachable, or (under the security profile) master.{master.id} is not in "
-                "its roster"
-            )
-            events.emit("enable", accepted=False, reason=reason)
-            return
-        time.sleep(0.02)
-    if stop.is_set():
-        return
-    try:
-        reply = request_state(session, master.keys, Command.ENABLE, master.id, timeout_s=2.0)
-    except (NoReplyError, ProtocolError) as e:
-        events.emit("enable", accepted=False, reason=str(e))
-        return
-    events.emit("enable", accepted=reply.accepted, reason=reply.reason)
-
-
 def drive_main(argv: Sequence[str] | None = None, prog: str = "flexbridge drive") -> int:
     """Entry point of ``flexbridge drive``."""
     args = build_drive_parser(prog).parse_args(argv)
@@ -350,7 +250,7 @@ def drive_main(argv: Sequence[str] | None = None, prog: str = "flexbridge drive"
         threading.Thread(target=end_with_feed, name="drive-end", daemon=True).start()
         if args.enable:
             threading.Thread(
-                target=_enable_when_idle,
+                target=enable_when_idle,
                 args=(master, session, events, args.enable_timeout, stop),
                 name="drive-enable",
                 daemon=True,

@@ -33,7 +33,7 @@ from flexbridge.common.link import link_words
 from flexbridge.common.messages import LinkQuality, ServoJv
 from flexbridge.common.realtime import make_realtime, settle_heap
 from flexbridge.common.session import Declarations, command_qos, payload_encoding, state_qos
-from flexbridge.common.states import ZERO, Command, Vector
+from flexbridge.common.states import ZERO, Command, FsmState, Vector
 from flexbridge.master.config import MasterConfig, button_bit
 from flexbridge.master.input import SpaceMouseInput
 from flexbridge.master.shaper import CommandShaper, command_fields
@@ -272,7 +272,7 @@ class Master:
         finally:
             for _ in range(3):
                 self.publish(ZERO, False)
-            owner = self.slave.state == "TELEOP" and self.slave.owner == self.id
+            owner = self.slave.state is FsmState.TELEOP and self.slave.owner == self.id
             if owner and self.disable_on_exit:
                 self.slave.last_reply = self._disable_holding_still()
             worker_stop.set()
@@ -316,7 +316,7 @@ class Master:
         v = " ".join(f"{x:+.3f}" for x in self.velocity)
         dm = "deadman" if self.deadman else "released"
         twin = f" TWO SLAVES ({len(s.slaves)}): holding still" if s.twin else ""
-        state = f"slave {s.state}{twin}{fault}{owner}"
+        state = f"slave {s.state or '?'}{twin}{fault}{owner}"
         link = "link " + link_words(self.link_quality(self.clock()))
         if s.link is not None and s.link.speed_scale is not None:
             scale = s.link.speed_scale

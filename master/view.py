@@ -18,6 +18,7 @@ from flexbridge.common.errors import ProtocolError
 from flexbridge.common.link import RoundTrips, SeqLoss
 from flexbridge.common.messages import LinkPing, LinkQuality, OperatingState, SetpointJs
 from flexbridge.common.session import is_put
+from flexbridge.common.states import FsmState
 
 log = logging.getLogger("flexbridge.master")
 
@@ -29,8 +30,8 @@ LINK_WINDOW_S = 2.0
 class SlaveView:
     """What the master knows of the slave (written by Zenoh callbacks)."""
 
-    state: str = "?"
-    """The slave's own state (INIT, IDLE, TELEOP, FAULT)."""
+    state: FsmState | None = None
+    """The slave's own state (INIT, IDLE, TELEOP, FAULT); None until it is heard."""
     crtk: str = "?"
     """Its CRTK state."""
     fault: str | None = None
@@ -69,7 +70,7 @@ class SlaveView:
             s = OperatingState.decode(bytes(sample.payload.to_bytes()))
         except ProtocolError:
             return
-        self.state, self.crtk = str(s.fsm_state), str(s.state)
+        self.state, self.crtk = s.fsm_state, str(s.state)
         self.fault = None if s.fault is None else str(s.fault)
         self.fault_detail, self.owner = s.fault_detail, s.owner
         self.is_homed = s.is_homed
@@ -117,7 +118,7 @@ class SlaveView:
             loss = self.pings.loss(now)
         if stats.samples:
             reason = "command echoes timed"
-        elif self.state == "?":
+        elif self.state is None:
             reason = "no slave heard"
         else:
             reason = "no echo of this master's commands in the window"

@@ -11,6 +11,7 @@ CPU accounting.
 
 from __future__ import annotations
 
+from flexbridge.common.realtime import DEPLOYED_PRIORITY
 from flexbridge.common.states import FaultCause, FsmState
 from flexbridge.slave.cpustat import CpuTimes
 from flexbridge.slave.verdict import Verdict
@@ -20,7 +21,8 @@ MACHINE_PAUSED = (
 )
 """Said after a stall that the hypervisor or the host caused."""
 NOT_REALTIME = (
-    "the slave runs without realtime priority: start it with --realtime-priority 20 "
+    "the slave runs without realtime priority: start it with --realtime-priority "
+    f"{DEPLOYED_PRIORITY} "
     "(docs/slave.md, Realtime scheduling) and other programs cannot hold it back"
 )
 """Said after a stall that other programs caused, when the slave is not under SCHED_FIFO."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-import socket
+import subprocess
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -11,15 +11,8 @@ import pytest
 from hypothesis import settings
 
 from flexbridge.common.config import ZenohSettings
+from flexbridge.demos.children import free_port
 from tests.processes import Proc
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 @pytest.fixture
@@ -78,3 +71,33 @@ def pytest_ignore_collect(collection_path: Any, config: pytest.Config) -> bool |
 
         return importlib.util.find_spec("lerobot") is None
     return None
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A test that uses the ``procs`` fixture starts processes: it is marked ``process``."""
+    for item in items:
+        if "procs" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.process)
+
+
+_POPEN_INIT = subprocess.Popen.__init__
+
+
+@pytest.fixture(autouse=True)
+def _processes_are_marked(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Only a test marked ``process`` may start one, so ``-m "not process"`` runs none."""
+    if request.node.get_closest_marker("process") is not None:
+        yield
+        return
+
+    def refuse(self: Any, args: Any, *rest: Any, **kwargs: Any) -> None:
+        raise RuntimeError(
+            f"{request.node.nodeid} starts a process ({args!r}) but is not marked "
+            "process: mark it @pytest.mark.process (the fast unit suite runs without them)"
+        )
+
+    subprocess.Popen.__init__ = refuse  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        subprocess.Popen.__init__ = _POPEN_INIT  # type: ignore[method-assign]

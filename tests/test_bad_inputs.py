@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import free_port
+from flexbridge.demos.children import free_port
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -170,6 +170,7 @@ def _run(argv: list[str]) -> subprocess.CompletedProcess[str]:
     )
 
 
+@pytest.mark.process
 def test_no_command_answers_a_mistake_with_a_traceback(files: dict[str, Path]) -> None:
     cases = _cases(files)
     with ThreadPoolExecutor(max_workers=4) as pool:

@@ -52,6 +52,7 @@ def console_examples() -> list[tuple[str, str]]:
     return examples
 
 
+@pytest.mark.process
 @pytest.mark.parametrize(("command", "expected"), console_examples(), ids=lambda x: x[:50])
 def test_readme_console_examples_are_true(command: str, expected: str, tmp_path: Path) -> None:
     shutil.copytree(ROOT / "docs", tmp_path / "docs")
@@ -127,6 +128,7 @@ ZENOH_FILES = {
 """deploy/zenoh/<name>.json5 -> the ``flexbridge config zenoh`` arguments that make it."""
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("name", sorted(ZENOH_FILES))
 def test_the_shipped_zenoh_files_are_what_flexbridge_generates(name: str) -> None:
     import zenoh
@@ -180,7 +182,7 @@ def test_every_link_in_the_docs_stays_in_the_repository_and_resolves() -> None:
     assert not broken, broken
 
 
-PACKAGE_FOLDERS = ("common", "master", "slave", "console", "tools")
+PACKAGE_FOLDERS = ("common", "master", "slave", "console", "bridges", "learning", "demos", "tools")
 
 
 def test_the_architectures_module_map_matches_the_tree() -> None:
@@ -395,6 +397,7 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("snippet", [s for s in snippets() if s.mark in KINDS], ids=str)
 def test_the_docs_snippets_run(snippet: Snippet, tmp_path: Path) -> None:
     cwd, env = _folder(tmp_path)

@@ -45,12 +45,22 @@ def test_every_package_folder_is_listed_and_typed() -> None:
         tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
     )
     found = set()
-    for top in ("common", "master", "slave", "console", "tools"):
+    for top in ("common", "master", "slave", "console", "bridges", "learning", "demos", "tools"):
         for init in (ROOT / top).rglob("__init__.py"):
             rel = init.parent.relative_to(ROOT).parts
             found.add("flexbridge." + ".".join(rel))
             assert (init.parent / "py.typed").exists(), f"{init.parent} has no py.typed"
     assert found == listed
+
+
+APPLICATIONS = (
+    "flexbridge.console",
+    "flexbridge.bridges",
+    "flexbridge.learning",
+    "flexbridge.demos",
+    "flexbridge.tools",
+)
+"""The application layers, lowest first."""
 
 
 def _imports(path: Path) -> set[str]:
@@ -67,13 +77,13 @@ def _imports(path: Path) -> set[str]:
 @pytest.mark.parametrize(
     ("folder", "forbidden"),
     [
-        (
-            "common",
-            ("flexbridge.master", "flexbridge.slave", "flexbridge.console", "flexbridge.tools"),
-        ),
-        ("master", ("flexbridge.slave", "flexbridge.console", "flexbridge.tools")),
-        ("slave", ("flexbridge.master", "flexbridge.console", "flexbridge.tools")),
-        ("console", ("flexbridge.tools",)),
+        ("common", ("flexbridge.master", "flexbridge.slave", *APPLICATIONS)),
+        ("master", ("flexbridge.slave", *APPLICATIONS)),
+        ("slave", ("flexbridge.master", *APPLICATIONS)),
+        ("console", APPLICATIONS[1:]),
+        ("bridges", ("flexbridge.learning", "flexbridge.demos", "flexbridge.tools")),
+        ("learning", ("flexbridge.bridges", "flexbridge.demos", "flexbridge.tools")),
+        ("demos", ("flexbridge.tools",)),
     ],
 )
 def test_layering(folder: str, forbidden: tuple[str, ...]) -> None:
@@ -85,13 +95,14 @@ def test_layering(folder: str, forbidden: tuple[str, ...]) -> None:
 def test_only_the_session_module_imports_zenoh() -> None:
     importers = sorted(
         str(p.relative_to(ROOT))
-        for top in ("common", "master", "slave", "console", "tools")
+        for top in ("common", "master", "slave", "console", "bridges", "learning", "demos", "tools")
         for p in (ROOT / top).rglob("*.py")
         if any(n == "zenoh" or n.startswith("zenoh.") for n in _imports(p))
     )
     assert importers == ["common/session.py"]
 
 
+@pytest.mark.process
 def test_common_cli_loads_no_master_or_slave_code() -> None:
     code = (
         "import sys\n"
@@ -105,6 +116,7 @@ def test_common_cli_loads_no_master_or_slave_code() -> None:
     assert proc.returncode == 0, proc.stderr
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("command", ["kinematics", "config", "router"])
 def test_every_subcommand_has_help(command: str) -> None:
     proc = subprocess.run(
@@ -117,6 +129,7 @@ def test_every_subcommand_has_help(command: str) -> None:
     assert f"flexbridge {command}" in proc.stdout
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("sub", ["at", "inverse", "table", "plot", "validate", "synthesize"])
 def test_every_kinematics_subcommand_has_help(sub: str) -> None:
     proc = subprocess.run(
@@ -141,6 +154,7 @@ def test_top_level_help_and_unknown_command(capsys: pytest.CaptureFixture[str]) 
         assert f"usage: flexbridge {name}" in capsys.readouterr().out
 
 
+@pytest.mark.process
 def test_the_first_install_keeps_pips_output_aside_and_says_its_time_and_size() -> None:
     """``make venv`` prints two lines of its own; pip's and setuptools' go to a log."""
     done = subprocess.run(

@@ -1,6 +1,7 @@
 """The ``flexbridge`` command: one console script, one subcommand per job.
 
-Each subcommand is its module's entry point, imported by name when the command is called:
+Each subcommand is its module's entry point, named in one table (:data:`SUBCOMMANDS`,
+``name -> "module:function"``) and imported when the command is called:
 the dispatcher is the top layer and may import every other, but a command loads only its
 own code. Importing them all at start-up took ``flexbridge master`` from 0.17 to 0.46 s
 and ``flexbridge slave`` from 0.34 to 0.52 s here (numpy, cryptography, mcap for commands
@@ -14,9 +15,11 @@ dependency in the extra to install: a command need not repeat those handlers.
 from __future__ import annotations
 
 import difflib
+import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 from flexbridge.common import __version__
 from flexbridge.common.errors import ConfigError, IdentityInUseError, SessionError
@@ -25,176 +28,83 @@ Command = Callable[[Sequence[str], str], int]
 """A subcommand: (its arguments, its program name) -> exit status."""
 
 
-# --- each command, imported when it is called ---
-
-
-def _kinematics(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import kinematics
-
-    return kinematics.main(argv, prog)
-
-
-def _config(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import config
-
-    return config.main(argv, prog)
-
-
-def _router(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import router
-
-    return router.main(argv, prog)
-
-
-def _netem(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import netem
-
-    return netem.main(argv, prog)
-
-
-def _certs(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import certs
-
-    return certs.main(argv, prog)
-
-
-def _doctor(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import doctor
-
-    return doctor.main(argv, prog)
-
-
-def _deploy(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.tools import deploy
-
-    return deploy.main(argv, prog)
-
-
-def _list(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import listing
-
-    return listing.main(argv, prog)
-
-
-def _slave(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.slave import cli as slave_cli
-
-    return slave_cli.slave_main(argv, prog)
-
-
-def _motoron(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.slave import cli as slave_cli
-
-    return slave_cli.motoron_main(argv, prog)
-
-
-def _sim(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.slave import cli as slave_cli
-
-    return slave_cli.sim_main(argv, prog)
-
-
-def _master(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.master import cli as master_cli
-
-    return master_cli.master_main(argv, prog)
-
-
-def _monitor(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import monitor
-
-    return monitor.main(argv, prog)
-
-
-def _ctl(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import ctl
-
-    return ctl.main(argv, prog)
-
-
-def _record(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import record
-
-    return record.main(argv, prog)
-
-
-def _foxglove(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import foxglove
-
-    return foxglove.main(argv, prog)
-
-
-def _ros2(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import ros2bridge
-
-    return ros2bridge.main(argv, prog)
-
-
-def _plot(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import plot
-
-    return plot.main(argv, prog)
-
-
-def _dataset(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import dataset
-
-    return dataset.main(argv, prog)
-
-
-def _replay(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import replay
-
-    return replay.main(argv, prog)
-
-
-def _demo(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.console import demo
-
-    return demo.main(argv, prog)
-
-
-def _drive(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.master import cli as master_cli
-
-    return master_cli.drive_main(argv, prog)
-
-
-def _spacemouse(argv: Sequence[str], prog: str) -> int:
-    from flexbridge.master import cli as master_cli
-
-    return master_cli.spacemouse_main(argv, prog)
-
-
-SUBCOMMANDS: dict[str, tuple[Command, str]] = {
-    "kinematics": (_kinematics, "the gripper model: evaluate, invert, tabulate, plot, validate"),
-    "config": (_config, "show the effective master or slave config"),
-    "router": (_router, "run an embedded Zenoh router"),
-    "netem": (_netem, "a TCP proxy that adds delay, jitter, loss, a rate limit or a blackhole"),
-    "certs": (_certs, "make the CA and certificates for mutual TLS"),
-    "doctor": (_doctor, "check this machine for a role, with the fixes"),
-    "deploy": (
-        _deploy,
+@dataclass(frozen=True, slots=True)
+class EntryPoint:
+    """A subcommand's function, named ``"module:function"`` and imported when it is called."""
+
+    target: str
+
+    def load(self) -> Command:
+        """The function (importing its module now)."""
+        module, _, name = self.target.partition(":")
+        function: Command = getattr(importlib.import_module(module), name)
+        return function
+
+    def __call__(self, argv: Sequence[str], prog: str) -> int:
+        """Run the subcommand."""
+        return self.load()(argv, prog)
+
+
+def _entry(target: str, help_: str) -> tuple[EntryPoint, str]:
+    return EntryPoint(target), help_
+
+
+SUBCOMMANDS: dict[str, tuple[EntryPoint, str]] = {
+    "kinematics": _entry(
+        "flexbridge.tools.kinematics:main",
+        "the gripper model: evaluate, invert, tabulate, plot, validate",
+    ),
+    "config": _entry("flexbridge.tools.config:main", "show the effective master or slave config"),
+    "router": _entry("flexbridge.tools.router:main", "run an embedded Zenoh router"),
+    "netem": _entry(
+        "flexbridge.tools.netem:main",
+        "a TCP proxy that adds delay, jitter, loss, a rate limit or a blackhole",
+    ),
+    "certs": _entry("flexbridge.tools.certs:main", "make the CA and certificates for mutual TLS"),
+    "doctor": _entry(
+        "flexbridge.tools.doctor:main", "check this machine for a role, with the fixes"
+    ),
+    "deploy": _entry(
+        "flexbridge.tools.deploy:main",
         "print the systemd units, the udev rule, a config or a zenohd file for this install",
     ),
-    "list": (_list, "instruments, masters, monitors seen"),
-    "slave": (_slave, "run the instrument (Motoron boards or the sim bench)"),
-    "motoron": (_motoron, "scan the I2C bus for Motoron boards"),
-    "sim": (_sim, "serve, inspect or inject faults into the sim bench"),
-    "master": (_master, "read the SpaceMouse, command the slave"),
-    "drive": (_drive, "command the slave from a program (a policy): JSON actions on stdin"),
-    "monitor": (_monitor, "watch instruments live (never publishes)"),
-    "ctl": (_ctl, "enable, disable, reset, estop, status"),
-    "record": (_record, "record every topic as MCAP"),
-    "foxglove": (_foxglove, "serve the instrument live to Foxglove (WebSocket)"),
-    "ros2": (_ros2, "republish the state as ROS 2 messages for zenoh-bridge-ros2dds"),
-    "plot": (_plot, "plot a recording"),
-    "dataset": (_dataset, "turn a recording into a LeRobot dataset, to train a policy"),
-    "replay": (_replay, "republish a recording's state topics"),
-    "demo": (_demo, "the whole system on this machine, end to end"),
-    "spacemouse": (_spacemouse, "list, decode, watch or record SpaceMouse reports"),
+    "list": _entry("flexbridge.console.listing:main", "instruments, masters, monitors seen"),
+    "slave": _entry(
+        "flexbridge.slave.cli:slave_main", "run the instrument (Motoron boards or the sim bench)"
+    ),
+    "motoron": _entry("flexbridge.slave.cli:motoron_main", "scan the I2C bus for Motoron boards"),
+    "sim": _entry(
+        "flexbridge.slave.cli:sim_main", "serve, inspect or inject faults into the sim bench"
+    ),
+    "master": _entry("flexbridge.master.cli:master_main", "read the SpaceMouse, command the slave"),
+    "drive": _entry(
+        "flexbridge.master.cli:drive_main",
+        "command the slave from a program (a policy): JSON actions on stdin",
+    ),
+    "monitor": _entry(
+        "flexbridge.console.monitor:main", "watch instruments live (never publishes)"
+    ),
+    "ctl": _entry("flexbridge.console.ctl:main", "enable, disable, reset, estop, status"),
+    "record": _entry("flexbridge.tools.record:main", "record every topic as MCAP"),
+    "foxglove": _entry(
+        "flexbridge.bridges.foxglove:main", "serve the instrument live to Foxglove (WebSocket)"
+    ),
+    "ros2": _entry(
+        "flexbridge.bridges.ros2bridge:main",
+        "republish the state as ROS 2 messages for zenoh-bridge-ros2dds",
+    ),
+    "plot": _entry("flexbridge.console.plot:main", "plot a recording"),
+    "dataset": _entry(
+        "flexbridge.learning.dataset:main",
+        "turn a recording into a LeRobot dataset, to train a policy",
+    ),
+    "replay": _entry("flexbridge.console.replay:main", "republish a recording's state topics"),
+    "demo": _entry("flexbridge.demos.demo:main", "the whole system on this machine, end to end"),
+    "spacemouse": _entry(
+        "flexbridge.master.cli:spacemouse_main", "list, decode, watch or record SpaceMouse reports"
+    ),
 }
-"""name -> (entry point, one-line help)."""
+"""name -> (entry point, one-line help): the one table of subcommands."""
 
 EXIT_USAGE = 2
 

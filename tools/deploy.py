@@ -26,6 +26,7 @@ from pathlib import Path
 from flexbridge.common.args import error
 from flexbridge.common.config import load, to_toml
 from flexbridge.common.errors import ConfigError
+from flexbridge.common.realtime import DEPLOYED_PRIORITY
 from flexbridge.common.security import endpoint_is_loopback
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.tools.config import schema_of
@@ -124,7 +125,7 @@ WatchdogSec={WATCHDOG_S}
 User=flexbridge
 Group=flexbridge
 SupplementaryGroups=i2c gpio
-ExecStart={exe} slave --hardware motoron --config {config_path} --realtime-priority 20
+ExecStart={exe} slave --hardware motoron --config {config_path} --realtime-priority {DEPLOYED_PRIORITY}
 # SIGTERM: the slave sends Coast now to every board, closes its Zenoh session and exits 0.
 KillSignal=SIGTERM
 TimeoutStopSec=5
@@ -132,7 +133,7 @@ TimeoutStopSec=5
 # every board; the boards stopped the motors by their own command timeout long before.
 Restart=on-failure
 RestartSec=2
-# Every thread of the slave under SCHED_FIFO 20 (--realtime-priority; the log says
+# Every thread of the slave under SCHED_FIFO {DEPLOYED_PRIORITY} (--realtime-priority; the log says
 # whether it was granted): the capability allows it for the unprivileged user.
 LimitRTPRIO=50
 AmbientCapabilities=CAP_SYS_NICE
@@ -184,13 +185,13 @@ def master_unit(venv: Path, config_path: str) -> str:
 # Install: flexbridge deploy unit master > ~/.config/systemd/user/flexbridge-master.service
 # then: systemctl --user daemon-reload && systemctl --user start flexbridge-master
 # The SpaceMouse needs the udev rule (flexbridge deploy udev); realtime needs an rtprio
-# limit (USER - rtprio 20 in /etc/security/limits.conf).
+# limit (USER - rtprio {DEPLOYED_PRIORITY} in /etc/security/limits.conf).
 [Unit]
 Description=flexbridge master (SpaceMouse teleoperation)
 
 [Service]
 Type=exec
-ExecStart={exe} master --config {config_path} --quiet --realtime-priority 20
+ExecStart={exe} master --config {config_path} --quiet --realtime-priority {DEPLOYED_PRIORITY}
 # SIGTERM: zeros with the deadman released, disable if this master owns the instrument
 KillSignal=SIGTERM
 TimeoutStopSec=5

@@ -117,7 +117,7 @@ def _cmd_draw(args: argparse.Namespace) -> int:
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
-    from flexbridge.console.model3d import Geometry, urdf  # noqa: PLC0415 - the console's
+    from flexbridge.bridges.model3d import Geometry, urdf  # noqa: PLC0415 - the console's
 
     why = id_problem(args.instrument)
     if why:

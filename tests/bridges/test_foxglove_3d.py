@@ -15,11 +15,7 @@ import jsonschema
 import numpy as np
 import pytest
 
-from flexbridge.common.kinematics.body import PAPER_BODY, InstrumentBody, jaw_tips
-from flexbridge.common.kinematics.gripper import TABLE_I, forward
-from flexbridge.common.messages import Info, JawMeasuredJs, MeasuredJs
-from flexbridge.common.states import JAW_NAME, JOINT_NAMES
-from flexbridge.console.model3d import (
+from flexbridge.bridges.model3d import (
     ROBOT_DESCRIPTION,
     SCENE,
     SCHEMAS,
@@ -28,6 +24,10 @@ from flexbridge.console.model3d import (
     Model3d,
     urdf,
 )
+from flexbridge.common.kinematics.body import PAPER_BODY, InstrumentBody, jaw_tips
+from flexbridge.common.kinematics.gripper import TABLE_I, forward
+from flexbridge.common.messages import Info, JawMeasuredJs, MeasuredJs
+from flexbridge.common.states import JAW_NAME, JOINT_NAMES
 from tests.bridges.foxglove_schema import problems
 
 TOLERANCE_M = 1e-4  # 0.1 mm

@@ -19,12 +19,13 @@ import pytest
 from websockets.sync.client import connect
 from websockets.typing import Subprotocol
 
+from flexbridge.bridges.ros2types import typestore
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.session import open_session
-from flexbridge.console.ros2types import typestore
+from flexbridge.demos.children import free_port
 from tests.bridges.foxglove_ws import FoxgloveClient
-from tests.conftest import connector, free_port
+from tests.conftest import connector
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()
@@ -90,6 +91,7 @@ def test_ros2_republishes_cdr_joint_states_and_never_the_instruments_keys(
     assert list(jaw.name) == ["jaw"]
 
 
+@pytest.mark.process
 def test_ros2_refuses_a_namespace_that_would_share_the_native_keys() -> None:
     done = subprocess.run(
         flexbridge("ros2", "--namespace", ""), capture_output=True, text=True, timeout=60
@@ -98,6 +100,7 @@ def test_ros2_refuses_a_namespace_that_would_share_the_native_keys() -> None:
     assert "must not share the native msgpack keys" in done.stderr
 
 
+@pytest.mark.process
 def test_foxglove_names_the_flag_a_zenoh_endpoint_belongs_to() -> None:
     done = subprocess.run(
         flexbridge("foxglove", "--listen", "tcp/127.0.0.1:7451", "--seconds", "1"),
@@ -235,6 +238,7 @@ def test_foxglove_serves_the_model_its_transforms_and_read_only_parameters(
     server.expect("parameters are read-only")
 
 
+@pytest.mark.process
 def test_foxglove_keeps_its_websocket_on_loopback_unless_told() -> None:
     done = subprocess.run(
         flexbridge("foxglove", "--listen", "0.0.0.0:8765"),
@@ -253,6 +257,7 @@ def _refused(*args: str) -> str:
     return done.stderr
 
 
+@pytest.mark.process
 def test_foxglove_offers_estop_only_on_loopback_and_as_an_identity() -> None:
     plain = _refused("foxglove", "--estop-service", "--seconds", "1")
     assert "--estop-service needs the security profile" in plain
@@ -264,7 +269,7 @@ def test_foxglove_offers_estop_only_on_loopback_and_as_an_identity() -> None:
 def test_the_shipped_layout_is_generated_and_plots_only_channels_the_server_makes() -> None:
     from pathlib import Path
 
-    from flexbridge.console.foxglove import layout
+    from flexbridge.bridges.foxglove import layout
     from flexbridge.console.topics import TOPICS
 
     root = Path(__file__).resolve().parents[2]

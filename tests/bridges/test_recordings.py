@@ -10,10 +10,11 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
+from flexbridge.bridges.model3d import SCHEMAS
+from flexbridge.bridges.recording import recorder
 from flexbridge.common.messages import MeasuredJs, Message, SetpointJs
 from flexbridge.common.states import JOINT_NAMES
-from flexbridge.console.model3d import SCHEMAS
-from flexbridge.console.record import ALIVE_SCHEMA, CLOCKS, Recorder
+from flexbridge.console.record import ALIVE_SCHEMA, CLOCKS
 from flexbridge.console.topics import STATE_TOPICS, TOPICS, as_json, from_json, json_schema
 from tests.bridges.foxglove_schema import problems
 from tests.messages import EXAMPLES
@@ -63,7 +64,7 @@ def test_a_nil_is_absent_so_the_record_still_validates() -> None:
 
 
 def _record(path: Path, profile: str) -> None:
-    rec = Recorder(path, profile=profile)
+    rec = recorder(path, profile=profile)
     for topic, cls in TOPICS.items():
         rec.message("flexbridge", "lap1", topic, EXAMPLES[cls])
     rec.message(
@@ -111,7 +112,7 @@ def test_the_official_reader_reads_every_message_with_its_seq_and_epoch(tmp_path
 
 def test_a_recording_without_the_model_has_none_of_its_channels(tmp_path: Path) -> None:
     path = tmp_path / "r.mcap"
-    rec = Recorder(path, model_rate_hz=None)
+    rec = recorder(path, model_rate_hz=None)
     rec.message("flexbridge", "lap1", "measured_js", EXAMPLES[MeasuredJs])
     rec.finish()
     with path.open("rb") as f:
@@ -172,11 +173,11 @@ def test_foxglove_from_adds_the_3d_model_to_a_recording_made_without_it(
 ) -> None:
     import dataclasses
 
+    from flexbridge.bridges.foxglove import main as foxglove_main
     from flexbridge.common.messages import JawMeasuredJs
-    from flexbridge.console.foxglove import main as foxglove_main
 
     old = tmp_path / "old.mcap"
-    rec = Recorder(old, model_rate_hz=None)  # as before the 3D model, or --no-3d
+    rec = recorder(old, model_rate_hz=None)  # as before the 3D model, or --no-3d
     js, jaw = EXAMPLES[MeasuredJs], EXAMPLES[JawMeasuredJs]
     assert isinstance(js, MeasuredJs) and isinstance(jaw, JawMeasuredJs)
     for i in range(100):  # 1 s at 100 Hz

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import zenoh
 
+from flexbridge.bridges.ros2types import DEFAULT_NAMESPACE, INBOUND_TOPICS, ros_topics
 from flexbridge.common.keys import Keys
 from flexbridge.common.security import endpoint_is_loopback
-from flexbridge.console.ros2types import DEFAULT_NAMESPACE, INBOUND_TOPICS, ros_topics
 
 FILE = Path(__file__).parents[2] / "deploy" / "zenoh-bridge-ros2dds.json5"
 PLUGIN_KEYS = {  # zenoh-plugin-ros2dds's Config (deny_unknown_fields), those set here

@@ -20,8 +20,9 @@ from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import MeasuredJs, OperatingState, SetpointJs, Teleop
 from flexbridge.common.session import open_session
+from flexbridge.demos.children import free_port
 from tests.bridges.crtk_client import CrtkClient, float64_cdr
-from tests.conftest import connector, free_port
+from tests.conftest import connector
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()

@@ -141,6 +141,7 @@ def test_draw_pictures_the_instrument_and_urdf_prints_its_model(
     assert status == 2 and "--instrument a/b" in err
 
 
+@pytest.mark.process
 def test_plot_without_matplotlib_names_the_extra(tmp_path: Path) -> None:
     code = (
         "import sys; sys.modules['matplotlib'] = None\n"
@@ -153,6 +154,7 @@ def test_plot_without_matplotlib_names_the_extra(tmp_path: Path) -> None:
     assert not (tmp_path / "x.png").exists()
 
 
+@pytest.mark.process
 def test_console_script_as_the_readme_shows() -> None:
     exe = shutil.which("flexbridge", path=str(Path(sys.executable).parent))
     assert exe is not None, "the flexbridge console script is not installed"
@@ -166,6 +168,7 @@ def test_console_script_as_the_readme_shows() -> None:
 TABLE = [sys.executable, "-m", "flexbridge.tools", "kinematics", "table"]
 
 
+@pytest.mark.process
 def test_a_long_table_into_a_reader_that_leaves_early_ends_quietly() -> None:
     """``flexbridge kinematics table ... | head -2``: no ``Broken pipe`` error, exit 0."""
     head = subprocess.Popen(["head", "-2"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)

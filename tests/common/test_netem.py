@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from flexbridge.demos.children import free_port
 from flexbridge.tools.netem import Impairment, delivery_time
-from tests.conftest import free_port
 from tests.processes import Proc, flexbridge
 
 
@@ -173,6 +173,7 @@ def test_a_bad_change_is_refused_and_changes_nothing(
     assert _control(ctl)["settings"]["delay_ms"] == 5.0  # type: ignore[index]
 
 
+@pytest.mark.process
 def test_netem_refuses_to_listen_beyond_loopback_unless_told() -> None:
     out = subprocess.run(
         flexbridge("netem", "--listen", "0.0.0.0:1", "--upstream", "127.0.0.1:2"),

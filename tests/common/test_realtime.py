@@ -56,6 +56,7 @@ def _may_realtime() -> bool:
     return done.returncode == 0
 
 
+@pytest.mark.process
 @pytest.mark.skipif(not _may_realtime(), reason="this machine allows no SCHED_FIFO 20")
 def test_every_thread_and_every_later_one_runs_under_fifo_when_allowed() -> None:
     r = _child(20)
@@ -68,6 +69,7 @@ def test_every_thread_and_every_later_one_runs_under_fifo_when_allowed() -> None
     assert r["frozen"] > 1000  # the heap settled
 
 
+@pytest.mark.process
 @pytest.mark.skipif(os.geteuid() != 0, reason="needs root to become nobody")
 def test_without_permission_it_says_why_and_how_to_grant_it() -> None:
     r = _child(20, drop=True)

@@ -67,6 +67,7 @@ def test_certs_makes_a_ca_and_leaves_with_private_keys_0600(tmp_path: Path) -> N
     assert any("slave.lap1; hosts 127.0.0.1, pi.local" in line for line in certs.describe(tmp_path))
 
 
+@pytest.mark.process
 def test_a_slaves_certificate_keeps_the_loopback_names_beside_its_hosts(tmp_path: Path) -> None:
     """The step-1 certificate of docs/network.md still lets a tool on the Pi use 127.0.0.1."""
     cli = [sys.executable, "-m", "flexbridge.tools", "certs"]

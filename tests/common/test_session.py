@@ -31,7 +31,8 @@ from flexbridge.common.session import (
     state_qos,
 )
 from flexbridge.common.states import JOINT_NAMES
-from tests.conftest import connector, free_port, has_subscribers, listener
+from flexbridge.demos.children import free_port
+from tests.conftest import connector, has_subscribers, listener
 
 KEYS = Keys("test")
 
@@ -242,6 +243,7 @@ def _start_router(endpoint: str) -> subprocess.Popen[str]:
     return proc
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_router_process_forwards_between_clients_and_stops_cleanly(sig: signal.Signals) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -267,6 +269,7 @@ def test_router_process_forwards_between_clients_and_stops_cleanly(sig: signal.S
             router.wait()
 
 
+@pytest.mark.process
 def test_router_rejects_a_bad_endpoint() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "flexbridge.tools", "router", "--listen", "nonsense"],
@@ -278,6 +281,7 @@ def test_router_rejects_a_bad_endpoint() -> None:
     assert "--listen nonsense: must be a Zenoh endpoint" in proc.stderr
 
 
+@pytest.mark.process
 def test_router_reports_a_listen_endpoint_in_use() -> None:
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))

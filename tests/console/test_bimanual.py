@@ -10,13 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from flexbridge.bridges.recording import recorder
 from flexbridge.common.messages import MeasuredJs, OperatingState, ServoJv
 from flexbridge.common.states import JOINT_NAMES, CrtkState, FaultCause, FsmState
-from flexbridge.console.bimanual import _check_hand, _check_recording
-from flexbridge.console.procs import DemoError, Report, judge_kill
-from flexbridge.console.record import Recorder
+from flexbridge.demos.bimanual import _check_hand, _check_recording
+from flexbridge.demos.procs import DemoError, Report, judge_kill
 
 
+@pytest.mark.process
 def test_the_bimanual_demo_passes_end_to_end(tmp_path: Path) -> None:
     out = subprocess.run(
         [sys.executable, "-m", "flexbridge.tools", "demo", "--bimanual", "--out", str(tmp_path)],
@@ -49,7 +50,7 @@ def test_a_hand_that_moved_the_wrong_joint_fails_the_demo() -> None:
 
 def _recording(path: Path, lap1_bend_deg: float) -> Path:
     """Both instruments at rest, then lap1 bent by ``lap1_bend_deg`` and lap2's head turned."""
-    rec = Recorder(path)
+    rec = recorder(path)
     moves = {
         "lap1": ("left", (math.radians(lap1_bend_deg), 0.0, 0.0, 0.0)),
         "lap2": ("right", (0.0, math.radians(40.0), 0.0, 0.0)),
@@ -85,7 +86,7 @@ def test_the_hands_are_judged_from_the_recording_the_slaves_published(tmp_path: 
 def _states(path: Path, seqs: list[int], fault_from: int, stamp: float) -> Path:
     """lap2's operating_state reports ``seqs``, in TELEOP then FAULT from seq ``fault_from``
     (stamped ``stamp`` + 0.1 s per seq after it)."""
-    rec = Recorder(path)
+    rec = recorder(path)
     for seq in seqs:
         faulted = seq >= fault_from
         state = OperatingState(

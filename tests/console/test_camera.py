@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flexbridge.console.camera import BACKGROUND, render
+from flexbridge.learning.camera import BACKGROUND, render
 
 
 def test_a_frame_is_a_deterministic_rgb_image_of_the_instrument() -> None:

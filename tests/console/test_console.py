@@ -18,13 +18,14 @@ from typing import Any
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
+from flexbridge.bridges.recording import recorder
 from flexbridge.common.messages import JawScissor, MeasuredJs, OperatingState
 from flexbridge.common.states import JOINT_NAMES, CrtkState, FaultCause, FsmState
-from flexbridge.console.procs import DemoError, Report
-from flexbridge.console.record import Recorder, read_messages
+from flexbridge.console.record import read_messages
 from flexbridge.console.topics import TOPICS, from_json, parse_channel
+from flexbridge.demos.children import free_port
+from flexbridge.demos.procs import DemoError, Report
 from tests.bridges.foxglove_schema import problems
-from tests.conftest import free_port
 from tests.messages import operating_state
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 
@@ -265,6 +266,7 @@ def test_a_recording_of_a_wrong_instrument_says_only_that_it_heard_nothing(
     assert not out.exists()
 
 
+@pytest.mark.process
 def test_recover_refuses_what_is_not_a_recording(tmp_path: Path) -> None:
     junk = tmp_path / "notes.mcap"
     junk.write_text("not a recording")
@@ -305,7 +307,7 @@ class FullDisk:
 
 def test_a_full_disk_stops_the_recording_clearly_and_keeps_what_was_flushed(tmp_path: Path) -> None:
     path = tmp_path / "full.mcap"
-    rec = Recorder(path, stream=FullDisk(path, 6000))  # type: ignore[arg-type]
+    rec = recorder(path, stream=FullDisk(path, 6000))  # type: ignore[arg-type]
     state = operating_state()
     for i in range(400):
         rec.message("flexbridge", "lap1", "operating_state", dataclasses.replace(state, seq=i + 1))
@@ -379,6 +381,7 @@ def test_plot_draws_a_recording(slave: Proc, loopback_endpoint: str, tmp_path: P
     assert run("plot", str(tmp_path / "none.mcap"), "-o", "x.png").returncode == 2
 
 
+@pytest.mark.process
 def test_the_demo_runs_end_to_end(tmp_path: Path) -> None:
     done = run("demo", "--out", str(tmp_path / "demo"), timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -429,6 +432,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.process
 def test_a_terminated_demo_leaves_no_process_behind(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     demo = subprocess.Popen(
@@ -464,7 +468,7 @@ def test_the_monitor_view_shows_state_limits_and_boards(
 
 
 def test_a_demo_that_waits_says_what_for_at_least_every_few_seconds() -> None:
-    from flexbridge.console.procs import HEARTBEAT_S
+    from flexbridge.demos.procs import HEARTBEAT_S
 
     printed = io.StringIO()
     report = Report(printed)
@@ -480,7 +484,7 @@ def test_a_demo_that_waits_says_what_for_at_least_every_few_seconds() -> None:
 
 
 def test_a_failure_the_machine_caused_says_so_and_to_run_again() -> None:
-    from flexbridge.console.demo import failure_hint
+    from flexbridge.demos.demo import failure_hint
 
     paused = failure_hint(
         "unexpected FAULT loop_overrun (the slave stalled: a cycle ran 98.7 ms late (bound "
@@ -493,11 +497,11 @@ def test_a_failure_the_machine_caused_says_so_and_to_run_again() -> None:
 
 
 def test_the_demo_judges_the_motion_from_the_recording(tmp_path: Path) -> None:
-    from flexbridge.console.demo import _judge_recording
+    from flexbridge.demos.demo import _judge_recording
 
     def recording(bend_deg: float, fault_at: float | None = None) -> Path:
         path = tmp_path / f"bend{bend_deg:g}-{fault_at}.mcap"
-        rec = Recorder(path)
+        rec = recorder(path)
         states = [(1.0, FsmState.IDLE), (2.0, FsmState.TELEOP), (5.0, FsmState.IDLE)]
         if fault_at is not None:
             states.append((fault_at, FsmState.FAULT))

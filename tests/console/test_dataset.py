@@ -16,8 +16,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from flexbridge.console.camera import render
-from flexbridge.console.dataset import (
+from flexbridge.bridges.recording import recorder
+from flexbridge.learning.camera import render
+from flexbridge.learning.dataset import (
     ACTION_NAMES,
     STATE_NAMES,
     DatasetError,
@@ -27,8 +28,7 @@ from flexbridge.console.dataset import (
     main,
     teleop_spans,
 )
-from flexbridge.console.lerobot_format import DatasetWriter, Feature, png
-from flexbridge.console.record import Recorder
+from flexbridge.learning.lerobot_format import DatasetWriter, Feature, png
 
 
 def _session(s: Streams, t0: float, t1: float, velocity: list[float], rate: float = 200.0) -> None:
@@ -258,7 +258,7 @@ def _record(path: Path, messages: list[tuple[str, dict[str, Any]]]) -> None:
         "setpoint_js": SetpointJs,
         "operating_state": OperatingState,
     }
-    rec = Recorder(path)
+    rec = recorder(path)
     for i, (topic, data) in enumerate(messages):
         rec.message("flexbridge", "lap1", topic, from_json(classes[topic], data), 10**9 + i)
     rec.finish()

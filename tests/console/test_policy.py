@@ -9,8 +9,8 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from flexbridge.console.dataset import ACTION_NAMES, CAMERA, STATE_NAMES
-from flexbridge.console.policy import (
+from flexbridge.learning.dataset import ACTION_NAMES, CAMERA, STATE_NAMES
+from flexbridge.learning.policy import (
     Observer,
     PolicyLinkError,
     Where,

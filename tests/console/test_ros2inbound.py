@@ -6,9 +6,7 @@ import math
 
 import pytest
 
-from flexbridge.common.keys import Keys
-from flexbridge.common.messages import Teleop
-from flexbridge.console.ros2inbound import (
+from flexbridge.bridges.ros2inbound import (
     InboundSettings,
     RosFeed,
     RosMaster,
@@ -16,7 +14,7 @@ from flexbridge.console.ros2inbound import (
     plain_remote,
     stamp_problem,
 )
-from flexbridge.console.ros2types import (
+from flexbridge.bridges.ros2types import (
     INBOUND_TOPICS,
     ROS_TOPICS,
     from_cdr,
@@ -24,6 +22,9 @@ from flexbridge.console.ros2types import (
     ros_topics,
     typestore,
 )
+from flexbridge.common.keys import Keys
+from flexbridge.common.messages import Teleop
+from flexbridge.common.states import FsmState
 from flexbridge.master.config import MasterConfig
 from tests.bridges.crtk_client import STORE, T, header
 
@@ -93,7 +94,7 @@ def test_silence_counts_only_while_owning_teleop_from_the_last_command() -> None
     master = RosMaster(MasterConfig(), RosFeed(False, clock), settings, clock=clock)
     master.id = "ros1"
     assert not master.silent(clock.t)  # IDLE: streaming zeros is what enable needs
-    master.slave.state, master.slave.owner = "TELEOP", "ros1"
+    master.slave.state, master.slave.owner = FsmState.TELEOP, "ros1"
     assert not master.silent(clock.t)  # TELEOP began now
     clock.t += 0.4
     master.feed.offer((0.0, 0.0, 0.0, 0.1))

@@ -30,8 +30,9 @@ import pytest
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import MeasuredJs, OperatingState, SetpointJs
 from flexbridge.common.session import open_session
-from flexbridge.console.dataset import ACTION_NAMES, CAMERA, STATE_NAMES
-from tests.conftest import connector, free_port
+from flexbridge.demos.children import free_port
+from flexbridge.learning.dataset import ACTION_NAMES, CAMERA, STATE_NAMES
+from tests.conftest import connector
 from tests.processes import AS_DEPLOYED
 
 BIN = Path(sys.executable).parent

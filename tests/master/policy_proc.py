@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 import time
 
-from flexbridge.console.policy import DriveLink, DriveSettings, Where
+from flexbridge.learning.policy import DriveLink, DriveSettings, Where
 
 
 def main() -> None:

@@ -23,7 +23,7 @@ import pytest
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import MeasuredJs, OperatingState, SetpointJs
 from flexbridge.common.session import open_session
-from flexbridge.console.policy import DriveLink, DriveSettings, PolicyLinkError, Where
+from flexbridge.learning.policy import DriveLink, DriveSettings, PolicyLinkError, Where
 from flexbridge.master.actions import END, exiting, parent_exiting, parse_action
 from tests.conftest import connector
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for

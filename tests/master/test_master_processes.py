@@ -20,7 +20,7 @@ from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
 from flexbridge.common.messages import LinkQuality, MeasuredJs, OperatingState, ServoJv
 from flexbridge.common.session import open_session
-from tests.conftest import free_port
+from flexbridge.demos.children import free_port
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, wait_for
 
 KEYS = Keys()

@@ -88,6 +88,7 @@ def test_sim_client_without_a_bench(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "no sim bench answers" in capsys.readouterr().err
 
 
+@pytest.mark.process
 def test_sim_inject_rejects_an_unknown_fault() -> None:
     done = subprocess.run(
         [sys.executable, "-m", "flexbridge.tools", "sim", "inject", "--socket", "x", "meteor"],

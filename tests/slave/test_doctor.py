@@ -19,7 +19,7 @@ from typing import Any
 
 import pytest
 
-from tests.conftest import free_port
+from flexbridge.demos.children import free_port
 from tests.processes import Proc, flexbridge
 
 
@@ -40,6 +40,7 @@ def doctor(*argv: str, user: list[str] | None = None) -> tuple[int, dict[str, di
     return done.returncode, {c["name"]: c for c in doc["checks"]}
 
 
+@pytest.mark.process
 def test_the_simulated_bench_passes() -> None:
     rc, checks = doctor("--hardware", "sim")
     assert rc == 0, checks
@@ -74,6 +75,7 @@ def test_an_injected_board_fault_fails_with_its_fix(
     assert checks[board]["fix"]
 
 
+@pytest.mark.process
 def test_a_missing_bus_and_chip_are_named_with_their_fix(tmp_path: Path) -> None:
     config = tmp_path / "slave.toml"
     config.write_text('[boards]\nbus = 97\n[encoders]\nchip = "/dev/gpiochip97"\n')
@@ -90,6 +92,7 @@ def test_a_missing_bus_and_chip_are_named_with_their_fix(tmp_path: Path) -> None
     assert sum(c["status"] == "fail" for c in checks.values()) == 2
 
 
+@pytest.mark.process
 def test_the_report_names_the_role_it_checked() -> None:
     out = subprocess.run(
         flexbridge("doctor", "--hardware", "sim"),
@@ -100,6 +103,7 @@ def test_the_report_names_the_role_it_checked() -> None:
     assert out.stdout.splitlines()[0] == "flexbridge doctor: this machine as the slave (--role)"
 
 
+@pytest.mark.process
 def test_tls_files_missing_or_readable_by_others(tmp_path: Path) -> None:
     certs = tmp_path / "certs"
     subprocess.run(
@@ -124,6 +128,7 @@ def test_tls_files_missing_or_readable_by_others(tmp_path: Path) -> None:
     assert rc == 0, checks
 
 
+@pytest.mark.process
 def test_a_config_that_does_not_load_is_a_failure_with_its_fix(tmp_path: Path) -> None:
     config = tmp_path / "slave.toml"
     config.write_text("[watchdog]\ncommand_timeout_ms = -5\n")
@@ -133,6 +138,7 @@ def test_a_config_that_does_not_load_is_a_failure_with_its_fix(tmp_path: Path) -
     assert "flexbridge config show slave" in checks["config"]["fix"]
 
 
+@pytest.mark.process
 def test_a_taken_port_is_a_warning() -> None:
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
@@ -161,6 +167,7 @@ def test_a_monitor_reaches_the_slave_or_says_how_to(
     shutil.which("setpriv") is None or shutil.which("prlimit") is None or os.geteuid() != 0,
     reason="needs setpriv, prlimit and root",
 )
+@pytest.mark.process
 def test_realtime_refused_names_the_limit_to_set(tmp_path: Path) -> None:
     """Refused: root without CAP_SYS_NICE and with an rtprio limit of 0, as an ordinary user
     is. (It once ran as nobody, which cannot run the project's interpreter at all when the

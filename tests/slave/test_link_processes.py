@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from flexbridge.console.record import read_messages
-from tests.conftest import free_port
+from flexbridge.demos.children import free_port
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command
 
 TIMEOUT_S = 0.100  # the slave's default watchdog.command_timeout_ms

@@ -26,8 +26,9 @@ from flexbridge.common.messages import Diagnostics, OperatingState
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import open_session
 from flexbridge.common.states import CrtkState, FsmState
+from flexbridge.demos.children import free_port
 from flexbridge.slave.sim.remote import RemoteBench
-from tests.conftest import connector, free_port
+from tests.conftest import connector
 from tests.messages import operating_state
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 from tests.slave.test_secure_network import _certs

@@ -27,9 +27,9 @@ from flexbridge.common.messages import AuditEntry, Diagnostics, OperatingState, 
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.common.states import Command
+from flexbridge.demos.children import free_port
 from flexbridge.slave.sim.remote import RemoteBench
 from tests.bridges.foxglove_ws import FoxgloveClient
-from tests.conftest import free_port
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 
 KEYS = Keys()
@@ -320,6 +320,7 @@ def test_the_ctl_command_carries_the_identity_and_the_audit_names_its_certificat
         assert entry.fsm_state == "FAULT"
 
 
+@pytest.mark.process
 def test_console_commands_need_an_identity_with_certificates(pki: Path) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "flexbridge.tools", "ctl", "status", "--certs", str(pki / "good")],
@@ -331,6 +332,7 @@ def test_console_commands_need_an_identity_with_certificates(pki: Path) -> None:
     assert "--certs needs --identity NAME" in done.stderr
 
 
+@pytest.mark.process
 def test_a_slave_beyond_loopback_without_tls_refuses_to_start(tmp_path: Path) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "flexbridge.tools", "slave", "--listen", "tcp/0.0.0.0:7447"],
@@ -373,7 +375,7 @@ masters = ["m1"]
 def test_a_policy_drives_only_as_a_rostered_master_over_mutual_tls(
     secure_slave: tuple[str, RemoteBench], pki: Path
 ) -> None:
-    from flexbridge.console.policy import (
+    from flexbridge.learning.policy import (
         DriveLink,
         DriveSettings,
         Observer,

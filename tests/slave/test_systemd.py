@@ -129,6 +129,7 @@ def test_journald_priorities() -> None:
     assert not under_journald({"JOURNAL_STREAM": "1:2"}, stream_fd=2)
 
 
+@pytest.mark.process
 def test_under_journald_each_line_carries_its_priority(tmp_path: Path) -> None:
     """JOURNAL_STREAM names stderr's device and inode, as systemd sets it."""
     script = (
@@ -170,6 +171,7 @@ def test_the_unit_follows_the_configured_bus_and_chip() -> None:
     assert ip_allow(wide, ["192.168.1.0/24"]) == ["localhost", "192.168.1.0/24"]
 
 
+@pytest.mark.process
 def test_without_config_the_unit_follows_the_file_it_will_run_with(tmp_path: Path) -> None:
     def unit(*argv: str) -> str:
         done = subprocess.run(
@@ -195,6 +197,7 @@ def test_without_config_the_unit_follows_the_file_it_will_run_with(tmp_path: Pat
     assert "from the built-in defaults" in absent and "regenerate once it is" in absent
 
 
+@pytest.mark.process
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze here")
 def test_systemd_accepts_the_unit_and_rates_it_well(tmp_path: Path) -> None:
     unit = tmp_path / "flexbridge-slave.service"
@@ -222,6 +225,7 @@ def test_systemd_accepts_the_unit_and_rates_it_well(tmp_path: Path) -> None:
         ("zenohd-routed.json5", ["zenohd"]),
     ],
 )
+@pytest.mark.process
 def test_the_shipped_deploy_files_are_what_deploy_prints(name: str, argv: list[str]) -> None:
     done = subprocess.run(
         [sys.executable, "-m", "flexbridge.tools", "deploy", *argv],

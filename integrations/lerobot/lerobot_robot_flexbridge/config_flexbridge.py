@@ -10,8 +10,8 @@ from lerobot.teleoperators.config import TeleoperatorConfig
 
 from flexbridge.common.args import CONSOLE_DEFAULT_CONNECT
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_PREFIX
-from flexbridge.console.dataset import ACTION_SOURCES
-from flexbridge.console.policy import Where
+from flexbridge.learning.dataset import ACTION_SOURCES
+from flexbridge.learning.policy import Where
 from flexbridge.master.actions import DEFAULT_DRIVE_ID, DEFAULT_MAX_AGE_MS
 
 MODES = ("observe", "drive")

@@ -6,7 +6,7 @@ from typing import Any
 
 from lerobot.robots.robot import Robot
 
-from flexbridge.console.policy import (
+from flexbridge.learning.policy import (
     DriveLink,
     DriveSettings,
     Observer,

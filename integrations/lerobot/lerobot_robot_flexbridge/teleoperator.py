@@ -6,7 +6,7 @@ from typing import Any
 
 from lerobot.teleoperators.teleoperator import Teleoperator
 
-from flexbridge.console.policy import Observer, PolicyLinkError, action_features
+from flexbridge.learning.policy import Observer, PolicyLinkError, action_features
 from lerobot_robot_flexbridge.config_flexbridge import FlexbridgeMasterConfig
 
 

@@ -12,7 +12,7 @@ and two channels of its own per instrument:
   peer to peer, tell the master to connect here too; behind a router it always has them.
 
 Every message is logged with its ``stamp_epoch`` (the receive time for one without it).
-Each instrument is also drawn in 3D (:mod:`flexbridge.console.model3d`: ``3d/transforms``,
+Each instrument is also drawn in 3D (:mod:`flexbridge.bridges.model3d`: ``3d/transforms``,
 ``3d/scene``, ``3d/robot_description``; the URDF is an asset too,
 ``package://flexbridge/<instrument>.urdf``), and read-only parameters show the slave's
 limits, the link and the state.
@@ -39,6 +39,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from flexbridge.bridges.model3d import (
+    DEFAULT_RATE_HZ,
+    ROBOT_DESCRIPTION,
+    SCENE,
+    SCHEMAS,
+    TRANSFORMS,
+    Geometry,
+    Model3d,
+    add_rate_argument,
+    deriver,
+    fetch_geometry,
+)
 from flexbridge.common.args import (
     add_console_arguments,
     add_instrument_arguments,
@@ -67,18 +79,6 @@ from flexbridge.common.security import endpoint_is_loopback, estop_refusal
 from flexbridge.common.session import identity_id, open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.common.states import Command
-from flexbridge.console.model3d import (
-    DEFAULT_RATE_HZ,
-    ROBOT_DESCRIPTION,
-    SCENE,
-    SCHEMAS,
-    TRANSFORMS,
-    Geometry,
-    Model3d,
-    add_rate_argument,
-    deriver,
-    fetch_geometry,
-)
 from flexbridge.console.recover import RecoverError, recover
 from flexbridge.console.topics import TOPICS, as_json, json_schema
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
@@ -141,7 +141,7 @@ PARAMETER_SET_REFUSED = "parameters are read-only: they show the slave's limits 
 class LiveView:
     """The channels of every instrument seen, fed from a :class:`Watch` callback.
 
-    Besides the topics: each instrument's 3D model (:mod:`flexbridge.console.model3d`),
+    Besides the topics: each instrument's 3D model (:mod:`flexbridge.bridges.model3d`),
     its read-only parameters (the limits from ``info``, the link and the state), and, when
     asked and granted, its estop service.
     """

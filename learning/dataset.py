@@ -39,8 +39,8 @@ import numpy.typing as npt
 from flexbridge.common.args import error
 from flexbridge.common.errors import FlexbridgeError
 from flexbridge.common.states import JOINT_NAMES
-from flexbridge.console.camera import render
 from flexbridge.console.record import Recorded, RecordError, of_instrument, read_messages
+from flexbridge.learning.camera import render
 
 STATE_NAMES: tuple[str, ...] = (
     *(f"{j}.pos" for j in JOINT_NAMES),
@@ -440,7 +440,7 @@ def write_dataset(
         RecordError: the recording cannot be read.
         FileExistsError: ``out`` exists.
     """
-    from flexbridge.console.lerobot_format import DatasetWriter, Feature  # noqa: PLC0415
+    from flexbridge.learning.lerobot_format import DatasetWriter, Feature  # noqa: PLC0415
 
     parts = [recording] if isinstance(recording, str | Path) else list(recording)
     s = streams_from(itertools.chain.from_iterable(read_messages(p) for p in parts), instrument)

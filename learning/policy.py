@@ -1,7 +1,7 @@
 """What a policy framework needs from flexbridge: the instrument's state, and a drive link.
 
 :class:`Observer` watches one instrument (it never publishes) and gives its latest state
-as a flat observation, with the names of :mod:`flexbridge.console.dataset` (so what a
+as a flat observation, with the names of :mod:`flexbridge.learning.dataset` (so what a
 policy sees live is what it was trained on), the velocities the slave applied, and the
 master's latest command. :class:`DriveLink` runs ``flexbridge drive`` as a child process,
 a master identity of its own, and hands it actions; the child, not the caller, keeps the
@@ -39,9 +39,9 @@ from flexbridge.common.messages import (
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import open_session
 from flexbridge.common.states import Vector
-from flexbridge.console.camera import render
-from flexbridge.console.dataset import ACTION_NAMES, CAMERA, IMAGE_SIZE, state_names
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
+from flexbridge.learning.camera import render
+from flexbridge.learning.dataset import ACTION_NAMES, CAMERA, IMAGE_SIZE, state_names
 from flexbridge.master.actions import DEFAULT_DRIVE_ID, DEFAULT_MAX_AGE_MS, checked_velocity
 
 STALE_S = 0.5

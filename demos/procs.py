@@ -1,8 +1,8 @@
 """The demos' processes: each ``flexbridge`` child with its output, and what they observe.
 
 The demos import neither master nor slave code: they run them as ``flexbridge``
-processes and read what they publish, as any user would. :class:`Child` is one such
-process, its output lines in a queue and a log file; :class:`Observed` is what a monitor's
+processes (:mod:`.children`) and read what they publish, as any user would;
+:class:`Observed` is what a monitor's
 JSON stream showed; :func:`bench_speeds` reads a simulated bench's board speeds;
 :class:`Report` prints each line of a demo's report as it happens.
 """
@@ -10,10 +10,7 @@ JSON stream showed; :func:`bench_speeds` reads a simulated bench's board speeds;
 from __future__ import annotations
 
 import json
-import os
 import queue
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -25,6 +22,8 @@ from typing import Any
 
 from flexbridge.console.record import read_messages
 from flexbridge.console.topics import parse_channel
+from flexbridge.demos import children
+from flexbridge.demos.children import Child
 
 HEARTBEAT_S = 4.0
 """A demo that has said nothing for this long says what it is doing."""
@@ -77,70 +76,6 @@ class Report:
 
     def __len__(self) -> int:
         return len(self.lines)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-class Child:
-    """One ``flexbridge`` process, its output lines in a queue."""
-
-    def __init__(self, name: str, args: list[str], log: Path) -> None:
-        self.name = name
-        self.log = log.open("w", encoding="utf-8")
-        self.lines: queue.Queue[str] = queue.Queue()
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "flexbridge.tools", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=env,
-        )
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.log.write(line)
-            self.log.flush()
-            self.lines.put(line.rstrip("\n"))
-
-    def wait_line(self, fragment: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                if fragment in self.lines.get(timeout=0.05):
-                    return True
-            except queue.Empty:
-                if self.p.poll() is not None:
-                    return False
-        return False
-
-    def kill_now(self) -> tuple[float, float]:
-        """SIGKILL it; (before, after) the signal was sent, on the monotonic clock.
-
-        The kill happened between the two. This process may be preempted on either side
-        of the signal (a busy machine), while the real-time slave it kills for already
-        faults: an event stamped before ``before`` came before the kill for certain, and
-        ``event - after`` never exceeds the time since the kill.
-        """
-        before = time.monotonic()
-        self.p.send_signal(signal.SIGKILL)
-        return before, time.monotonic()
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int | None:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        try:
-            return self.p.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            return self.p.wait()
 
 
 @dataclass
@@ -240,24 +175,32 @@ def judge_kill(
 
 
 def wait_until(pred: Any, timeout: float, what: str, observed: Observed | None = None) -> None:
-    """Poll ``pred``; with ``observed``, a FAULT while waiting is a failure of its own."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    """Poll ``pred``; with ``observed``, a FAULT while waiting is a failure of its own.
+
+    Raises:
+        DemoError: ``timeout`` passed, or the instrument faulted while waiting.
+    """
+
+    def done() -> bool:
         if pred():
-            return
+            return True
         if observed is not None and observed.state() == "FAULT":
             s = observed.states[-1][1]
             raise DemoError(
                 f"unexpected FAULT {s['fault']} ({s['fault_detail']}) waiting for {what}"
             )
-        time.sleep(0.01)
-    raise DemoError(f"timed out after {timeout:g} s waiting for {what}")
+        return False
+
+    try:
+        children.wait_until(done, timeout, what, poll_s=0.01)
+    except TimeoutError as e:
+        raise DemoError(str(e)) from None
 
 
 def bench_speeds(sock: Path) -> list[int]:
     """Every board's two speeds on a simulated bench, as ``flexbridge sim status`` reads them."""
     status = subprocess.run(
-        [sys.executable, "-m", "flexbridge.tools", "sim", "status", "--socket", str(sock)],
+        children.flexbridge_command("sim", "status", "--socket", str(sock)),
         capture_output=True,
         text=True,
         timeout=20,

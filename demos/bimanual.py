@@ -24,9 +24,10 @@ import threading
 import time
 from pathlib import Path
 
-from flexbridge.console import procs
 from flexbridge.console.record import read_messages
 from flexbridge.console.topics import parse_channel
+from flexbridge.demos import procs
+from flexbridge.demos.children import Child, flexbridge_command, free_port
 
 HANDS = {"lap1": "left", "lap2": "right"}
 """Each instrument and the master bound to it."""
@@ -84,16 +85,16 @@ class _Run:
 
     def __init__(self, out: Path, realtime_priority: int) -> None:
         self.out = out
-        self.router_ep = f"tcp/127.0.0.1:{procs.free_port()}"
+        self.router_ep = f"tcp/127.0.0.1:{free_port()}"
         self.client = ["--mode", "client", "--connect", self.router_ep]
         self.rt = ["--realtime-priority", str(realtime_priority)]
-        self.children: list[procs.Child] = []
+        self.children: list[Child] = []
         self.views = Views()
         self.socks: dict[str, Path] = {}
-        self.masters: dict[str, procs.Child] = {}
+        self.masters: dict[str, Child] = {}
 
-    def start(self, name: str, args: list[str]) -> procs.Child:
-        child = procs.Child(name, args, self.out / f"{name}.log")
+    def start(self, name: str, args: list[str]) -> Child:
+        child = Child(flexbridge_command(*args), name=name, log=self.out / f"{name}.log")
         self.children.append(child)
         return child
 

@@ -26,28 +26,28 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from flexbridge.bridges.model3d import CHANNELS as MODEL_CHANNELS
 from flexbridge.common.args import error, number, whole_number
 from flexbridge.common.keys import DEFAULT_INSTRUMENT
 from flexbridge.common.kinematics.gripper import delta_l_for_theta_total
-from flexbridge.console.bimanual import run_bimanual
-from flexbridge.console.model3d import CHANNELS as MODEL_CHANNELS
+from flexbridge.common.realtime import DEPLOYED_PRIORITY
 from flexbridge.console.plot import PlotError, load_series, plot
-from flexbridge.console.procs import (
-    Child,
+from flexbridge.console.record import read_messages
+from flexbridge.console.topics import TOPICS, parse_channel
+from flexbridge.console.watch import percentile
+from flexbridge.demos.bimanual import run_bimanual
+from flexbridge.demos.children import Child, flexbridge_command, free_port
+from flexbridge.demos.procs import (
     DemoError,
     Observed,
     Report,
     bench_speeds,
     follow,
-    free_port,
     judge_kill,
     wait_until,
 )
-from flexbridge.console.record import read_messages
-from flexbridge.console.topics import TOPICS, parse_channel
-from flexbridge.console.watch import percentile
 
-DEMO_PRIORITY = 20
+DEMO_PRIORITY = DEPLOYED_PRIORITY
 """SCHED_FIFO priority of the demo's slave and master, where the machine allows it."""
 BEND_DEG = 45.0
 OPEN_DEG = 60.0
@@ -111,7 +111,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
     observed = Observed()
 
     def start(name: str, args: list[str]) -> Child:
-        child = Child(name, args, out / f"{name}.log")
+        child = Child(flexbridge_command(*args), name=name, log=out / f"{name}.log")
         children.append(child)
         return child
 
@@ -417,10 +417,10 @@ def next_steps(out: Path, bimanual: bool) -> str:
     lines = [
         "next:",
         "  1. run the parts yourself, each in its own terminal:",
-        "       flexbridge slave --realtime-priority 20",
+        f"       flexbridge slave --realtime-priority {DEPLOYED_PRIORITY}",
         "       flexbridge monitor",
         "       flexbridge master --input sim:docs/examples/spacemouse_demo.toml "
-        "--realtime-priority 20",
+        f"--realtime-priority {DEPLOYED_PRIORITY}",
         f"  2. open the recording {recording} in Foxglove (Open local file) with the layout "
         f"that flexbridge foxglove --layout > {out}/layout.json writes: its 3D panel plays "
         "the instrument back as it moved (docs/foxglove.md); or draw it again: "

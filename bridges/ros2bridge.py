@@ -2,14 +2,14 @@
 
 It subscribes to one instrument's ``measured_js``, ``setpoint_js``, ``jaw/measured_js``
 and ``operating_state`` and republishes each as CDR (``sensor_msgs/msg/JointState``,
-``crtk_msgs/msg/OperatingState``; :mod:`flexbridge.console.ros2types`) on
+``crtk_msgs/msg/OperatingState``; :mod:`flexbridge.bridges.ros2types`) on
 ``<namespace>/<prefix>/<id>/<topic>``, encoding ``application/cdr``. zenoh-bridge-ros2dds
 run with ``namespace: "/<namespace>"`` shows them to ROS 2 as ``/<prefix>/<id>/<topic>``
 (docs/ros2.md). It never publishes on the instrument's own keys: the copies live under
 another first chunk.
 
 With ``--inbound`` it also carries ROS 2's commands the other way, as a master of its own
-for each instrument (:mod:`flexbridge.console.ros2inbound`), and its session is a master's
+for each instrument (:mod:`flexbridge.bridges.ros2inbound`), and its session is a master's
 (``master.<id>`` under the security profile).
 """
 
@@ -23,6 +23,23 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from flexbridge.bridges.ros2inbound import (
+    DEFAULT_ROS_MASTER_ID,
+    FreshConnections,
+    Inbound,
+    InboundSettings,
+    RosFeed,
+    RosMaster,
+    plain_remote,
+)
+from flexbridge.bridges.ros2types import (
+    DEFAULT_NAMESPACE,
+    ROS_SOURCES,
+    RosTopic,
+    ros_forms,
+    ros_topics,
+)
+from flexbridge.bridges.ros2types import typestore as ros_typestore
 from flexbridge.common.args import (
     add_console_arguments,
     add_instrument_arguments,
@@ -39,27 +56,10 @@ from flexbridge.common.realtime import add_realtime_argument
 from flexbridge.common.security import profile_for
 from flexbridge.common.session import cdr_encoding, effective_endpoints, open_session, state_qos
 from flexbridge.common.signals import stop_on_signals
-from flexbridge.console.ros2inbound import (
-    DEFAULT_ROS_MASTER_ID,
-    FreshConnections,
-    Inbound,
-    InboundSettings,
-    RosFeed,
-    RosMaster,
-    plain_remote,
-)
-from flexbridge.console.ros2types import (
-    DEFAULT_NAMESPACE,
-    ROS_SOURCES,
-    RosTopic,
-    ros_forms,
-    ros_topics,
-)
-from flexbridge.console.ros2types import typestore as ros_typestore
 from flexbridge.console.topics import STATE_TOPICS
 from flexbridge.console.watch import LIVE_BACKLOG, Watch, presence_name
-from flexbridge.master.cli import configured, slave_command_timeout_ms
 from flexbridge.master.config import MasterConfig
+from flexbridge.master.runtime import configured, slave_command_timeout_ms
 
 SOURCES = {t: STATE_TOPICS[t] for t in sorted(set(ROS_SOURCES.values()))}
 """The flexbridge topics the ROS topics are made from, and their message types."""
@@ -256,7 +256,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "flexbridge ros2") -> in
     return 0
 
 
-# --- --inbound: ROS 2 commands the instrument (flexbridge.console.ros2inbound) ---
+# --- --inbound: ROS 2 commands the instrument (flexbridge.bridges.ros2inbound) ---
 
 
 def inbound_config(args: Any, keys: Keys) -> MasterConfig:

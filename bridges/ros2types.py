@@ -13,7 +13,7 @@ recorder (``flexbridge record --profile ros2``) both use them. The CDR is ``rosb
   ``teleop/following`` and ``teleop/operator_present`` (``std_msgs/msg/Bool``) and
   ``teleop/scale`` (``std_msgs/msg/Float64``).
 
-The other way (``flexbridge ros2 --inbound``, :mod:`flexbridge.console.ros2inbound`):
+The other way (``flexbridge ros2 --inbound``, :mod:`flexbridge.bridges.ros2inbound`):
 ``servo_jv`` (``sensor_msgs/msg/JointState``), ``state_command`` (CRTK's
 ``crtk_msgs/msg/StringStamped``), ``teleop/set_scale`` (``std_msgs/msg/Float64``) and
 ``console/operator_present`` (``std_msgs/msg/Bool``), decoded by :func:`from_cdr`.

@@ -41,12 +41,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from flexbridge.common.client import NoReplyError, request_scale
-from flexbridge.common.errors import ProtocolError
-from flexbridge.common.keys import Keys
-from flexbridge.common.security import endpoint_is_loopback, endpoint_is_secure
-from flexbridge.common.states import JOINT_NAMES, Command, Vector
-from flexbridge.console.ros2types import (
+from flexbridge.bridges.ros2types import (
     BOOL,
     DEFAULT_NAMESPACE,
     FLOAT64,
@@ -57,6 +52,11 @@ from flexbridge.console.ros2types import (
     from_cdr,
     ros_topics,
 )
+from flexbridge.common.client import NoReplyError, request_scale
+from flexbridge.common.errors import ProtocolError
+from flexbridge.common.keys import Keys
+from flexbridge.common.security import endpoint_is_loopback, endpoint_is_secure
+from flexbridge.common.states import JOINT_NAMES, Command, Vector
 from flexbridge.master.actions import ActionFeed, ActionMaster, checked_velocity
 from flexbridge.master.config import MasterConfig
 
