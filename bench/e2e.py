@@ -13,7 +13,7 @@ The floors are measured in the same run:
 
 * bare zenoh-python, one process putting command-sized payloads at the SpaceMouse's
   report rate to another;
-* the least a Python slave can do with the command (:data:`PIPELINE`): decode it in
+* the least a Python slave can do with the command (``bench/programs/pipeline.py``): decode it in
   Zenoh's callback, hand it to a loop thread, write one frame through the simulated bench;
 * one Set all speeds frame through the simulated bench, as the slave meets it.
 
@@ -52,123 +52,13 @@ SEG = """[[segment]]
 seconds = 0.15
 tz = {tz}
 """
-OBSERVER = r"""
-import json, signal, sys, threading, zenoh
-conf = zenoh.Config()
-conf.insert_json5("mode", json.dumps(sys.argv[1]))
-conf.insert_json5("connect/endpoints", json.dumps([sys.argv[2]]))
-conf.insert_json5("listen/endpoints", "[]")
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("scouting/gossip/enabled", "false")
-counts, seqs, stamps, lock, done = {}, [], [], threading.Lock(), threading.Event()
-import msgpack
-def on(sample):
-    key = str(sample.key_expr)
-    with lock:
-        counts[key] = counts.get(key, 0) + 1
-    if key.endswith("/operating_state"):
-        seqs.append(msgpack.unpackb(sample.payload.to_bytes())["seq"])
-    elif key.endswith("/measured_js"):
-        stamps.append(msgpack.unpackb(sample.payload.to_bytes())["stamp_mono"])
-signal.signal(signal.SIGTERM, lambda *_: done.set())
-with zenoh.open(conf) as s:
-    sub = s.declare_subscriber("flexbridge/lap1/**", on)
-    print("ready", flush=True)
-    done.wait()
-gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:]) if b > a + 1)
-window = [min(stamps), max(stamps)] if stamps else [0, 0]
-print(json.dumps({"counts": counts, "gaps": gaps, "window": window, "measured": len(set(stamps))}), flush=True)
-"""
-FLOOR = r"""
-import json, sys, time, zenoh
-conf = zenoh.Config()
-conf.insert_json5("scouting/multicast/enabled", "false")
-if sys.argv[1] == "sub":
-    conf.insert_json5("listen/endpoints", json.dumps([sys.argv[2]]))
-    got = []
-    with zenoh.open(conf) as s:
-        s.declare_subscriber("floor/x", lambda x: got.append(time.monotonic() - float(bytes(x.payload.to_bytes())[:20])))
-        print("ready", flush=True)
-        time.sleep(float(sys.argv[3]))
-    print(json.dumps(got), flush=True)
-else:
-    conf.insert_json5("connect/endpoints", json.dumps([sys.argv[2]]))
-    with zenoh.open(conf) as s:
-        pub = s.declare_publisher("floor/x", express=True, priority=zenoh.Priority.REAL_TIME)
-        time.sleep(1.0)
-        deadline = time.monotonic() + float(sys.argv[3]) - 2.0
-        while time.monotonic() < deadline:
-            pub.put(f"{time.monotonic():<20.9f}".encode() + b" " * (int(sys.argv[4]) - 20))
-            time.sleep(float(sys.argv[5]))
-"""
+PROGRAMS = Path(__file__).parent / "programs"
+"""The helper programs run as processes: an observer, the bare Zenoh floor, the pipeline."""
 
 
-PIPELINE = r"""
-import json, sys, threading, time, msgpack, zenoh
-conf = zenoh.Config()
-conf.insert_json5("scouting/multicast/enabled", "false")
-mode, ep, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
-if mode == "pub":
-    conf.insert_json5("connect/endpoints", json.dumps([ep]))
-    with zenoh.open(conf) as s:
-        pub = s.declare_publisher("pipe/x", express=True, priority=zenoh.Priority.REAL_TIME)
-        time.sleep(1.0)
-        deadline, seq = time.monotonic() + seconds - 2.0, 0
-        while time.monotonic() < deadline:
-            seq += 1
-            pub.put(msgpack.packb({"v": 2, "seq": seq, "stamp_mono": time.monotonic(),
-                                   "master": "m1", "velocity": [0.1, -0.2, 0.3, -0.4],
-                                   "deadman": True}))
-            time.sleep(float(sys.argv[4]))
-    sys.exit(0)
-from smbus2 import i2c_msg
-from flexbridge.slave.config import SlaveConfig
-from flexbridge.slave.motoron import protocol as p
-from flexbridge.slave.sim.bench import SimBench
-bench = SimBench(SlaveConfig())
-bench.start()
-frame = p.set_all_speeds([100, -100], crc=True)
-got, lock, wake, slot = [], threading.Lock(), threading.Event(), []
-def write(stamp):
-    bench.i2c_rdwr(i2c_msg.write(0x12, frame))
-    got.append(time.monotonic() - stamp)
-def on(sample):
-    cmd = msgpack.unpackb(sample.payload.to_bytes())
-    if mode == "inline":
-        write(cmd["stamp_mono"])
-        return
-    with lock:
-        slot.append(cmd["stamp_mono"])
-    wake.set()
-def loop(stop):
-    next_tick = time.monotonic()
-    while not stop.is_set():
-        if wake.wait(max(0.0, next_tick - time.monotonic())):
-            wake.clear()
-            with lock:
-                pending = slot[-1] if slot else None
-                slot.clear()
-            if pending is not None:
-                write(pending)
-        else:
-            next_tick += 1 / 200
-conf.insert_json5("listen/endpoints", json.dumps([ep]))
-stop = threading.Event()
-with zenoh.open(conf) as s:
-    s.declare_subscriber("pipe/x", on)
-    t = threading.Thread(target=loop, args=(stop,), daemon=True)
-    t.start()
-    print("ready", flush=True)
-    time.sleep(seconds)
-    stop.set()
-print(json.dumps(got), flush=True)
-"""
-"""The least a Python slave must do, in the slave's own structure: Zenoh's callback
-decodes the msgpack command and hands it to a loop thread, which wakes and writes one
-frame through the simulated bench (its stepping thread running, as in the slave). With
-``inline`` the callback writes the frame itself (no hand-off). No validation, no state
-machine, no controller, no telemetry: what remains of flexbridge's figure above this is
-flexbridge's own work."""
+def program(name: str) -> list[str]:
+    """The command line of ``bench/programs/NAME.py`` with this interpreter."""
+    return [sys.executable, str(PROGRAMS / f"{name}.py")]
 
 
 RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", str(DEPLOYED_PRIORITY)))
@@ -195,18 +85,16 @@ def command_size() -> int:
     return len(cmd.encode())
 
 
-def _pair(script: str, sub_mode: str, seconds: float, *pub_args: str) -> list[float]:
-    """``script`` as a subscriber process and a publisher process; the subscriber's list."""
+def _pair(name: str, sub_mode: str, seconds: float, *pub_args: str) -> list[float]:
+    """Program ``name`` as a subscriber process and a publisher process; the subscriber's list."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     sub = subprocess.Popen(
-        [*_chrt(), sys.executable, "-c", script, sub_mode, ep, str(seconds)],
+        [*_chrt(), *program(name), sub_mode, ep, str(seconds)],
         stdout=subprocess.PIPE,
         text=True,
     )
     wait_line(sub, "ready")
-    pub = subprocess.Popen(
-        [*_chrt(), sys.executable, "-c", script, "pub", ep, str(seconds), *pub_args]
-    )
+    pub = subprocess.Popen([*_chrt(), *program(name), "pub", ep, str(seconds), *pub_args])
     out, _ = sub.communicate(timeout=seconds + 30)
     pub.wait(timeout=30)
     values: list[float] = json.loads(out.strip().splitlines()[-1])
@@ -216,12 +104,12 @@ def _pair(script: str, sub_mode: str, seconds: float, *pub_args: str) -> list[fl
 def zenoh_floor(seconds: float = 6.0) -> list[float]:
     """Bare zenoh-python between two processes, put -> callback: payloads of a command's
     size at the SpaceMouse's report rate (one report every 8 ms), as the master sends."""
-    return _pair(FLOOR, "sub", seconds, str(command_size()), str(SPLIT_PERIOD_S))
+    return _pair("floor", "sub", seconds, str(command_size()), str(SPLIT_PERIOD_S))
 
 
 def pipeline_floor(mode: str, seconds: float = 6.0) -> list[float]:
-    """:data:`PIPELINE` between two processes (``handoff`` or ``inline``), put -> frame."""
-    return _pair(PIPELINE, mode, seconds, str(SPLIT_PERIOD_S))
+    """``bench/programs/pipeline.py`` between two processes (``handoff`` or ``inline``)."""
+    return _pair("pipeline", mode, seconds, str(SPLIT_PERIOD_S))
 
 
 def i2c_floor(frames: int = 400) -> float:
@@ -332,7 +220,7 @@ def run_one(
         watchers = []
         for _ in range(observers):
             w = subprocess.Popen(
-                [sys.executable, "-c", OBSERVER, *obs_args], stdout=subprocess.PIPE, text=True
+                [*program("observer"), *obs_args], stdout=subprocess.PIPE, text=True
             )
             watchers.append(w)
         for w in watchers:
