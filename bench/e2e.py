@@ -52,13 +52,12 @@ SEG = """[[segment]]
 seconds = 0.15
 tz = {tz}
 """
-PROGRAMS = Path(__file__).parent / "programs"
-"""The helper programs run as processes: an observer, the bare Zenoh floor, the pipeline."""
 
 
 def program(name: str) -> list[str]:
-    """The command line of ``bench/programs/NAME.py`` with this interpreter."""
-    return [sys.executable, str(PROGRAMS / f"{name}.py")]
+    """The command line of ``bench/programs/NAME.py`` with this interpreter (run, as every
+    benchmark, from the checkout's root): an observer, the bare Zenoh floor, the pipeline."""
+    return [sys.executable, "-m", f"bench.programs.{name}"]
 
 
 RT = int(os.environ.get("FLEXBRIDGE_E2E_RT", str(DEPLOYED_PRIORITY)))

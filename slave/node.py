@@ -149,18 +149,12 @@ class Slave:
 
     def attached(self, session: Any) -> contextlib.AbstractContextManager[None]:
         """Declare the slave's subscribers, queryables, publishers and token on ``session``."""
-        return wiring.attached(
-            session,
-            keys=self.keys,
-            inbox=self.inbox,
-            prober=self.link.prober,
-            counters=self.counters,
-            clock=self.clock,
-            identity_of=self.identity_of,
-            info_payload=self.reports.info_payload,
-            published=self.reports.published_keys(),
-            outbox=self.outbox,
-        )
+        r = self.reports
+        ports = wiring.Ports(
+            self.keys, self.inbox, self.link.prober, self.counters, self.clock, self.identity_of,
+            r.info_payload, r.published_keys(), self.outbox,
+        )  # fmt: skip
+        return wiring.attached(session, ports)
 
     def initialize(self) -> None:
         """INIT's checks (ends in IDLE or FAULT), and what they change."""

@@ -126,13 +126,8 @@ class Supervisor:
         judgment; ``sensing``: primed by INIT; ``heard``: only asked who is alive and
         what each master last sent.
         """
-        self.limits = limits
-        self.bank = bank
-        self.sensing = sensing
-        self.heard = heard
-        self.counters = counters
-        self.notifier = notifier
-        self.clock = clock
+        self.limits, self.bank, self.sensing = limits, bank, sensing
+        self.heard, self.counters, self.notifier, self.clock = heard, counters, notifier, clock
         self.machine = fsm.Machine()
         self.homed = False
         self.transitions = 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from flexbridge.common.counters import Counter
@@ -52,28 +53,40 @@ def _refuse_twin(k: Keys, live: Any) -> None:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class Ports:
+    """What a Zenoh session reaches of the slave, and nothing else.
+
+    Attributes:
+        keys: the instrument's keys.
+        inbox: where commands, tokens and requests go (validated there).
+        prober: where the link's pongs go.
+        counters: a malformed pong or a refused one is counted here.
+        clock: the loop's clock (a pong is timed by it).
+        identity_of: the certificate the access rules bind to a command key (the audit).
+        info_payload: the info reply, encoded at INIT.
+        published: every key the slave publishes on (but link/ping), and its message type.
+        outbox: where the declared publishers go.
+    """
+
+    keys: Keys
+    inbox: Inbox
+    prober: Prober
+    counters: Counters
+    clock: Callable[[], float]
+    identity_of: Callable[[Command, str], str | None] | None
+    info_payload: Callable[[], bytes]
+    published: dict[str, type[Message]]
+    outbox: Outbox
+
+
 class _Callbacks:
     """Zenoh's side of the slave: each method is one subscriber's or queryable's callback."""
 
-    def __init__(
-        self,
-        *,
-        keys: Keys,
-        inbox: Inbox,
-        prober: Prober,
-        counters: Counters,
-        clock: Callable[[], float],
-        identity_of: Callable[[Command, str], str | None] | None,
-        info_payload: Callable[[], bytes],
-        own_token: str,
-    ) -> None:
-        self.keys = keys
-        self.inbox = inbox
-        self.prober = prober
-        self.counters = counters
-        self.clock = clock
-        self.identity_of = identity_of
-        self.info_payload = info_payload
+    def __init__(self, ports: Ports, own_token: str) -> None:
+        self.ports = ports
+        self.keys = ports.keys
+        self.inbox = ports.inbox
         self.own_token = own_token
 
     def servo(self, sample: Any) -> None:
@@ -86,7 +99,7 @@ class _Callbacks:
             alive = is_put(sample)
             self.inbox.on_liveliness(master, alive)
             if not alive:
-                self.prober.forget(master)
+                self.ports.prober.forget(master)
 
     def slave_token(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -94,16 +107,16 @@ class _Callbacks:
             self.inbox.on_twin(key)
 
     def pong(self, sample: Any) -> None:
-        now = self.clock()
+        now = self.ports.clock()
         try:
             pong = LinkPong.decode(bytes(sample.payload.to_bytes()))
         except ProtocolError:
-            self.counters.add(Counter.REJECTED_MALFORMED)
+            self.ports.counters.add(Counter.REJECTED_MALFORMED)
             return
         key_id = self.keys.last_chunk(str(sample.key_expr), "link/pong")
-        refused = self.prober.answer(pong, key_id, now)
+        refused = self.ports.prober.answer(pong, key_id, now)
         if refused is not None:
-            self.counters.add(refused)
+            self.ports.counters.add(refused)
 
     def state_command(self, query: Any) -> None:
         payload = query.payload
@@ -126,7 +139,8 @@ class _Callbacks:
                         encoding=payload_encoding(StateCommandReply),
                     )
 
-        identity = self.identity_of(command.command, sender) if self.identity_of else None
+        identity_of = self.ports.identity_of
+        identity = identity_of(command.command, sender) if identity_of else None
         self.inbox.submit(command, respond, identity)
 
     def set_scale(self, query: Any) -> None:
@@ -152,7 +166,7 @@ class _Callbacks:
             try:
                 query.reply(
                     query.key_expr,
-                    self.info_payload(),
+                    self.ports.info_payload(),
                     encoding=payload_encoding(Info),
                 )
             except ProtocolError as e:
@@ -160,41 +174,20 @@ class _Callbacks:
 
 
 @contextlib.contextmanager
-def attached(
-    session: Any,
-    *,
-    keys: Keys,
-    inbox: Inbox,
-    prober: Prober,
-    counters: Counters,
-    clock: Callable[[], float],
-    identity_of: Callable[[Command, str], str | None] | None,
-    info_payload: Callable[[], bytes],
-    published: dict[str, type[Message]],
-    outbox: Outbox,
-) -> Iterator[None]:
+def attached(session: Any, ports: Ports) -> Iterator[None]:
     """Declare the slave's subscribers, queryables, publishers and token on ``session``.
 
-    What arrives goes to ``inbox`` (commands, tokens, requests) and ``prober`` (pongs);
-    ``published`` (key -> message type) and link/ping are declared and handed to ``outbox``.
+    What arrives goes to the inbox (commands, tokens, requests) and the prober (pongs);
+    the published keys and link/ping are declared and handed to the outbox.
 
     Raises:
         IdentityInUseError: another slave of the same instrument is alive.
     """
-    k = keys
+    k = ports.keys
     own_token = k.alive_slave(str(session.zid()))  # a twin's session id differs
     live = session.liveliness()
     _refuse_twin(k, live)
-    on = _Callbacks(
-        keys=keys,
-        inbox=inbox,
-        prober=prober,
-        counters=counters,
-        clock=clock,
-        identity_of=identity_of,
-        info_payload=info_payload,
-        own_token=own_token,
-    )
+    on = _Callbacks(ports, own_token)
     with Declarations() as declared:
         try:
             declared.add(session.declare_subscriber(k.servo_jv_all, on.servo))
@@ -212,12 +205,12 @@ def attached(
                     )
                 )
             }
-            for key, cls in published.items():
+            for key, cls in ports.published.items():
                 publishers[key] = declared.add(
                     session.declare_publisher(key, encoding=payload_encoding(cls), **state_qos())
                 )
             declared.add(live.declare_token(own_token))
-            outbox.open(publishers)
+            ports.outbox.open(publishers)
             yield
         finally:
-            outbox.close()
+            ports.outbox.close()

@@ -1,1 +1,1 @@
-"""The benchmarks' helper programs, each run as a process of its own (``python FILE``)."""
+"""The benchmarks' helper programs, each a process (``python -m bench.programs.NAME``)."""

@@ -15,13 +15,13 @@ from typing import Any
 
 import zenoh
 
+from bench.programs.loopback import config
+
 
 def main(argv: list[str]) -> None:
     mode, endpoint, seconds = argv[0], argv[1], float(argv[2])
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = config(endpoint, listen=mode == "sub")
     if mode == "sub":
-        conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
         got: list[float] = []
 
         def on(sample: Any) -> None:
@@ -34,7 +34,6 @@ def main(argv: list[str]) -> None:
         print(json.dumps(got), flush=True)
         return
     size, period = int(argv[3]), float(argv[4])
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     with zenoh.open(conf) as s:
         pub = s.declare_publisher("floor/x", express=True, priority=zenoh.Priority.REAL_TIME)
         time.sleep(1.0)

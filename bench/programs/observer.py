@@ -18,14 +18,11 @@ from typing import Any
 import msgpack
 import zenoh
 
+from bench.programs.loopback import config
+
 
 def main(mode: str, endpoint: str) -> None:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf = config(endpoint, listen=False, mode=mode)
     counts: dict[str, int] = {}
     seqs: list[int] = []
     stamps: list[float] = []

@@ -24,6 +24,7 @@ import msgpack
 import zenoh
 from smbus2 import i2c_msg
 
+from bench.programs.loopback import config
 from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.sim.bench import SimBench
@@ -94,13 +95,10 @@ def serve(conf: zenoh.Config, mode: str, seconds: float) -> list[float]:
 
 def main(argv: list[str]) -> None:
     mode, endpoint, seconds = argv[0], argv[1], float(argv[2])
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf = config(endpoint, listen=mode != "pub")
     if mode == "pub":
-        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
         publish(conf, seconds, float(argv[3]))
         return
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
     print(json.dumps(serve(conf, mode, seconds)), flush=True)
 
 
