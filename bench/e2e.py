@@ -155,11 +155,12 @@ def run_one(
     extra_toml: str = "",
     remote_bench: bool = False,
     motion: str = "",
+    slave_args: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """One configuration: returns the slave's trace and the observers' reports.
 
     ``motion``: the scripted puck after the enable (:func:`motion_script`); by default
-    the gripper's axis back and forth.
+    the gripper's axis back and forth. ``slave_args``: more of the slave's options.
     """
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -209,6 +210,7 @@ def run_one(
                 *taskset,
                 *flex("slave", "--config", str(config), "--trace", str(trace), *hardware),
                 *slave_net,
+                *slave_args,
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

@@ -9,7 +9,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from flexbridge.common.args import (
     add_security_arguments,
@@ -23,7 +23,7 @@ from flexbridge.common.config import load
 from flexbridge.common.errors import ConfigError, FlexbridgeError, SessionError
 from flexbridge.common.logs import add_log_argument, setup_logging
 from flexbridge.common.realtime import add_realtime_argument
-from flexbridge.common.security import SlaveSecuritySettings, key_holders, profile_for
+from flexbridge.common.security import Profile, SlaveSecuritySettings, key_holders, profile_for
 from flexbridge.common.session import effective_endpoints, open_session
 from flexbridge.common.signals import stop_on_signals
 from flexbridge.common.states import Command
@@ -31,6 +31,10 @@ from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.hardware import BACKENDS, HardwareError, open_hardware
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.errors import MotorBusError
+from flexbridge.slave.publisher import PUBLISHERS
+
+if TYPE_CHECKING:  # loaded after the argument checks
+    from flexbridge.slave.node import Slave
 
 SCAN_RANGE = range(0x08, 0x78)
 """The 7-bit addresses a scan probes (0x00-0x07 and 0x78-0x7F are reserved)."""
@@ -80,6 +84,14 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
         metavar="FILE",
         help="on exit, write every loop period, each command's stamp/arrival/frame times "
         "and the publication counts as JSON (benchmarks; costs a little memory)",
+    )
+    parser.add_argument(
+        "--publisher",
+        choices=PUBLISHERS,
+        default="loop",
+        help="who builds and puts the periodic messages: the loop (default), a thread, or a "
+        "process of its own, which reaches subscribers only through a router (the "
+        "benchmark's experiment, docs/performance.md)",
     )
     add_realtime_argument(parser)
     add_log_argument(parser)
@@ -145,6 +157,7 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
             )
             if slave.trace is not None and hasattr(hw.bench, "cpu_seconds"):
                 slave.trace.simulation_cpu = hw.bench.cpu_seconds
+            _choose_publisher(slave, args.publisher, cfg, profile, args.hardware)
             try:
                 with (
                     open_session(cfg.zenoh, "slave", profile) as session,
@@ -182,6 +195,24 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
     except (SessionError, HardwareError) as e:
         return error(prog, e, 1)
     return 0
+
+
+def _choose_publisher(
+    slave: Slave, name: str, cfg: SlaveConfig, profile: Profile | None, hardware: str
+) -> None:
+    """``--publisher``: the loop's own (already in place), a thread, or a process."""
+    from flexbridge.slave import publisher  # noqa: PLC0415
+
+    if name == "thread":
+        slave.use_publisher(publisher.InThread(slave.reports, slave.outbox, slave.trace))
+    elif name == "process":
+        limits = slave.reports.slider_limits_m
+        child = publisher.InProcess(
+            cfg, cfg.zenoh, profile, hardware=hardware, slider_limits_m=limits
+        )
+        slave.use_publisher(child)
+        if slave.trace is not None:
+            slave.trace.publisher_cpu = child.cpu_seconds
 
 
 # --- flexbridge motoron scan ---

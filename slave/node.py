@@ -57,6 +57,7 @@ from flexbridge.slave.i2c import I2CBus
 from flexbridge.slave.inbox import Arrival, Inbox, ScaleRequest, StateRequest
 from flexbridge.slave.link import LinkGuard
 from flexbridge.slave.motors import MotorBank
+from flexbridge.slave.publisher import InLoop, Publisher
 from flexbridge.slave.schedule import FixedRate, Tick
 from flexbridge.slave.sensing import Sensing
 from flexbridge.slave.supervisor import (
@@ -125,6 +126,8 @@ class Slave:
             slider_limits_m=(self.drive.limits.lower[2], self.drive.limits.upper[2]),
         )
         """The messages, their rates and when each is due (slave/telemetry.py)."""
+        self.publisher: Publisher = InLoop(self.reports, self.outbox, self.trace)
+        """Who builds and puts the periodic messages (slave/publisher.py): the loop itself."""
         self.reports.refresh_info(self._firmware())
         self.supervisor = Supervisor(
             Limits(
@@ -224,7 +227,7 @@ class Slave:
             scale=self.drive.scale,
             output=self.drive.output,
             estimate=self.sensing.est,
-            rps=self.sensing.rps,
+            rps=dict(self.sensing.rps),
             current_a=dict(self.bank.current_a),
             health=self._health() if health else None,
         )
@@ -311,14 +314,15 @@ class Slave:
         self.outbox.put(*self.reports.link_quality(now, self.wall_clock(), peer, v))
 
     def publish(self, now: float) -> None:
-        """Publish what is due at ``now``, from one snapshot."""
+        """Hand the publisher one snapshot at ``now``: it publishes what is due."""
         if not self.outbox.is_open:
             return
-        snap = self.snapshot(now, health=self.reports.diagnostics_due(now))
-        trace, measured = self.trace, self.keys.measured_js
-        for key, payload in self.reports.due(snap):
-            if self.outbox.put(key, payload) and trace is not None and key == measured:
-                trace.measured_stamps.append(now)
+        self.publisher.submit(self.snapshot(now, health=self.reports.diagnostics_due(now)))
+
+    def use_publisher(self, publisher: Publisher) -> None:
+        """Publish the periodic messages through ``publisher`` from now on (slave/publisher.py)."""
+        self.publisher.close()
+        self.publisher = publisher
 
     # --- the loop ---
 
@@ -410,6 +414,7 @@ class Slave:
                 event.answer(None, why)
             elif isinstance(event, ScaleRequest):
                 self.drive.refuse(event, why)
+        self.publisher.close()
 
 
 _CHECKED = (FsmState.IDLE, FsmState.TELEOP)

@@ -80,6 +80,8 @@ class Trace:
     under ``--trace``: a slave that runs for hours keeps none (about 190 bytes each)."""
     simulation_cpu: Callable[[], float] = lambda: 0.0
     """CPU seconds the simulated bench has used (in this process), excluded from ``cpu_s``."""
+    publisher_cpu: Callable[[], float] = lambda: 0.0
+    """CPU seconds a telemetry process of its own has used (``publisher_cpu_s``)."""
     _start: tuple[float, float, float] | None = None
 
     def loop_started(self) -> None:
@@ -102,6 +104,7 @@ class Trace:
             "measured_stamps": self.measured_stamps,
             "cpu_s": time.process_time() - cpu - sim_s,
             "simulation_cpu_s": sim_s,
+            "publisher_cpu_s": self.publisher_cpu(),
             "wall_s": time.monotonic() - wall,
         }
 

@@ -1,0 +1,377 @@
+"""Where the slave's periodic messages are built and put: the loop, a thread, or a process.
+
+Telemetry is a function of one :class:`~.telemetry.Snapshot` per tick
+(:meth:`~.telemetry.Telemetry.due`), so who runs it is a choice:
+
+* :class:`InLoop`: the loop thread builds and puts them after its tick (the default);
+* :class:`InThread`: the loop hands the snapshot to a thread of its own (the newest one
+  wins) and goes back to waiting;
+* :class:`InProcess`: the loop writes the snapshot, compactly encoded, into shared memory
+  and wakes a process of its own, which builds and puts the messages on a Zenoh session of
+  its own; the loop's process then does commands in, frames out, the watchdog, and nothing
+  else. Its session is a peer that the slave's session does not route for: it reaches the
+  subscribers through a router (``--mode client``), which is how many monitors reach a
+  slave anyway.
+
+None of them can hold the loop back or stop it: :meth:`Publisher.submit` never waits, and a
+publisher that stalls or dies only stops the telemetry; the motors, the state machine and
+the watchdog do not depend on it (a monitor sees the silence). The echo of a command
+applied between ticks, the audit records and the link's verdict are put by the loop
+itself, as they are rare or timed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import multiprocessing
+import os
+import threading
+import time
+from multiprocessing import shared_memory
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any, Protocol
+
+import msgpack
+
+from flexbridge.common.config import ZenohSettings
+from flexbridge.common.kinematics.gripper import GripperPose
+from flexbridge.common.messages import BoardStatus, ServoJv
+from flexbridge.common.security import Profile
+from flexbridge.common.states import FaultCause, FsmState
+from flexbridge.slave import fsm
+from flexbridge.slave.config import SlaveConfig
+from flexbridge.slave.control import ControlOutput
+from flexbridge.slave.counters import Counters
+from flexbridge.slave.estimate import Estimate
+from flexbridge.slave.inbox import Arrival
+from flexbridge.slave.telemetry import Health, Outbox, Snapshot, Telemetry, Trace
+
+log = logging.getLogger("flexbridge.slave")
+
+PUBLISHERS = ("loop", "thread", "process")
+"""The names of the publishers (the benchmark's ``--publisher``)."""
+
+
+class Publisher(Protocol):
+    """Builds and puts the periodic messages of each snapshot it is given."""
+
+    def submit(self, snap: Snapshot) -> None:
+        """Publish what is due at the snapshot (never waits)."""
+        ...
+
+    def close(self) -> None:
+        """Stop publishing."""
+        ...
+
+
+def put_due(telemetry: Telemetry, outbox: Outbox, trace: Trace | None, snap: Snapshot) -> None:
+    """Build the messages due at ``snap`` and put them (``--trace`` counts measured_js)."""
+    measured = telemetry.keys.measured_js
+    for key, payload in telemetry.due(snap):
+        if outbox.put(key, payload) and trace is not None and key == measured:
+            trace.measured_stamps.append(snap.now)
+
+
+class InLoop:
+    """The loop's own thread builds and puts the messages (the default)."""
+
+    def __init__(self, telemetry: Telemetry, outbox: Outbox, trace: Trace | None) -> None:
+        """Publish ``telemetry``'s messages through ``outbox``."""
+        self._parts = (telemetry, outbox, trace)
+
+    def submit(self, snap: Snapshot) -> None:
+        """Build and put now."""
+        put_due(*self._parts, snap)
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
+class InThread:
+    """A thread of the slave's process builds and puts the messages; the newest snapshot wins."""
+
+    def __init__(self, telemetry: Telemetry, outbox: Outbox, trace: Trace | None) -> None:
+        """Start the thread."""
+        self._parts = (telemetry, outbox, trace)
+        self._slot: Snapshot | None = None
+        self._ready = threading.Condition()
+        self._stopped = False
+        self.skipped = 0
+        """Snapshots replaced before the thread took them (it was behind)."""
+        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        self._thread.start()
+
+    def submit(self, snap: Snapshot) -> None:
+        """Hand the snapshot over (replacing one not yet taken)."""
+        with self._ready:
+            if self._slot is not None:
+                self.skipped += 1
+            self._slot = snap
+            self._ready.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._ready:
+                while self._slot is None and not self._stopped:
+                    self._ready.wait()
+                if self._stopped:
+                    return
+                snap, self._slot = self._slot, None
+            assert snap is not None
+            try:
+                put_due(*self._parts, snap)
+            except Exception:  # a publication must never stop the telemetry for good
+                log.exception("the telemetry thread failed on a snapshot")
+
+    def close(self) -> None:
+        """Stop the thread (what it was given and has not published is dropped)."""
+        with self._ready:
+            self._stopped = True
+            self._ready.notify()
+        self._thread.join(timeout=2.0)
+
+
+# --- the process: the snapshot through shared memory ---
+
+_HEADER = 16
+"""Shared memory layout: the write count (8 bytes, odd while a write is under way), the
+payload's length (8 bytes), the payload (msgpack of :func:`snapshot_to_wire`)."""
+SHM_BYTES = 1 << 16
+
+
+def _arrival(a: Arrival | None) -> list[Any] | None:
+    if a is None:
+        return None
+    c = a.command
+    return [a.t, c.seq, c.stamp_mono, c.master, list(c.velocity), c.deadman]
+
+
+def _arrival_back(x: list[Any] | None) -> Arrival | None:
+    if x is None:
+        return None
+    t, seq, stamp, master, velocity, deadman = x
+    command = ServoJv(
+        seq=seq, stamp_mono=stamp, master=master, velocity=tuple(velocity), deadman=deadman
+    )
+    return Arrival(command, t)
+
+
+_POSE = tuple(GripperPose.__dataclass_fields__)
+
+
+def snapshot_to_wire(s: Snapshot) -> bytes:
+    """A snapshot as compact bytes (plain values only: cheap to write and to read back)."""
+    m, o, e, h = s.machine, s.output, s.estimate, s.health
+    est = None
+    if e is not None:
+        jaw = None if e.jaw is None else [getattr(e.jaw, f) for f in _POSE]
+        est = [list(e.position), e.travel, e.bend_mismatch_rad, jaw]
+    health = None
+    if h is not None:
+        boards = [[b.address, b.status_flags, b.vin, b.errors] for b in h.boards]
+        health = [h.counters, boards, h.period_mean_s, h.period_max_s, h.overruns]
+    doc = [
+        s.now,
+        s.epoch,
+        [m.state.value, m.owner, m.fault.value if m.fault else None, m.fault_detail, m.paused],
+        s.transitions,
+        s.homed,
+        list(s.masters),
+        _arrival(s.owner_latest),
+        _arrival(s.applied_cmd),
+        s.scale,
+        [o.speeds, list(o.applied), list(o.limited), o.duty],
+        est,
+        dict(s.rps),
+        dict(s.current_a),
+        health,
+    ]
+    packed: bytes = msgpack.packb(doc)
+    return packed
+
+
+def snapshot_from_wire(data: bytes) -> Snapshot:
+    """The snapshot :func:`snapshot_to_wire` wrote."""
+    now, epoch, m, transitions, homed, masters, owner, applied, scale, o, e, rps, cur, h = (
+        msgpack.unpackb(data, strict_map_key=False)
+    )
+    state, who, fault, detail, paused = m
+    machine = fsm.Machine(
+        FsmState(state), who, FaultCause(fault) if fault else None, detail, paused
+    )
+    speeds, applied_v, limited, duty = o
+    output = ControlOutput(speeds, tuple(applied_v), tuple(limited), duty)
+    estimate = None
+    if e is not None:
+        position, travel, mismatch, jaw = e
+        pose = None if jaw is None else GripperPose(*jaw)
+        estimate = Estimate(tuple(position), travel, mismatch, pose)
+    health = None
+    if h is not None:
+        counters, boards, mean, worst, overruns = h
+        statuses = tuple(
+            BoardStatus(address=a, status_flags=f, vin=v, errors=n) for a, f, v, n in boards
+        )
+        health = Health(counters, statuses, mean, worst, overruns)
+    return Snapshot(
+        now=now,
+        epoch=epoch,
+        machine=machine,
+        transitions=transitions,
+        homed=homed,
+        masters=tuple(masters),
+        owner_latest=_arrival_back(owner),
+        applied_cmd=_arrival_back(applied),
+        scale=scale,
+        output=output,
+        estimate=estimate,
+        rps=rps,
+        current_a=cur,
+        health=health,
+    )
+
+
+class InProcess:
+    """A process of its own builds and puts the messages on a Zenoh session of its own."""
+
+    def __init__(
+        self,
+        cfg: SlaveConfig,
+        settings: ZenohSettings,
+        profile: Profile | None,
+        *,
+        hardware: str,
+        slider_limits_m: tuple[float, float],
+    ) -> None:
+        """Start the process; it opens ``settings``' session under ``profile``."""
+        self._shm = shared_memory.SharedMemory(create=True, size=SHM_BYTES)
+        buf = self._shm.buf
+        assert buf is not None
+        self._buf = buf
+        buf[:_HEADER] = bytes(_HEADER)
+        self._writes = 0
+        self._final_cpu: float | None = None
+        self.skipped = 0
+        """Snapshots too large for the shared memory, or not woken for (the pipe was full)."""
+        ctx = multiprocessing.get_context("spawn")
+        reader, self._wake = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(
+            target=_child,
+            args=(self._shm.name, reader, cfg, settings, profile, hardware, slider_limits_m),
+            name="flexbridge-telemetry",
+            daemon=True,
+        )
+        self._proc.start()
+        reader.close()
+        os.set_blocking(self._wake.fileno(), False)
+
+    def submit(self, snap: Snapshot) -> None:
+        """Write the snapshot into shared memory and wake the process (never waits)."""
+        data = snapshot_to_wire(snap)
+        buf = self._buf
+        if len(data) > SHM_BYTES - _HEADER:
+            self.skipped += 1
+            return
+        self._writes += 1  # odd: a write is under way
+        buf[0:8] = self._writes.to_bytes(8, "little")
+        buf[8:16] = len(data).to_bytes(8, "little")
+        buf[_HEADER : _HEADER + len(data)] = data
+        self._writes += 1
+        buf[0:8] = self._writes.to_bytes(8, "little")
+        try:
+            self._wake.send_bytes(b"")
+        except (BlockingIOError, BrokenPipeError, OSError):
+            self.skipped += 1  # it is behind (or gone): it reads the newest when it wakes
+
+    def cpu_seconds(self) -> float:
+        """The process's CPU (user and system) so far, from /proc.
+
+        Once it has stopped, the last figure read before it did.
+        """
+        if self._final_cpu is not None:
+            return self._final_cpu
+        try:
+            stat = Path(f"/proc/{self._proc.pid}/stat").read_text()
+            fields = stat.rsplit(")", 1)[1].split()
+        except OSError:
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def close(self) -> None:
+        """Stop the process and free the shared memory."""
+        if self._final_cpu is None:
+            self._final_cpu = self.cpu_seconds()
+        with contextlib.suppress(OSError):
+            self._wake.close()
+        self._proc.join(timeout=3.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=3.0)
+        self._buf.release()
+        self._shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self._shm.unlink()
+
+
+def _read(buf: memoryview, last: int) -> tuple[int, bytes | None]:
+    """The newest snapshot's bytes, if one was written since ``last`` and read whole."""
+    for _ in range(3):
+        before = int.from_bytes(buf[0:8], "little")
+        if before == last or before % 2:
+            time.sleep(0.0002)
+            continue
+        n = int.from_bytes(buf[8:16], "little")
+        data = bytes(buf[_HEADER : _HEADER + n])
+        if int.from_bytes(buf[0:8], "little") == before:
+            return before, data
+    return last, None
+
+
+def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
+    shm_name: str,
+    wake: Connection,
+    cfg: SlaveConfig,
+    settings: ZenohSettings,
+    profile: Profile | None,
+    hardware: str,
+    slider_limits_m: tuple[float, float],
+) -> None:
+    """The telemetry process: wait, read the newest snapshot, build and put its messages."""
+    from flexbridge.common.session import open_session, payload_encoding, state_qos  # noqa: PLC0415
+
+    shm = shared_memory.SharedMemory(name=shm_name)
+    # one more peer beside the slave's session: it listens nowhere, and reaches the
+    # subscribers through the router (or the slave's endpoint) the slave connects to
+    settings = dataclasses.replace(settings, listen=(), connect=settings.connect or settings.listen)
+    telemetry = Telemetry(cfg, Counters(), hardware=hardware, slider_limits_m=slider_limits_m)
+    outbox = Outbox(Counters(), None)
+    last = 0
+    try:
+        with open_session(settings, "slave", profile) as session:
+            outbox.open(
+                {
+                    key: session.declare_publisher(
+                        key, encoding=payload_encoding(cls), **state_qos()
+                    )
+                    for key, cls in telemetry.published_keys().items()
+                }
+            )
+            while True:
+                try:
+                    wake.recv_bytes()
+                    while wake.poll():  # woken more than once: the newest snapshot is enough
+                        wake.recv_bytes()
+                except (EOFError, OSError):
+                    return  # the slave closed its end: it stopped
+                buf = shm.buf
+                assert buf is not None
+                last, data = _read(buf, last)
+                if data is None:
+                    continue
+                with contextlib.suppress(Exception):  # a torn read: the next one will do
+                    put_due(telemetry, outbox, None, snapshot_from_wire(data))
+    finally:
+        shm.close()
