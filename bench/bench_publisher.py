@@ -1,12 +1,14 @@
-"""Who publishes the telemetry: the loop, a thread, or a process of its own (an A/B).
+"""Who publishes the telemetry: the loop, or a process of its own (an A/B).
 
 ``python -m bench.bench_publisher [--rounds 3] [--seconds 5]`` runs the end-to-end
 configuration (:func:`bench.e2e.run_one`: the master and the slave as processes over
 Zenoh on loopback, both SCHED_FIFO as deployed) once per publisher in each round, the
 order rotating from round to round, beside a bare Zenoh floor measured in the same round
-(:func:`bench.e2e.zenoh_floor`). Peer to peer with no observer (the latency case) and
-through a router with 32 observers (the busy case); the process publisher only through
-the router, the one topology in which its own session reaches the subscribers.
+(:func:`bench.e2e.zenoh_floor`). Peer to peer with no observer (the latency case, the
+loop only) and through a router with 32 observers (the busy case); the process publisher
+only through the router, the one topology in which its own session reaches the
+subscribers. (A thread of the slave's process, tried beside them, was not kept: see
+docs/performance.md.)
 
 For each: report -> frame p99 (the slave's own trace: a command's stamp to its frame),
 that p99 over the round's floor p99, the slave process's CPU per loop cycle, and with the
@@ -25,8 +27,8 @@ from bench import e2e
 from bench._timing import pct, spread, table
 
 CONFIGS = (
-    ("peer", 0, False, ("loop", "thread")),
-    ("router", 32, True, ("loop", "thread", "process")),
+    ("peer", 0, False, ("loop",)),
+    ("router", 32, True, ("loop", "process")),
 )
 """(name, observers, routed, publishers)."""
 

@@ -89,9 +89,9 @@ def build_slave_parser(prog: str) -> argparse.ArgumentParser:
         "--publisher",
         choices=PUBLISHERS,
         default="loop",
-        help="who builds and puts the periodic messages: the loop (default), a thread, or a "
-        "process of its own, which reaches subscribers only through a router (the "
-        "benchmark's experiment, docs/performance.md)",
+        help="who builds and puts the periodic messages: the loop (default), or a process of "
+        "its own, which reaches the subscribers only through a router (--mode client): "
+        "a lower command latency tail for more CPU in all (docs/performance.md)",
     )
     add_realtime_argument(parser)
     add_log_argument(parser)
@@ -200,15 +200,17 @@ def slave_main(argv: Sequence[str] | None = None, prog: str = "flexbridge slave"
 def _choose_publisher(
     slave: Slave, name: str, cfg: SlaveConfig, profile: Profile | None, hardware: str
 ) -> None:
-    """``--publisher``: the loop's own (already in place), a thread, or a process."""
+    """``--publisher``: the loop's own (already in place), or a process of its own."""
     from flexbridge.slave import publisher  # noqa: PLC0415
 
-    if name == "thread":
-        slave.use_publisher(publisher.InThread(slave.reports, slave.outbox, slave.trace))
-    elif name == "process":
-        limits = slave.reports.slider_limits_m
+    if name == "process":
         child = publisher.InProcess(
-            cfg, cfg.zenoh, profile, hardware=hardware, slider_limits_m=limits
+            cfg,
+            cfg.zenoh,
+            profile,
+            hardware=hardware,
+            slider_limits_m=slave.reports.slider_limits_m,
+            fallback=slave.publisher,
         )
         slave.use_publisher(child)
         if slave.trace is not None:

@@ -26,7 +26,7 @@ class Counters:
         Raises:
             ValueError: ``name`` is not a :class:`Counter` (a misspelt name is never kept).
         """
-        key = Counter(name)
+        key = name if name.__class__ is Counter else Counter(name)
         with self._lock:
             self._values[key] += n
 

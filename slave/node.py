@@ -177,7 +177,10 @@ class Slave:
 
     def _carry_out(self) -> None:
         """Carry out the supervisor's effects, in the order it decided them."""
-        for effect in self.supervisor.take_effects():
+        effects = self.supervisor.take_effects()
+        if not effects:
+            return
+        for effect in effects:
             if isinstance(effect, Transition):
                 self._transition(effect)
             elif isinstance(effect, AuditRecord):
@@ -320,8 +323,10 @@ class Slave:
         self.publisher.submit(self.snapshot(now, health=self.reports.diagnostics_due(now)))
 
     def use_publisher(self, publisher: Publisher) -> None:
-        """Publish the periodic messages through ``publisher`` from now on (slave/publisher.py)."""
-        self.publisher.close()
+        """Publish the periodic messages through ``publisher`` from now on (slave/publisher.py).
+
+        The one in place is not closed: ``publisher`` may fall back to it.
+        """
         self.publisher = publisher
 
     # --- the loop ---

@@ -1,23 +1,26 @@
-"""Where the slave's periodic messages are built and put: the loop, a thread, or a process.
+"""Where the slave's periodic messages are built and put: the loop, or a process of its own.
 
 Telemetry is a function of one :class:`~.telemetry.Snapshot` per tick
-(:meth:`~.telemetry.Telemetry.due`), so who runs it is a choice:
+(:meth:`~.telemetry.Telemetry.due`), so who runs it is a choice (``flexbridge slave
+--publisher``):
 
 * :class:`InLoop`: the loop thread builds and puts them after its tick (the default);
-* :class:`InThread`: the loop hands the snapshot to a thread of its own (the newest one
-  wins) and goes back to waiting;
-* :class:`InProcess`: the loop writes the snapshot, compactly encoded, into shared memory
-  and wakes a process of its own, which builds and puts the messages on a Zenoh session of
-  its own; the loop's process then does commands in, frames out, the watchdog, and nothing
-  else. Its session is a peer that the slave's session does not route for: it reaches the
-  subscribers through a router (``--mode client``), which is how many monitors reach a
-  slave anyway.
+* :class:`InProcess`: the loop writes the snapshot, compactly encoded (about 6 us), into
+  shared memory and wakes a process of its own, which builds and puts the messages on a
+  Zenoh session of its own; the loop's process then does commands in, frames out, the
+  watchdog, and little else. That session is one more peer, which the slave's own session
+  does not route for: it reaches the subscribers through a router (``--mode client``),
+  which is how many monitors reach a slave anyway.
 
-None of them can hold the loop back or stop it: :meth:`Publisher.submit` never waits, and a
-publisher that stalls or dies only stops the telemetry; the motors, the state machine and
-the watchdog do not depend on it (a monitor sees the silence). The echo of a command
-applied between ticks, the audit records and the link's verdict are put by the loop
-itself, as they are rare or timed.
+A thread of the slave's process was tried too and not kept: it builds the same messages
+under the same GIL, and an interleaved A/B showed no gain (docs/performance.md).
+
+Neither can hold the loop back: :meth:`Publisher.submit` never waits. A telemetry process
+that stops (SIGSTOP, a full pipe) only delays the telemetry, counted in ``skipped``; one
+that dies is noticed at the next snapshot (its pipe is broken), said once in the journal,
+and the loop publishes from then on itself. The motors, the state machine and the watchdog
+never depend on it. The echo of a command applied between ticks, the audit records and the
+link's verdict are put by the loop itself, as they are rare or timed.
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ import dataclasses
 import logging
 import multiprocessing
 import os
-import threading
 import time
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
@@ -51,7 +53,7 @@ from flexbridge.slave.telemetry import Health, Outbox, Snapshot, Telemetry, Trac
 
 log = logging.getLogger("flexbridge.slave")
 
-PUBLISHERS = ("loop", "thread", "process")
+PUBLISHERS = ("loop", "process")
 """The names of the publishers (the benchmark's ``--publisher``)."""
 
 
@@ -88,50 +90,6 @@ class InLoop:
 
     def close(self) -> None:
         """Nothing to stop."""
-
-
-class InThread:
-    """A thread of the slave's process builds and puts the messages; the newest snapshot wins."""
-
-    def __init__(self, telemetry: Telemetry, outbox: Outbox, trace: Trace | None) -> None:
-        """Start the thread."""
-        self._parts = (telemetry, outbox, trace)
-        self._slot: Snapshot | None = None
-        self._ready = threading.Condition()
-        self._stopped = False
-        self.skipped = 0
-        """Snapshots replaced before the thread took them (it was behind)."""
-        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
-        self._thread.start()
-
-    def submit(self, snap: Snapshot) -> None:
-        """Hand the snapshot over (replacing one not yet taken)."""
-        with self._ready:
-            if self._slot is not None:
-                self.skipped += 1
-            self._slot = snap
-            self._ready.notify()
-
-    def _run(self) -> None:
-        while True:
-            with self._ready:
-                while self._slot is None and not self._stopped:
-                    self._ready.wait()
-                if self._stopped:
-                    return
-                snap, self._slot = self._slot, None
-            assert snap is not None
-            try:
-                put_due(*self._parts, snap)
-            except Exception:  # a publication must never stop the telemetry for good
-                log.exception("the telemetry thread failed on a snapshot")
-
-    def close(self) -> None:
-        """Stop the thread (what it was given and has not published is dropped)."""
-        with self._ready:
-            self._stopped = True
-            self._ready.notify()
-        self._thread.join(timeout=2.0)
 
 
 # --- the process: the snapshot through shared memory ---
@@ -245,8 +203,14 @@ class InProcess:
         *,
         hardware: str,
         slider_limits_m: tuple[float, float],
+        fallback: Publisher,
     ) -> None:
-        """Start the process; it opens ``settings``' session under ``profile``."""
+        """Start the process; it opens ``settings``' session under ``profile``.
+
+        ``fallback`` publishes once the process is gone (the loop's own publisher).
+        """
+        self._fallback = fallback
+        self._gone = False
         self._shm = shared_memory.SharedMemory(create=True, size=SHM_BYTES)
         buf = self._shm.buf
         assert buf is not None
@@ -266,10 +230,14 @@ class InProcess:
         )
         self._proc.start()
         reader.close()
+        log.info("telemetry: process %d publishes the periodic messages", self._proc.pid)
         os.set_blocking(self._wake.fileno(), False)
 
     def submit(self, snap: Snapshot) -> None:
         """Write the snapshot into shared memory and wake the process (never waits)."""
+        if self._gone:
+            self._fallback.submit(snap)
+            return
         data = snapshot_to_wire(snap)
         buf = self._buf
         if len(data) > SHM_BYTES - _HEADER:
@@ -283,8 +251,16 @@ class InProcess:
         buf[0:8] = self._writes.to_bytes(8, "little")
         try:
             self._wake.send_bytes(b"")
-        except (BlockingIOError, BrokenPipeError, OSError):
-            self.skipped += 1  # it is behind (or gone): it reads the newest when it wakes
+        except BlockingIOError:
+            self.skipped += 1  # it is behind: it reads the newest when it wakes
+        except OSError:  # its end is closed: it is gone
+            self._gone = True
+            self._proc.join(timeout=0.1)
+            log.error(
+                "the telemetry process exited (%s): the loop publishes the telemetry from now on",
+                self._proc.exitcode,
+            )
+            self._fallback.submit(snap)
 
     def cpu_seconds(self) -> float:
         """The process's CPU (user and system) so far, from /proc.
@@ -302,6 +278,7 @@ class InProcess:
 
     def close(self) -> None:
         """Stop the process and free the shared memory."""
+        self._fallback.close()
         if self._final_cpu is None:
             self._final_cpu = self.cpu_seconds()
         with contextlib.suppress(OSError):

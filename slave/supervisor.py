@@ -138,7 +138,9 @@ class Supervisor:
 
     def take_effects(self) -> list[Effect]:
         """The effects of the decisions since the last call, in order."""
-        effects, self._effects = self._effects, []
+        effects = self._effects
+        if effects:
+            self._effects = []
         return effects
 
     # --- the state machine, carried out ---

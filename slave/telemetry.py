@@ -22,7 +22,7 @@ import platform
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from flexbridge.common import __version__
 from flexbridge.common.config import to_dict
@@ -185,8 +185,7 @@ class Outbox:
         return True
 
 
-@dataclass(frozen=True, slots=True)
-class Health:
+class Health(NamedTuple):
     """What diagnostics reports: taken only when they are due.
 
     Attributes:
@@ -204,9 +203,8 @@ class Health:
     overruns: int
 
 
-@dataclass(frozen=True, slots=True)
-class Snapshot:
-    """The slave at one instant, as its messages report it.
+class Snapshot(NamedTuple):
+    """The slave at one instant, as its messages report it (immutable, cheap to make).
 
     Attributes:
         now: the loop clock (every message's ``stamp_mono``).

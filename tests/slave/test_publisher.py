@@ -1,0 +1,79 @@
+"""Who publishes the telemetry: the snapshot's wire form, and a telemetry process's harm."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from flexbridge.common.messages import MeasuredJs
+from flexbridge.common.session import open_session
+from flexbridge.slave.publisher import snapshot_from_wire, snapshot_to_wire
+from tests.conftest import connector
+from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
+from tests.slave.rig import Rig
+
+KEYS_MEASURED = "flexbridge/lap1/measured_js"
+
+
+def test_a_snapshot_crosses_to_a_process_whole() -> None:
+    rig = Rig()
+    rig.enable()
+    rig.velocity = (0.2, 0.0, 0.001, -0.3)
+    rig.run(0.2)
+    snap = rig.slave.snapshot(rig.clock.t, health=True)
+    assert snap.applied_cmd is not None and snap.estimate is not None
+    assert snap.estimate.jaw is not None and snap.health is not None
+    assert snapshot_from_wire(snapshot_to_wire(snap)) == snap
+    idle = Rig().slave.snapshot(0.0)  # before INIT: no estimate, no command, no health
+    assert snapshot_from_wire(snapshot_to_wire(idle)) == idle
+
+
+@pytest.mark.process
+def test_a_stopped_or_killed_telemetry_process_never_holds_the_loop(
+    procs: Callable[[list[str]], Proc], loopback_endpoint: str
+) -> None:
+    """Stopped, it delays only the telemetry (the silence still faults on time); killed,
+    the loop takes the telemetry over."""
+    router = procs(flexbridge("router", "--listen", loopback_endpoint))
+    router.expect("listening on")
+    slave = procs(
+        flexbridge(
+            "slave", "--mode", "client", "--connect", loopback_endpoint,
+            "--publisher", "process", *AS_DEPLOYED,
+        )
+    )  # fmt: skip
+    found = re.search(r"telemetry: process (\d+) publishes", slave.expect("telemetry: process"))
+    assert found
+    child = int(found.group(1))
+    slave.expect("INIT -> IDLE")
+    heard: list[float] = []
+
+    def on_measured(sample: Any) -> None:
+        heard.append(MeasuredJs.decode(bytes(sample.payload.to_bytes())).stamp_mono)
+
+    with open_session(connector(loopback_endpoint, "client"), "console") as session:
+        session.declare_subscriber(KEYS_MEASURED, on_measured)
+        wait_for(lambda: len(heard) >= 20, 15, "measured_js from the telemetry process")
+        os.kill(child, signal.SIGSTOP)
+        try:
+            master = procs(master_command(loopback_endpoint, extra=AS_DEPLOYED))
+            master.expect("ENABLED", timeout=20)  # the loop answers: it is not held
+            time.sleep(0.3)
+            master.kill()  # silent from now on: the slave must fault, publisher or not
+            killed = time.monotonic()
+            slave.expect("FAULT: ", timeout=5)
+            assert time.monotonic() - killed < 2.0
+        finally:
+            os.kill(child, signal.SIGCONT)
+        os.kill(child, signal.SIGKILL)
+        slave.expect("the telemetry process exited", timeout=10)
+        before = len(heard)
+        wait_for(lambda: len(heard) >= before + 20, 10, "measured_js from the loop itself")
+    slave.kill(signal.SIGTERM)
+    assert slave.p.wait(timeout=20) == 0
