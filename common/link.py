@@ -10,9 +10,18 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import Generic, TypeVar
+from typing import Generic, TypedDict, TypeVar
 
 from flexbridge.common.messages import LinkQuality
+
+
+class LinkFields(TypedDict):
+    """:class:`LinkStats` as the fields of ``LinkQuality`` that carry it."""
+
+    samples: int
+    rtt_p50_s: float | None
+    rtt_p90_s: float | None
+    jitter_s: float | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,6 +40,15 @@ class LinkStats:
     rtt_p50_s: float | None = None
     rtt_p90_s: float | None = None
     jitter_s: float | None = None
+
+    def fields(self) -> LinkFields:
+        """The four as ``LinkQuality``'s fields of the same names."""
+        return {
+            "samples": self.samples,
+            "rtt_p50_s": self.rtt_p50_s,
+            "rtt_p90_s": self.rtt_p90_s,
+            "jitter_s": self.jitter_s,
+        }
 
 
 def _quantile(ordered: list[float], q: float) -> float:

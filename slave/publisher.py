@@ -174,22 +174,10 @@ def snapshot_from_wire(data: bytes) -> Snapshot:
             BoardStatus(address=a, status_flags=f, vin=v, errors=n) for a, f, v, n in boards
         )
         health = Health(counters, statuses, mean, worst, overruns)
-    return Snapshot(
-        now=now,
-        epoch=epoch,
-        machine=machine,
-        transitions=transitions,
-        homed=homed,
-        masters=tuple(masters),
-        owner_latest=_arrival_back(owner),
-        applied_cmd=_arrival_back(applied),
-        scale=scale,
-        output=output,
-        estimate=estimate,
-        rps=rps,
-        current_a=cur,
-        health=health,
-    )
+    return Snapshot(  # in the order of snapshot_to_wire
+        now, epoch, machine, transitions, homed, tuple(masters), _arrival_back(owner),
+        _arrival_back(applied), scale, output, estimate, rps, cur, health,
+    )  # fmt: skip
 
 
 class InProcess:
