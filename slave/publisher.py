@@ -31,6 +31,7 @@ import logging
 import multiprocessing
 import os
 import time
+import zlib
 from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -96,7 +97,10 @@ class InLoop:
 
 _HEADER = 16
 """Shared memory layout: the write count (8 bytes, odd while a write is under way), the
-payload's length (8 bytes), the payload (msgpack of :func:`snapshot_to_wire`)."""
+payload's length (4 bytes), its CRC-32 (4 bytes), the payload (msgpack of
+:func:`snapshot_to_wire`). A read that a write overlapped, or that saw the stores out of
+order, fails the count or the CRC and is dropped: a snapshot is published whole or not at
+all."""
 SHM_BYTES = 1 << 16
 
 
@@ -233,7 +237,8 @@ class InProcess:
             return
         self._writes += 1  # odd: a write is under way
         buf[0:8] = self._writes.to_bytes(8, "little")
-        buf[8:16] = len(data).to_bytes(8, "little")
+        buf[8:12] = len(data).to_bytes(4, "little")
+        buf[12:16] = zlib.crc32(data).to_bytes(4, "little")
         buf[_HEADER : _HEADER + len(data)] = data
         self._writes += 1
         buf[0:8] = self._writes.to_bytes(8, "little")
@@ -281,16 +286,19 @@ class InProcess:
             self._shm.unlink()
 
 
-def _read(buf: memoryview, last: int) -> tuple[int, bytes | None]:
+def read_newest(buf: memoryview, last: int) -> tuple[int, bytes | None]:
     """The newest snapshot's bytes, if one was written since ``last`` and read whole."""
     for _ in range(3):
         before = int.from_bytes(buf[0:8], "little")
         if before == last or before % 2:
             time.sleep(0.0002)
             continue
-        n = int.from_bytes(buf[8:16], "little")
+        n = min(int.from_bytes(buf[8:12], "little"), len(buf) - _HEADER)
+        crc = int.from_bytes(buf[12:16], "little")
         data = bytes(buf[_HEADER : _HEADER + n])
-        if int.from_bytes(buf[0:8], "little") == before:
+        # the count says no write overlapped the copy; the CRC says so whatever order the
+        # other core saw the stores in (a weakly ordered CPU, the Pi's)
+        if int.from_bytes(buf[0:8], "little") == before and zlib.crc32(data) == crc:
             return before, data
     return last, None
 
@@ -313,7 +321,7 @@ def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
     settings = dataclasses.replace(settings, listen=(), connect=settings.connect or settings.listen)
     telemetry = Telemetry(cfg, Counters(), hardware=hardware, slider_limits_m=slider_limits_m)
     outbox = Outbox(Counters(), None)
-    last = 0
+    last = failures = 0
     try:
         with open_session(settings, "slave", profile) as session:
             outbox.open(
@@ -333,10 +341,14 @@ def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
                     return  # the slave closed its end: it stopped
                 buf = shm.buf
                 assert buf is not None
-                last, data = _read(buf, last)
+                last, data = read_newest(buf, last)
                 if data is None:
                     continue
-                with contextlib.suppress(Exception):  # a torn read: the next one will do
+                try:
                     put_due(telemetry, outbox, None, snapshot_from_wire(data))
+                except Exception:  # whole by its CRC: a failure here is a defect, said
+                    failures += 1
+                    if failures == 1 or failures % 1000 == 0:
+                        log.exception("telemetry process: a snapshot failed (%d so far)", failures)
     finally:
         shm.close()

@@ -6,6 +6,7 @@ import os
 import re
 import signal
 import time
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -13,7 +14,7 @@ import pytest
 
 from flexbridge.common.messages import MeasuredJs
 from flexbridge.common.session import open_session
-from flexbridge.slave.publisher import snapshot_from_wire, snapshot_to_wire
+from flexbridge.slave.publisher import read_newest, snapshot_from_wire, snapshot_to_wire
 from tests.conftest import connector
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 from tests.slave.rig import Rig
@@ -32,6 +33,23 @@ def test_a_snapshot_crosses_to_a_process_whole() -> None:
     assert snapshot_from_wire(snapshot_to_wire(snap)) == snap
     idle = Rig().slave.snapshot(0.0)  # before INIT: no estimate, no command, no health
     assert snapshot_from_wire(snapshot_to_wire(idle)) == idle
+
+
+def test_a_torn_snapshot_is_never_read() -> None:
+    """A copy that a write overlapped, or that saw the stores out of order, is dropped."""
+    data = snapshot_to_wire(Rig().slave.snapshot(0.0))
+    buf = memoryview(bytearray(1024))
+    buf[0:8] = (2).to_bytes(8, "little")  # two writes done: even, whole
+    buf[8:12] = len(data).to_bytes(4, "little")
+    buf[12:16] = zlib.crc32(data).to_bytes(4, "little")
+    buf[16 : 16 + len(data)] = data
+    assert read_newest(buf, 0) == (2, data)
+    assert read_newest(buf, 2) == (2, None)  # nothing new since the last read
+    buf[16] ^= 0xFF  # a payload byte from another write: the CRC says so
+    assert read_newest(buf, 0) == (0, None)
+    buf[16] ^= 0xFF
+    buf[0:8] = (3).to_bytes(8, "little")  # odd: a write is under way
+    assert read_newest(buf, 0) == (0, None)
 
 
 @pytest.mark.process
