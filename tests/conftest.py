@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -85,18 +86,23 @@ _POPEN_INIT = subprocess.Popen.__init__
 
 @pytest.fixture(autouse=True)
 def _processes_are_marked(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Only a test marked ``process`` may start one, so ``-m "not process"`` runs none."""
+    """Only a test marked ``process`` may start a program of ours (Python, ``flexbridge``),
+    so ``-m "not process"`` runs none; a library's own helper (``ldconfig -p``) may run."""
     if request.node.get_closest_marker("process") is not None:
         yield
         return
 
-    def refuse(self: Any, args: Any, *rest: Any, **kwargs: Any) -> None:
-        raise RuntimeError(
-            f"{request.node.nodeid} starts a process ({args!r}) but is not marked "
-            "process: mark it @pytest.mark.process (the fast unit suite runs without them)"
-        )
+    def guarded(self: Any, args: Any, *rest: Any, **kwargs: Any) -> None:
+        program = str(args[0] if isinstance(args, list | tuple) else str(args).split()[0])
+        name = os.path.basename(program)
+        if program == sys.executable or name.startswith("python") or name == "flexbridge":
+            raise RuntimeError(
+                f"{request.node.nodeid} starts a process ({args!r}) but is not marked "
+                "process: mark it @pytest.mark.process (the fast unit suite runs without them)"
+            )
+        _POPEN_INIT(self, args, *rest, **kwargs)
 
-    subprocess.Popen.__init__ = refuse  # type: ignore[method-assign]
+    subprocess.Popen.__init__ = guarded  # type: ignore[method-assign]
     try:
         yield
     finally:

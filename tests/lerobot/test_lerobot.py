@@ -60,7 +60,10 @@ rx = -0.5              # turn the rod
 [[segment]]
 seconds = 0.4
 """
-pytestmark = pytest.mark.timeout(900)  # a first import of torch compiles it: minutes when busy
+pytestmark = [
+    pytest.mark.timeout(900),  # a first import of torch compiles it: minutes when busy
+    pytest.mark.process,  # every test here runs flexbridge or LeRobot as processes
+]
 STARTUP_S = 400.0
 """How long a LeRobot command may take to start (torch's first import compiles it)."""
 
