@@ -10,6 +10,7 @@ hears it at all) a named counter.
 from __future__ import annotations
 
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -23,7 +24,13 @@ from flexbridge.common.client import NoReplyError, request_info, request_state
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.errors import SessionError
 from flexbridge.common.keys import Keys
-from flexbridge.common.messages import AuditEntry, Diagnostics, OperatingState, ServoJv
+from flexbridge.common.messages import (
+    AuditEntry,
+    Diagnostics,
+    MeasuredJs,
+    OperatingState,
+    ServoJv,
+)
 from flexbridge.common.security import Profile, SecuritySettings
 from flexbridge.common.session import command_qos, open_session
 from flexbridge.common.states import Command
@@ -63,6 +70,7 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ("master", "intruder"),
         ("operator", "or1"),
         ("monitor", "nurse"),
+        ("router", "router"),
     )
     other = root / "other"
     _certs(other, ("master", "m1"))
@@ -370,6 +378,52 @@ masters = ["m1"]
     )
     assert twin.returncode == 2, twin.stdout + twin.stderr
     assert "instrument 'lap1' already has a live slave" in twin.stderr
+
+
+def test_the_telemetry_process_publishes_under_the_profile_through_a_router(
+    procs: Callable[[list[str]], Proc], pki: Path, tmp_path: Path
+) -> None:
+    """``--publisher process``: its own session presents the slave's certificate, and the
+    router's rules let a rostered monitor hear it (not the loop's fallback)."""
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    config = tmp_path / "slave.toml"
+    config.write_text(
+        f"""
+[zenoh]
+mode = "client"
+connect = ["{endpoint}"]
+listen = []
+
+[security]
+enabled = true
+certs_dir = "{pki / "good"}"
+
+[security.roster]
+masters = ["m1"]
+monitors = ["nurse"]
+routers = ["router"]
+"""
+    )
+    router = procs(
+        flexbridge("router", "--config", str(config), "--listen", endpoint,
+                   "--certs", str(pki / "good"), *AS_DEPLOYED)
+    )  # fmt: skip
+    router.expect("listening on")
+    slave = procs(
+        flexbridge("slave", "--config", str(config), "--publisher", "process", *AS_DEPLOYED)
+    )
+    slave.expect("telemetry: process")
+    slave.expect("INIT -> IDLE")
+    heard: list[float] = []
+    with _session(endpoint, pki / "good", "monitor.nurse") as monitor:
+        monitor.declare_subscriber(
+            KEYS.measured_js,
+            lambda s: heard.append(MeasuredJs.decode(bytes(s.payload.to_bytes())).stamp_mono),
+        )
+        wait_for(lambda: len(heard) >= 20, 15, "measured_js from the telemetry process")
+    slave.kill(signal.SIGTERM)
+    assert slave.p.wait(timeout=20) == 0
+    assert "the telemetry process exited" not in slave.output()
 
 
 def test_a_policy_drives_only_as_a_rostered_master_over_mutual_tls(
