@@ -143,6 +143,38 @@ def republish(
     return rep
 
 
+_INBOUND_MS_FLAGS: tuple[tuple[str, float, str], ...] = (
+    (
+        "max_age_s",
+        10_000,
+        "a servo_jv moves the instrument this long after it arrives, then zeros with the "
+        "deadman released; below the slave's command timeout",
+    ),
+    (
+        "hold_s",
+        60_000,
+        "ROS silent this long while it owns TELEOP: stop commanding, so the slave faults",
+    ),
+    (
+        "max_stamp_age_s",
+        3_600_000,
+        "refuse a message stamped longer ago than this, or as far ahead",
+    ),
+    (
+        "replay_window_s",
+        60_000,
+        "refuse unstamped state commands this long after the start or a new Zenoh "
+        "connection, when latched history is replayed",
+    ),
+)
+"""The inbound's bounds in ms on the command line: (InboundSettings field, most, help)."""
+
+
+def _ms_dest(field: str) -> str:
+    """``max_age_s`` -> ``max_age_ms`` (flag ``--max-age-ms``): a bound in s, given in ms."""
+    return field.removesuffix("_s") + "_ms"
+
+
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """The command line of ``flexbridge ros2``."""
     parser = argparse.ArgumentParser(
@@ -175,34 +207,14 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "certificate master.<id>)",
     )
     d = InboundSettings()
-    inbound.add_argument(
-        "--max-age-ms",
-        type=positive_float(10_000),
-        default=d.max_age_s * 1000,
-        help="a servo_jv moves the instrument this long after it arrives, then zeros with the "
-        f"deadman released (default {d.max_age_s * 1000:g}; below the slave's command timeout)",
-    )
-    inbound.add_argument(
-        "--hold-ms",
-        type=positive_float(60_000),
-        default=d.hold_s * 1000,
-        help="ROS silent this long while it owns TELEOP: stop commanding, so the slave "
-        f"faults (default {d.hold_s * 1000:g})",
-    )
-    inbound.add_argument(
-        "--max-stamp-age-ms",
-        type=positive_float(3_600_000),
-        default=d.max_stamp_age_s * 1000,
-        help="refuse a message stamped longer ago than this, or as far ahead "
-        f"(default {d.max_stamp_age_s * 1000:g})",
-    )
-    inbound.add_argument(
-        "--replay-window-ms",
-        type=positive_float(60_000),
-        default=d.replay_window_s * 1000,
-        help="refuse unstamped state commands this long after the start or a new Zenoh "
-        f"connection, when latched history is replayed (default {d.replay_window_s * 1000:g})",
-    )
+    for field, cap_ms, text in _INBOUND_MS_FLAGS:
+        default_ms = getattr(d, field) * 1000
+        inbound.add_argument(
+            "--" + _ms_dest(field).replace("_", "-"),
+            type=positive_float(cap_ms),
+            default=default_ms,
+            help=f"{text} (default {default_ms:g})",
+        )
     inbound.add_argument(
         "--require-operator-present",
         action="store_true",
@@ -272,10 +284,7 @@ def inbound_config(args: Any, keys: Keys) -> MasterConfig:
 def run_inbound(args: Any, every: list[Keys], prog: str) -> int:
     """``flexbridge ros2 --inbound``: both directions for each instrument in ``every``."""
     settings = InboundSettings(
-        max_age_s=args.max_age_ms / 1000.0,
-        hold_s=args.hold_ms / 1000.0,
-        max_stamp_age_s=args.max_stamp_age_ms / 1000.0,
-        replay_window_s=args.replay_window_ms / 1000.0,
+        **{f: getattr(args, _ms_dest(f)) / 1000.0 for f, _, _ in _INBOUND_MS_FLAGS},
         require_operator=args.require_operator_present,
     )
     if settings.hold_s <= settings.max_age_s:

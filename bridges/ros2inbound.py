@@ -311,11 +311,17 @@ class Inbound:
             return stamp, False
         return stamp, True
 
-    def _servo_jv(self, cdr: bytes) -> None:
+    def _decoded(self, cdr: bytes, ros_type: str, counter: str) -> Any:
+        """``cdr`` as a ``ros_type`` message; None, refused under ``counter``, when it is not."""
         try:
-            msg = from_cdr(cdr, JOINT_STATE)
+            return from_cdr(cdr, ros_type)
         except ValueError as e:
-            self.refuse("servo_jv_malformed", str(e))
+            self.refuse(counter, str(e))
+            return None
+
+    def _servo_jv(self, cdr: bytes) -> None:
+        msg = self._decoded(cdr, JOINT_STATE, "servo_jv_malformed")
+        if msg is None:
             return
         _, fresh = self._stamp(msg.header, "servo_jv_stamp")
         if not fresh:
@@ -328,10 +334,8 @@ class Inbound:
         self.feed.offer(velocity)
 
     def _state_command(self, cdr: bytes) -> None:
-        try:
-            msg = from_cdr(cdr, STRING_STAMPED)
-        except ValueError as e:
-            self.refuse("state_command_malformed", str(e))
+        msg = self._decoded(cdr, STRING_STAMPED, "state_command_malformed")
+        if msg is None:
             return
         text = str(msg.string).strip().lower()
         stamp, fresh = self._stamp(msg.header, "state_command_stamp")
@@ -365,11 +369,10 @@ class Inbound:
         self.master.request(command)
 
     def _set_scale(self, cdr: bytes) -> None:
-        try:
-            scale = float(from_cdr(cdr, FLOAT64).data)
-        except ValueError as e:
-            self.refuse("set_scale_malformed", str(e))
+        msg = self._decoded(cdr, FLOAT64, "set_scale_malformed")
+        if msg is None:
             return
+        scale = float(msg.data)
         if not math.isfinite(scale):
             self.refuse("set_scale_malformed", f"scale {scale}: not finite")
             return

@@ -183,27 +183,47 @@ class _Ring:
         self.reports.append(report)
 
 
-def read_ring(
-    device: Any,
-    max_length: int,
-    timeout_ms: int,
-    next_due: Callable[[], float],
-) -> list[int]:
-    """Hidapi's ``read`` over a simulated device's ring.
+class _PlayedDevice:
+    """A simulated device that queues reports as ``clock`` reaches them; hidapi's ``read``.
 
-    ``device`` has ``_generate()`` (queue what is due), ``_ring``, ``_clock``, ``_sleep``
-    and ``check()`` (raise while unplugged); ``next_due()`` is when the next report is due.
+    A subclass says what is due (``_generate``), when the next report is (``_next_due``)
+    and whether the device is there (``check``).
     """
-    deadline = device._clock() + timeout_ms / 1000.0
-    while True:
-        device._generate()
-        device.check()
-        if device._ring.reports:
-            return list(device._ring.reports.popleft()[:max_length])
-        remaining = deadline - device._clock()
-        if remaining <= 0:
-            return []
-        device._sleep(max(0.0, min(remaining, next_due() - device._clock())) + 1e-5)
+
+    def __init__(self, clock: Clock, sleep: Callable[[float], None]) -> None:
+        """Start now (a device plugged in now), with an empty ring."""
+        self._clock = clock
+        self._sleep = sleep
+        self.t0 = clock()
+        self._ring = _Ring()
+
+    def _generate(self) -> None:
+        raise NotImplementedError
+
+    def _next_due(self) -> float:
+        raise NotImplementedError
+
+    def check(self) -> None:
+        """Raise as the device would (closed, unplugged); nothing while it is there."""
+
+    @property
+    def dropped(self) -> int:
+        """Reports discarded because the ring was full."""
+        return self._ring.dropped
+
+    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
+        """The oldest queued report, waiting up to ``timeout_ms`` for one."""
+        self.check()
+        deadline = self._clock() + timeout_ms / 1000.0
+        while True:
+            self._generate()
+            self.check()
+            if self._ring.reports:
+                return list(self._ring.reports.popleft()[:max_length])
+            remaining = deadline - self._clock()
+            if remaining <= 0:
+                return []
+            self._sleep(max(0.0, min(remaining, self._next_due() - self._clock())) + 1e-5)
 
 
 class UnpluggedError(OSError):
@@ -250,7 +270,7 @@ class _Emitter:
         return out
 
 
-class ScriptedSpaceMouse:
+class ScriptedSpaceMouse(_PlayedDevice):
     """A device that plays a :class:`Script` on ``clock`` (real time by default)."""
 
     def __init__(
@@ -261,21 +281,13 @@ class ScriptedSpaceMouse:
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         """Start the script now (a device plugged in now)."""
+        super().__init__(clock, sleep)
         self.script = script
-        self._clock = clock
-        self._sleep = sleep
-        self.t0 = clock()
         self._period = SPLIT_PERIOD_S if script.format is Format.SPLIT else SIX_PERIOD_S
         self._next_slot = 0  # index of the next report slot to generate
-        self._ring = _Ring()
         self._emitter = _Emitter(script)
         self.closed = False
         self._ended = False
-
-    @property
-    def dropped(self) -> int:
-        """Reports discarded because the ring was full."""
-        return self._ring.dropped
 
     def plugged(self) -> bool:
         """Whether the device is there now."""
@@ -308,12 +320,8 @@ class ScriptedSpaceMouse:
         if not self.plugged():
             raise UnpluggedError()
 
-    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
-        """The oldest queued report, waiting up to ``timeout_ms`` for one."""
-        self.check()
-        return read_ring(
-            self, max_length, timeout_ms, lambda: self.t0 + self._next_slot * self._period
-        )
+    def _next_due(self) -> float:
+        return self.t0 + self._next_slot * self._period
 
     def get_report_descriptor(self) -> list[int]:
         """A descriptor declaring the script's logical range for X..Rz."""
@@ -355,7 +363,7 @@ def descriptor(logical_max: int) -> bytes:
     )
 
 
-class ReplaySpaceMouse:
+class ReplaySpaceMouse(_PlayedDevice):
     """A device that delivers recorded reports at their recorded times."""
 
     def __init__(
@@ -366,12 +374,9 @@ class ReplaySpaceMouse:
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         """Replay ``records`` ((seconds from start, report bytes), ascending) from now."""
+        super().__init__(clock, sleep)
         self.records = records
-        self._clock = clock
-        self._sleep = sleep
-        self.t0 = clock()
         self._next = 0
-        self._ring = _Ring()
 
     def _generate(self) -> None:
         now = self._clock() - self.t0
@@ -379,15 +384,8 @@ class ReplaySpaceMouse:
             self._ring.push(self.records[self._next][1])
             self._next += 1
 
-    def check(self) -> None:
-        """A recording is never unplugged."""
-
     def _next_due(self) -> float:
         return self.records[self._next][0] + self.t0 if self._next < len(self.records) else math.inf
-
-    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]:
-        """The oldest queued report, waiting up to ``timeout_ms`` for one."""
-        return read_ring(self, max_length, timeout_ms, self._next_due)
 
     def close(self) -> None:
         """Nothing to release."""

@@ -239,6 +239,15 @@ class Snapshot(NamedTuple):
     health: Health | None = None
 
 
+class TeleopView(NamedTuple):
+    """What ``teleop`` says of the owner (its fields are the message's)."""
+
+    master: str | None
+    operator_present: bool
+    following: bool
+    scale: float
+
+
 class Telemetry:
     """The slave's messages, from one :class:`Snapshot` each, and when each is due."""
 
@@ -259,15 +268,12 @@ class Telemetry:
         self.timeout_s = cfg.watchdog.command_timeout_ms / 1000.0
         self.scale_bounds = (cfg.teleop.scale_min, cfg.teleop.scale_max)
         self._motors = dict(cfg.motors.enabled())
-        self._state_seq = 0
-        self._teleop_seq = 0
-        self._link_seq = 0
-        self._audit_seq = 0
+        self._seqs: dict[type[Message], int] = {}
         self._last_state_pub = -1e9
         self._last_telemetry = -1e9
         self._last_diag = -1e9
         self._published_transitions = -1
-        self._teleop_last: tuple[object, ...] | None = None
+        self._teleop_last: TeleopView | None = None
         self._info: bytes | None = None
         self._firmware: dict[int, object] = {}
 
@@ -279,15 +285,17 @@ class Telemetry:
 
     # --- the messages, one per function ---
 
+    def _numbered(self, cls: type[Message], now: float, epoch: float) -> dict[str, Any]:
+        """The stamps of one ``cls`` message and its seq: the next of that type's own count."""
+        seq = self._seqs[cls] = self._seqs.get(cls, 0) + 1
+        return {"stamp_mono": now, "stamp_epoch": epoch, "seq": seq}
+
     def operating_state(self, snap: Snapshot) -> OperatingState:
         """The operating_state message."""
         m = snap.machine
         crtk, busy = crtk_view(m.state, paused=m.paused)
-        self._state_seq += 1
         return OperatingState(
-            stamp_mono=snap.now,
-            stamp_epoch=snap.epoch,
-            seq=self._state_seq,
+            **self._numbered(OperatingState, snap.now, snap.epoch),
             state=crtk,
             is_homed=snap.homed,
             is_busy=busy,
@@ -298,8 +306,8 @@ class Telemetry:
             masters=snap.masters[:32],
         )
 
-    def teleop_view(self, snap: Snapshot) -> tuple[str | None, bool, bool, float]:
-        """(owner, operator present, following, scale): what ``teleop`` reports.
+    def teleop_view(self, snap: Snapshot) -> TeleopView:
+        """What ``teleop`` reports of the owner, the operator and the scale.
 
         The operator is present while the owner's latest command, within the command
         timeout, holds the deadman; the instrument follows while, besides, it is in TELEOP
@@ -311,23 +319,14 @@ class Telemetry:
         present = (
             latest is not None and latest.command.deadman and snap.now - latest.t <= self.timeout_s
         )
-        return owner, present, present and not m.paused, snap.scale
+        return TeleopView(owner, present, present and not m.paused, snap.scale)
 
     def teleop(self, snap: Snapshot) -> Teleop:
         """The teleop message."""
-        owner, present, following, scale = self.teleop_view(snap)
         lo, hi = self.scale_bounds
-        self._teleop_seq += 1
+        view = self.teleop_view(snap)._asdict()
         return Teleop(
-            stamp_mono=snap.now,
-            stamp_epoch=snap.epoch,
-            seq=self._teleop_seq,
-            master=owner,
-            operator_present=present,
-            following=following,
-            scale=scale,
-            scale_min=lo,
-            scale_max=hi,
+            **self._numbered(Teleop, snap.now, snap.epoch), **view, scale_min=lo, scale_max=hi
         )
 
     def setpoint(self, snap: Snapshot) -> SetpointJs:
@@ -434,11 +433,8 @@ class Telemetry:
         self, now: float, epoch: float, peer: str | None, v: LinkVerdict
     ) -> tuple[str, bytes]:
         """The slave's verdict on the followed master's link (link/quality/slave)."""
-        self._link_seq += 1
         msg = LinkQuality(
-            stamp_mono=now,
-            stamp_epoch=epoch,
-            seq=self._link_seq,
+            **self._numbered(LinkQuality, now, epoch),
             observer="slave",
             peer=peer,
             window_s=self.cfg.link.window_s,
@@ -451,11 +447,8 @@ class Telemetry:
 
     def audit(self, record: AuditRecord, epoch: float) -> tuple[str, bytes] | None:
         """A state command's audit entry (diagnostics/audit); None when it cannot be encoded."""
-        self._audit_seq += 1
         entry = AuditEntry(
-            stamp_mono=record.stamp_mono,
-            stamp_epoch=epoch,
-            seq=self._audit_seq,
+            **self._numbered(AuditEntry, record.stamp_mono, epoch),
             command=record.command,
             sender=record.sender,
             identity=record.identity,

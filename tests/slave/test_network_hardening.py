@@ -75,11 +75,12 @@ def test_a_200_mb_put_neither_moves_nor_stalls_the_slave(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
 ) -> None:
     sock = str(tmp_path / "bench.sock")
-    procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock))
+    # as deployed (real-time): the bound on the loop's period is the slave's under load
+    procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock, *AS_DEPLOYED))
     with open_session(connector(loopback_endpoint)) as session:
         heard = Heard(session)
         wait_for(lambda: heard.states and heard.states[-1].fsm_state == "IDLE", 15, "IDLE")
-        master = procs(master_command(loopback_endpoint, 0, 0, 0, 0))
+        master = procs(master_command(loopback_endpoint, 0, 0, 0, 0, extra=AS_DEPLOYED))
         master.expect("ENABLED")
         bench = RemoteBench(sock)
         before = {k: v["counts"] for k, v in bench.snapshot()["motors"].items()}

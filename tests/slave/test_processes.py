@@ -19,7 +19,6 @@ import math
 import random
 import signal
 import subprocess
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -39,7 +38,7 @@ from flexbridge.common.messages import (
     ServoJv,
     SetpointJs,
 )
-from flexbridge.common.session import command_qos, open_session
+from flexbridge.common.session import open_session
 from flexbridge.common.states import Command
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.protocol import Cmd, Status
@@ -222,63 +221,44 @@ def test_fuzzed_commands_never_move_a_motor_and_are_counted(
     procs: Callable[[list[str]], Proc], loopback_endpoint: str, tmp_path: Path
 ) -> None:
     sock = str(tmp_path / "bench.sock")
-    procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock))
+    # the slave and the owner's stream run as deployed (real-time): a loaded machine then
+    # delays neither the loop nor the stream, and only the fuzz is on trial
+    procs(flexbridge("slave", "--listen", loopback_endpoint, "--sim-socket", sock, *AS_DEPLOYED))
     with open_session(connector(loopback_endpoint)) as session:
         watch = StateWatch(session)
         watch.first("IDLE")
-        token = session.liveliness().declare_token(KEYS.alive_master("m1"))
-        pub = session.declare_publisher(KEYS.servo_jv("m1"), **command_qos())
         # the fuzzer must not lose its own payloads on a loaded machine: it blocks, not drops
         fuzzer = session.declare_publisher(
             KEYS.servo_jv("m1"), congestion_control=zenoh.CongestionControl.BLOCK
         )
-        stop = threading.Event()
-        seq = iter(range(100, 10**6))
+        master = procs(master_command(loopback_endpoint, 0, 0, 0, 0, extra=AS_DEPLOYED))
+        master.expect("ENABLED")
+        bench = RemoteBench(sock)
+        before = bench.snapshot()["motors"]
+        n = 400
+        for payload in _fuzz_payloads(random.Random(20261213), n):
+            fuzzer.put(payload)
+            time.sleep(0.001)
+            if len(payload) % 16 == 0:
+                assert speeds(bench) == [0] * 6
+        time.sleep(1.0)
+        after = bench.snapshot()["motors"]
+        assert {k: v["counts"] for k, v in after.items()} == {
+            k: v["counts"] for k, v in before.items()
+        }
+        assert speeds(bench) == [0] * 6
+        last = watch.states[-1]
+        assert last.fsm_state == "TELEOP", f"{last.fault}: {last.fault_detail}"  # nothing faulted
 
-        def stream_zeros() -> None:
-            while not stop.wait(0.01):
-                msg = ServoJv(
-                    seq=next(seq), stamp_mono=1.0, master="m1", velocity=(0, 0, 0, 0), deadman=True
-                )
-                pub.put(msg.encode())
+        def counted() -> int | None:
+            if not watch.diagnostics:
+                return None
+            c = watch.diagnostics[-1].counters
+            total = c["rejected_malformed"] + c["rejected_stale_seq"] + c["rejected_identity"]
+            return total if total >= n else None
 
-        streamer = threading.Thread(target=stream_zeros)
-        streamer.start()
-        try:
-            wait_for(
-                lambda: request_state(session, KEYS, Command.ENABLE, "m1").accepted,
-                10,
-                "enable (the slave sees the token and the stream)",
-            )
-            bench = RemoteBench(sock)
-            before = bench.snapshot()["motors"]
-            n = 400
-            for payload in _fuzz_payloads(random.Random(20261213), n):
-                fuzzer.put(payload)
-                time.sleep(0.001)
-                if len(payload) % 16 == 0:
-                    assert speeds(bench) == [0] * 6
-            time.sleep(1.0)
-            after = bench.snapshot()["motors"]
-            assert {k: v["counts"] for k, v in after.items()} == {
-                k: v["counts"] for k, v in before.items()
-            }
-            assert speeds(bench) == [0] * 6
-            assert watch.states[-1].fsm_state == "TELEOP"  # nothing of it even faulted the slave
-
-            def counted() -> int | None:
-                if not watch.diagnostics:
-                    return None
-                c = watch.diagnostics[-1].counters
-                total = c["rejected_malformed"] + c["rejected_stale_seq"] + c["rejected_identity"]
-                return total if total >= n else None
-
-            assert wait_for(counted, 5, "every fuzzed payload counted") == n
-            bench.close()
-        finally:
-            stop.set()
-            streamer.join()
-            token.undeclare()  # type: ignore[no-untyped-call]
+        assert wait_for(counted, 5, "every fuzzed payload counted") == n
+        bench.close()
 
 
 def test_a_fault_injected_from_the_command_line_and_cleared(
