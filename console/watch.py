@@ -15,7 +15,10 @@ consumer is that far behind, the oldest waiting one is dropped for each that arr
 counted (:attr:`Watch.dropped`), so memory stays bounded and what is handed on is never
 older than the backlog. A live view keeps little (:data:`LIVE_BACKLOG`: what it shows is
 at most about a second old, as Zenoh's own dropping kept it before); a recorder keeps
-:data:`MAX_BACKLOG` and reports what it dropped.
+:data:`MAX_BACKLOG` and reports what it dropped. A consumer that raises on one message is
+logged (with its traceback, the first time and every 100th) and counted
+(:attr:`Watch.consumer_errors`), and the watch goes on with the next: one bad message never
+ends a recording or a live view.
 
 Figures a watcher can measure on its own clock:
 
@@ -29,6 +32,7 @@ Figures a watcher can measure on its own clock:
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import socket
@@ -51,6 +55,8 @@ from flexbridge.console.topics import (
     topic_of,
     topic_selector,
 )
+
+log = logging.getLogger(__name__)
 
 OnMessage = Callable[[str, str, float, Any], None]
 """(instrument, topic, receive time (monotonic), message or alive dict)."""
@@ -158,6 +164,8 @@ class Watch:
         """The most messages that waited for the consumer at once."""
         self.arrived = 0
         """Every message Zenoh handed this watch (delivered, waiting or dropped)."""
+        self.consumer_errors = 0
+        """Arrivals whose handling raised (logged; the watch went on with the next)."""
         self._arrivals: deque[tuple[Callable[[str, Any, float], None], str, Any, float] | None]
         self._arrivals = deque(maxlen=backlog)
         self._ready = threading.Event()
@@ -222,7 +230,13 @@ class Watch:
                 if item is None:
                     return
                 handle, key, data, now = item
-                handle(key, data, now)
+                try:
+                    handle(key, data, now)
+                except Exception:  # any consumer's failure: logged, counted, and the next goes on
+                    self.consumer_errors += 1
+                    n = self.consumer_errors
+                    if n == 1 or n % 100 == 0:
+                        log.exception("watch: handling %s failed (%d so far); going on", key, n)
 
     def view(self, instrument: str) -> InstrumentView:
         """The view of one instrument (created empty on first use)."""

@@ -211,6 +211,7 @@ def _choose_publisher(
             hardware=hardware,
             slider_limits_m=slave.reports.slider_limits_m,
             fallback=slave.publisher,
+            counters=slave.counters,
         )
         slave.use_publisher(child)
         if slave.trace is not None:

@@ -40,6 +40,7 @@ from typing import Any, Protocol
 import msgpack
 
 from flexbridge.common.config import ZenohSettings
+from flexbridge.common.counters import Counter
 from flexbridge.common.kinematics.gripper import GripperPose
 from flexbridge.common.messages import BoardStatus, ServoJv
 from flexbridge.common.security import Profile
@@ -95,12 +96,13 @@ class InLoop:
 
 # --- the process: the snapshot through shared memory ---
 
-_HEADER = 16
+HEADER_BYTES = 24
 """Shared memory layout: the write count (8 bytes, odd while a write is under way), the
-payload's length (4 bytes), its CRC-32 (4 bytes), the payload (msgpack of
-:func:`snapshot_to_wire`). A read that a write overlapped, or that saw the stores out of
-order, fails the count or the CRC and is dropped: a snapshot is published whole or not at
-all."""
+payload's length (4 bytes), its CRC-32 (4 bytes), the process's publish errors so far (8
+bytes, written by the process only), the payload (msgpack of :func:`snapshot_to_wire`). A
+read that a write overlapped, or that saw the stores out of order, fails the count or the
+CRC and is dropped: a snapshot is published whole or not at all."""
+_ERRORS = slice(16, 24)
 SHM_BYTES = 1 << 16
 
 
@@ -196,19 +198,27 @@ class InProcess:
         hardware: str,
         slider_limits_m: tuple[float, float],
         fallback: Publisher,
+        counters: Counters,
     ) -> None:
         """Start the process; it opens ``settings``' session under ``profile``.
 
-        ``fallback`` publishes once the process is gone (the loop's own publisher).
+        ``fallback`` publishes once the process is gone (the loop's own publisher); the
+        process's publish errors are raised in ``counters`` (the slave's) as it reports them.
+        Where the slave runs real-time (``cfg.loop.realtime_priority``), the process runs at
+        the priority below it: never ahead of the loop, never behind the machine's other
+        programs.
         """
         self._fallback = fallback
         self._gone = False
+        self._closed = False
         self._shm = shared_memory.SharedMemory(create=True, size=SHM_BYTES)
         buf = self._shm.buf
         assert buf is not None
         self._buf = buf
-        buf[:_HEADER] = bytes(_HEADER)
+        buf[:HEADER_BYTES] = bytes(HEADER_BYTES)
         self._writes = 0
+        self._counters = counters
+        self._errors_seen = 0
         self._final_cpu: float | None = None
         self.skipped = 0
         """Snapshots too large for the shared memory, or not woken for (the pipe was full)."""
@@ -216,7 +226,16 @@ class InProcess:
         reader, self._wake = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(
             target=_child,
-            args=(self._shm.name, reader, cfg, settings, profile, hardware, slider_limits_m),
+            args=(
+                self._shm.name,
+                reader,
+                cfg,
+                settings,
+                profile,
+                hardware,
+                slider_limits_m,
+                logging.getLevelName(logging.getLogger("flexbridge").getEffectiveLevel()),
+            ),
             name="flexbridge-telemetry",
             daemon=True,
         )
@@ -227,19 +246,22 @@ class InProcess:
 
     def submit(self, snap: Snapshot) -> None:
         """Write the snapshot into shared memory and wake the process (never waits)."""
+        if self._closed:
+            return
         if self._gone:
             self._fallback.submit(snap)
             return
+        self._take_errors()
         data = snapshot_to_wire(snap)
         buf = self._buf
-        if len(data) > SHM_BYTES - _HEADER:
+        if len(data) > SHM_BYTES - HEADER_BYTES:
             self.skipped += 1
             return
         self._writes += 1  # odd: a write is under way
         buf[0:8] = self._writes.to_bytes(8, "little")
         buf[8:12] = len(data).to_bytes(4, "little")
         buf[12:16] = zlib.crc32(data).to_bytes(4, "little")
-        buf[_HEADER : _HEADER + len(data)] = data
+        buf[HEADER_BYTES : HEADER_BYTES + len(data)] = data
         self._writes += 1
         buf[0:8] = self._writes.to_bytes(8, "little")
         try:
@@ -254,6 +276,13 @@ class InProcess:
                 self._proc.exitcode,
             )
             self._fallback.submit(snap)
+
+    def _take_errors(self) -> None:
+        """Raise ``publish_errors`` by what the process reported since the last look."""
+        n = read_errors(self._buf)
+        if n > self._errors_seen:
+            self._counters.add(Counter.PUBLISH_ERRORS, n - self._errors_seen)
+            self._errors_seen = n
 
     def cpu_seconds(self) -> float:
         """The process's CPU (user and system) so far, from /proc.
@@ -270,7 +299,10 @@ class InProcess:
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def close(self) -> None:
-        """Stop the process and free the shared memory."""
+        """Stop the process and free the shared memory (again: nothing)."""
+        if self._closed:
+            return
+        self._closed = True
         self._fallback.close()
         if self._final_cpu is None:
             self._final_cpu = self.cpu_seconds()
@@ -280,6 +312,7 @@ class InProcess:
         if self._proc.is_alive():
             self._proc.kill()
             self._proc.join(timeout=3.0)
+        self._take_errors()
         self._buf.release()
         self._shm.close()
         with contextlib.suppress(FileNotFoundError):
@@ -293,14 +326,30 @@ def read_newest(buf: memoryview, last: int) -> tuple[int, bytes | None]:
         if before == last or before % 2:
             time.sleep(0.0002)
             continue
-        n = min(int.from_bytes(buf[8:12], "little"), len(buf) - _HEADER)
+        n = min(int.from_bytes(buf[8:12], "little"), len(buf) - HEADER_BYTES)
         crc = int.from_bytes(buf[12:16], "little")
-        data = bytes(buf[_HEADER : _HEADER + n])
+        data = bytes(buf[HEADER_BYTES : HEADER_BYTES + n])
         # the count says no write overlapped the copy; the CRC says so whatever order the
         # other core saw the stores in (a weakly ordered CPU, the Pi's)
         if int.from_bytes(buf[0:8], "little") == before and zlib.crc32(data) == crc:
             return before, data
     return last, None
+
+
+def read_errors(buf: memoryview) -> int:
+    """The publish errors the process has reported (read until two reads agree)."""
+    n = int.from_bytes(buf[_ERRORS], "little")
+    for _ in range(3):
+        again = int.from_bytes(buf[_ERRORS], "little")
+        if again == n:
+            return n
+        n = again
+    return 0  # still changing under the reader: the next look takes it
+
+
+def write_errors(buf: memoryview, n: int) -> None:
+    """Report ``n`` publish errors so far (the process's side)."""
+    buf[_ERRORS] = n.to_bytes(8, "little")
 
 
 def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
@@ -311,17 +360,27 @@ def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
     profile: Profile | None,
     hardware: str,
     slider_limits_m: tuple[float, float],
+    log_level: str,
 ) -> None:
-    """The telemetry process: wait, read the newest snapshot, build and put its messages."""
+    """The telemetry process: wait, read the newest snapshot, build and put its messages.
+
+    Its publish errors (a message that could not be encoded or put, a snapshot that failed)
+    go back through the shared memory, for the slave's own ``publish_errors``.
+    """
+    from flexbridge.common.logs import setup_logging  # noqa: PLC0415
+    from flexbridge.common.realtime import make_realtime  # noqa: PLC0415
+
+    setup_logging(log_level)  # as the slave logs: its journal, its level
     from flexbridge.common.session import open_session, payload_encoding, state_qos  # noqa: PLC0415
 
     shm = shared_memory.SharedMemory(name=shm_name)
     # one more peer beside the slave's session: it listens nowhere, and reaches the
     # subscribers through the router (or the slave's endpoint) the slave connects to
     settings = dataclasses.replace(settings, listen=(), connect=settings.connect or settings.listen)
-    telemetry = Telemetry(cfg, Counters(), hardware=hardware, slider_limits_m=slider_limits_m)
-    outbox = Outbox(Counters(), None)
-    last = failures = 0
+    counters = Counters()
+    telemetry = Telemetry(cfg, counters, hardware=hardware, slider_limits_m=slider_limits_m)
+    outbox = Outbox(counters, None)
+    last = failures = reported = 0
     try:
         with open_session(settings, "slave", profile) as session:
             outbox.open(
@@ -332,6 +391,12 @@ def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
                     for key, cls in telemetry.published_keys().items()
                 }
             )
+            priority = cfg.loop.realtime_priority
+            if priority > 0:  # every thread, the session's too: they exist now
+                outcome = make_realtime(max(1, priority - 1))
+                (log.info if outcome.granted else log.warning)(
+                    "telemetry process: %s", outcome.describe()
+                )
             while True:
                 try:
                     wake.recv_bytes()
@@ -350,5 +415,9 @@ def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
                     failures += 1
                     if failures == 1 or failures % 1000 == 0:
                         log.exception("telemetry process: a snapshot failed (%d so far)", failures)
+                errors = counters[Counter.PUBLISH_ERRORS] + failures
+                if errors != reported:
+                    write_errors(buf, errors)
+                    reported = errors
     finally:
         shm.close()

@@ -49,9 +49,25 @@ settings.register_profile("ci", deadline=None, derandomize=True, print_blob=True
 settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 
+CHILD_LINES_ON_FAILURE = 60
+"""How many of each child's last output lines a failed test prints (its cause is there)."""
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Any:
+    """Keep each phase's report on the test, for fixtures that explain a failure."""
+    report = yield
+    setattr(item, f"report_{report.when}", report)
+    return report
+
+
 @pytest.fixture
-def procs() -> Iterator[Callable[[list[str]], Proc]]:
-    """Start child processes; every one still running is killed at teardown."""
+def procs(request: pytest.FixtureRequest) -> Iterator[Callable[[list[str]], Proc]]:
+    """Start child processes; every one still running is killed at teardown.
+
+    When the test failed, each child's last lines are printed (shown with the failure): a
+    slave's named fault, a traceback in a bridge.
+    """
     started: list[Proc] = []
 
     def start(args: list[str]) -> Proc:
@@ -63,6 +79,12 @@ def procs() -> Iterator[Callable[[list[str]], Proc]]:
     for proc in started:
         proc.kill()
         proc.p.wait(timeout=10)
+    report = getattr(request.node, "report_call", None)
+    if report is not None and report.failed:
+        for proc in started:
+            last = proc.output().splitlines()[-CHILD_LINES_ON_FAILURE:]
+            print(f"--- {' '.join(proc.args[:6])} ... (its last {len(last)} lines)")
+            print("\n".join(last))
 
 
 def pytest_ignore_collect(collection_path: Any, config: pytest.Config) -> bool | None:

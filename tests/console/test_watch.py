@@ -100,3 +100,24 @@ def test_closing_hands_on_everything_that_had_arrived(loopback_endpoint: str) ->
         wait_for(lambda: watch.arrived == 300, 10.0, "every put handed to the watch")
         watch.close()
         assert len(got) == 300  # close waited for the queue, not only the first
+
+
+def test_a_consumer_that_raises_on_one_message_is_counted_and_the_watch_goes_on(
+    loopback_endpoint: str, caplog: Any
+) -> None:
+    got: list[float] = []
+
+    def on(_instrument: str, topic: str, _now: float, msg: Any) -> None:
+        if topic == "measured_js":
+            if msg.stamp_mono == 0.0:
+                raise ValueError("a consumer's bug on one message")
+            got.append(msg.stamp_mono)
+
+    with _watched(loopback_endpoint, on) as (watch, pub):
+        for i in range(5):
+            pub.put(_measured(i))
+        wait_for(lambda: len(got) == 4, 10.0, "the messages after the one that raised")
+        watch.close()
+    assert got == [1.0, 2.0, 3.0, 4.0]
+    assert watch.consumer_errors == 1
+    assert "a consumer's bug on one message" in caplog.text  # logged with its traceback

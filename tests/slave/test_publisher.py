@@ -12,9 +12,19 @@ from typing import Any
 
 import pytest
 
+from flexbridge.common.counters import Counter
 from flexbridge.common.messages import MeasuredJs
 from flexbridge.common.session import open_session
-from flexbridge.slave.publisher import read_newest, snapshot_from_wire, snapshot_to_wire
+from flexbridge.slave.counters import Counters
+from flexbridge.slave.publisher import (
+    HEADER_BYTES,
+    InProcess,
+    read_errors,
+    read_newest,
+    snapshot_from_wire,
+    snapshot_to_wire,
+    write_errors,
+)
 from tests.conftest import connector
 from tests.processes import AS_DEPLOYED, Proc, flexbridge, master_command, wait_for
 from tests.slave.rig import Rig
@@ -42,14 +52,44 @@ def test_a_torn_snapshot_is_never_read() -> None:
     buf[0:8] = (2).to_bytes(8, "little")  # two writes done: even, whole
     buf[8:12] = len(data).to_bytes(4, "little")
     buf[12:16] = zlib.crc32(data).to_bytes(4, "little")
-    buf[16 : 16 + len(data)] = data
+    buf[HEADER_BYTES : HEADER_BYTES + len(data)] = data
     assert read_newest(buf, 0) == (2, data)
     assert read_newest(buf, 2) == (2, None)  # nothing new since the last read
-    buf[16] ^= 0xFF  # a payload byte from another write: the CRC says so
+    buf[HEADER_BYTES] ^= 0xFF  # a payload byte from another write: the CRC says so
     assert read_newest(buf, 0) == (0, None)
-    buf[16] ^= 0xFF
+    buf[HEADER_BYTES] ^= 0xFF
     buf[0:8] = (3).to_bytes(8, "little")  # odd: a write is under way
     assert read_newest(buf, 0) == (0, None)
+
+
+@pytest.mark.process
+def test_the_processs_publish_errors_are_the_slaves(loopback_endpoint: str) -> None:
+    """What the process reports in the header is raised in the slave's ``publish_errors``,
+    even once the process is gone; a snapshot written over the header leaves the count."""
+    rig = Rig()
+    counters = Counters()
+    child = InProcess(
+        rig.cfg,
+        connector(loopback_endpoint),
+        None,
+        hardware="sim",
+        slider_limits_m=rig.slave.reports.slider_limits_m,
+        fallback=rig.slave.publisher,
+        counters=counters,
+    )
+    try:
+        buf = child._buf  # the process's side of the seam: its count in the header
+        write_errors(buf, 3)
+        child.submit(rig.slave.snapshot(0.0))
+        assert read_errors(buf) == 3  # the snapshot went in beside it
+        assert counters[Counter.PUBLISH_ERRORS] == 3
+        write_errors(buf, 5)
+        child.submit(rig.slave.snapshot(0.005))
+        assert counters[Counter.PUBLISH_ERRORS] == 5  # the new ones only
+        write_errors(buf, 7)
+    finally:
+        child.close()
+    assert counters[Counter.PUBLISH_ERRORS] == 7  # taken at the close too
 
 
 @pytest.mark.process
