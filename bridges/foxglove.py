@@ -45,7 +45,6 @@ from flexbridge.bridges.model3d import (
     SCENE,
     SCHEMAS,
     TRANSFORMS,
-    Geometry,
     Model3d,
     add_rate_argument,
     deriver,
@@ -64,7 +63,7 @@ from flexbridge.common.config import load_section
 from flexbridge.common.errors import ConfigError, MissingExtraError
 from flexbridge.common.keys import DEFAULT_INSTRUMENT, DEFAULT_MASTER, DEFAULT_PREFIX, Keys
 from flexbridge.common.kinematics.bending import BendingGeometry
-from flexbridge.common.kinematics.body import InstrumentBody
+from flexbridge.common.kinematics.body import PAPER_GEOMETRY, InstrumentBody, InstrumentGeometry
 from flexbridge.common.kinematics.gripper import GripperGeometry
 from flexbridge.common.messages import (
     Info,
@@ -604,9 +603,9 @@ def add_model(prog: str, args: argparse.Namespace) -> int:
     src = Path(args.source)
     stem = src.name[: -len(".mcap")] if src.name.endswith(".mcap") else src.name
     dst = Path(args.out) if args.out else src.with_name(stem + ".3d.mcap")
-    geometry = Geometry()
+    geometry = PAPER_GEOMETRY
     if args.geometry is not None:
-        geometry = Geometry(
+        geometry = InstrumentGeometry(
             load_section(InstrumentBody, args.geometry, "body"),
             load_section(BendingGeometry, args.geometry, "bending.geometry"),
             load_section(GripperGeometry, args.geometry, "gripper.geometry"),

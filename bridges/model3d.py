@@ -27,19 +27,21 @@ import math
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from flexbridge.common.client import NoReplyError, request_info
 from flexbridge.common.errors import ModelRangeError, ProtocolError
 from flexbridge.common.keys import Keys
-from flexbridge.common.kinematics.bending import PAPER_FLEXURE, BendingGeometry
+from flexbridge.common.kinematics.bending import BendingGeometry
 from flexbridge.common.kinematics.body import (
     HINGE_AXIS,
     PAPER_BODY,
+    PAPER_GEOMETRY,
     ROLL_AXIS,
     InstrumentBody,
+    InstrumentGeometry,
     LinkPose,
     Quat,
     Shape,
@@ -48,7 +50,7 @@ from flexbridge.common.kinematics.body import (
     quat_mul,
     shapes,
 )
-from flexbridge.common.kinematics.gripper import TABLE_I, GripperGeometry, forward
+from flexbridge.common.kinematics.gripper import GripperGeometry, forward
 from flexbridge.common.messages import Info, JawMeasuredJs, MeasuredJs, Message
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.console.recover import Derive, Derived, RecoverError
@@ -225,34 +227,25 @@ def _solid_rotation(s: Shape) -> Quat:
     return quat_mul(s.rotation, CYLINDER_TO_X) if s.kind == "cylinder" else s.rotation
 
 
-@dataclass(frozen=True, slots=True)
-class Geometry:
-    """Everything the model is built from: the body and the slave's own models."""
+def geometry_from_info(info: Info, body: InstrumentBody = PAPER_BODY) -> InstrumentGeometry:
+    """The geometry the slave uses (``info.model``: its gripper, flexure and ``[body]``).
 
-    body: InstrumentBody = PAPER_BODY
-    bending: BendingGeometry = PAPER_FLEXURE
-    gripper: GripperGeometry = TABLE_I
+    ``body`` stands in for a slave that reports no ``[body]``.
 
-    @classmethod
-    def from_info(cls, info: Info, body: InstrumentBody = PAPER_BODY) -> Geometry:
-        """The geometry the slave uses (``info.model``: its gripper, flexure and ``[body]``).
-
-        ``body`` stands in for a slave that reports no ``[body]``.
-
-        Raises:
-            ProtocolError: the slave's model is not a geometry this version knows.
-        """
-        try:
-            bending = _dataclass_of(BendingGeometry, info.model["bending"])
-            gripper = _dataclass_of(GripperGeometry, info.model["gripper"])
-            if "body" in info.model:  # a slave before the 3D model has no [body]
-                body = _dataclass_of(InstrumentBody, info.model["body"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise ProtocolError(f"info.model: not a geometry this version knows: {e}") from None
-        problem = body.problem(gripper)
-        if problem:
-            raise ProtocolError(f"info.model: the slave's linkage does not fit the body: {problem}")
-        return cls(body, bending, gripper)
+    Raises:
+        ProtocolError: the slave's model is not a geometry this version knows.
+    """
+    try:
+        bending = _dataclass_of(BendingGeometry, info.model["bending"])
+        gripper = _dataclass_of(GripperGeometry, info.model["gripper"])
+        if "body" in info.model:  # a slave before the 3D model has no [body]
+            body = _dataclass_of(InstrumentBody, info.model["body"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ProtocolError(f"info.model: not a geometry this version knows: {e}") from None
+    problem = body.problem(gripper)
+    if problem:
+        raise ProtocolError(f"info.model: the slave's linkage does not fit the body: {problem}")
+    return InstrumentGeometry(body, bending, gripper)
 
 
 def _dataclass_of(cls: Any, values: Any) -> Any:
@@ -282,7 +275,7 @@ def _link_xml(name: str, visuals: list[Shape], colors: list[Any]) -> list[str]:
     return out
 
 
-def urdf(instrument: str, geometry: Geometry = Geometry()) -> str:
+def urdf(instrument: str, geometry: InstrumentGeometry = PAPER_GEOMETRY) -> str:
     """The instrument's URDF (links in metres, joints named as measured_js and the jaw)."""
     g = geometry
     n = g.bending.notches_per_side
@@ -293,9 +286,9 @@ def urdf(instrument: str, geometry: Geometry = Geometry()) -> str:
         f"<robot name={quoteattr('flexbridge_' + instrument)}>",
     ]
     by_link: dict[str, list[Shape]] = {}
-    for s in shapes(g.body, g.bending, g.gripper):
+    for s in shapes(g):
         by_link.setdefault(s.link, []).append(s)
-    colors = sorted({s.color for s in shapes(g.body, g.bending, g.gripper)})
+    colors = sorted({s.color for s in shapes(g)})
     for i, c in enumerate(colors):
         lines.append(
             f'  <material name="c{i}"><color rgba="{" ".join(f"{v:g}" for v in c)}"/></material>'
@@ -321,7 +314,7 @@ def urdf(instrument: str, geometry: Geometry = Geometry()) -> str:
         lines.append(f'  <joint name="{name}" type="{kind}">{inner}</joint>')
 
     mm = 1e-3
-    zero = link_poses((0.0, 0.0, 0.0, 0.0), 0.0, g.body, g.bending, g.gripper)
+    zero = link_poses((0.0, 0.0, 0.0, 0.0), 0.0, g)
     pose = {p.link: p.translation for p in zero}
     theta_max = g.bending.max_angle_rad
     for name in ("base", "rod", "q1_bend_input", *(f"flexure_{i}" for i in range(n + 1))):
@@ -376,7 +369,7 @@ class Model3d:
         instrument: str,
         *,
         rate_hz: float = DEFAULT_RATE_HZ,
-        geometry: Geometry = Geometry(),
+        geometry: InstrumentGeometry = PAPER_GEOMETRY,
     ) -> None:
         """``rate_hz`` > 0 bounds the transforms."""
         if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -394,7 +387,7 @@ class Model3d:
         """measured_js without a valid estimate (stamp 0 or no positions): nothing drawn."""
 
     @property
-    def geometry(self) -> Geometry:
+    def geometry(self) -> InstrumentGeometry:
         """The geometry in use."""
         return self._geometry
 
@@ -403,7 +396,7 @@ class Model3d:
         """The URDF in use."""
         return self._urdf
 
-    def set_geometry(self, geometry: Geometry) -> None:
+    def set_geometry(self, geometry: InstrumentGeometry) -> None:
         """Use the slave's geometry from now on (the scene and URDF go out again)."""
         with self._lock:
             self._geometry = geometry
@@ -452,12 +445,12 @@ class Model3d:
         if scene_due:
             out.append((SCENE, self.scene(epoch, geometry), epoch))
             out.append((ROBOT_DESCRIPTION, {"data": description}, epoch))
-        poses = link_poses(q, jaw, geometry.body, geometry.bending, geometry.gripper)
+        poses = link_poses(q, jaw, geometry)
         out.append((TRANSFORMS, self.transforms(poses, epoch), epoch))
         return out
 
     @staticmethod
-    def _jaw_from_slider(slider_m: float, geometry: Geometry) -> float:
+    def _jaw_from_slider(slider_m: float, geometry: InstrumentGeometry) -> float:
         """Before the first jaw/measured_js: the jaw angle the slider's dL gives (0 outside)."""
         try:
             return forward(slider_m * 1000.0, geometry.gripper).theta_total_rad
@@ -480,12 +473,12 @@ class Model3d:
             ]
         }
 
-    def scene(self, epoch: float, geometry: Geometry | None = None) -> dict[str, Any]:
+    def scene(self, epoch: float, geometry: InstrumentGeometry | None = None) -> dict[str, Any]:
         """``foxglove.SceneUpdate``: one entity per link, its solids locked to its frame."""
         g = geometry or self._geometry
         t = stamp(epoch)
         by_link: dict[str, list[Shape]] = {}
-        for s in shapes(g.body, g.bending, g.gripper):
+        for s in shapes(g):
             by_link.setdefault(s.link, []).append(s)
         entities = []
         for link, solids in by_link.items():
@@ -555,7 +548,7 @@ def fetch_geometry(
                 print(f"3d: {keys.base}: info refused: {e}", file=sys.stderr, flush=True)
                 return
             try:
-                model.set_geometry(Geometry.from_info(info, model.geometry.body))
+                model.set_geometry(geometry_from_info(info, model.geometry.body))
             except ProtocolError as e:
                 print(
                     f"3d: {keys.base}: {e}; drawing the paper's geometry",
@@ -576,7 +569,9 @@ def fetch_geometry(
     return thread
 
 
-def deriver(rate_hz: float = DEFAULT_RATE_HZ, geometry: Geometry = Geometry()) -> Derive:
+def deriver(
+    rate_hz: float = DEFAULT_RATE_HZ, geometry: InstrumentGeometry = PAPER_GEOMETRY
+) -> Derive:
     """What adds the 3D model to a recording that lacks it (``flexbridge foxglove --from``).
 
     Each instrument's model is fed its recorded measured_js and jaw/measured_js, in file

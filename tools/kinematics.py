@@ -31,6 +31,7 @@ from flexbridge.common.args import error, image_path
 from flexbridge.common.config import id_problem, load_section
 from flexbridge.common.errors import ConfigError, ModelRangeError
 from flexbridge.common.kinematics.bending import PAPER_FLEXURE, BendingGeometry
+from flexbridge.common.kinematics.body import InstrumentGeometry
 from flexbridge.common.kinematics.gripper import (
     TABLE_I,
     GripperGeometry,
@@ -111,18 +112,22 @@ def parse_pose(text: str) -> tuple[tuple[float, float, float, float], float]:
 
 def _cmd_draw(args: argparse.Namespace) -> int:
     poses = [parse_pose(p) for p in (args.pose or DEFAULT_POSES)]
-    out = draw_instrument(args.output, poses, bending=_bending(args), gripper=_geometry(args))
+    out = draw_instrument(
+        args.output,
+        poses,
+        geometry=InstrumentGeometry(bending=_bending(args), gripper=_geometry(args)),
+    )
     print(f"wrote {out}")
     return 0
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
-    from flexbridge.bridges.model3d import Geometry, urdf  # noqa: PLC0415 - the console's
+    from flexbridge.bridges.model3d import urdf  # noqa: PLC0415 - the console's
 
     why = id_problem(args.instrument)
     if why:
         raise ConfigError(f"--instrument {args.instrument}: {why}")
-    geometry = Geometry(bending=_bending(args), gripper=_geometry(args))
+    geometry = InstrumentGeometry(bending=_bending(args), gripper=_geometry(args))
     sys.stdout.write(urdf(args.instrument, geometry))
     return 0
 

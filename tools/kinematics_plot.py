@@ -12,10 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from flexbridge.common.kinematics.bending import PAPER_FLEXURE, BendingGeometry
 from flexbridge.common.kinematics.body import (
-    PAPER_BODY,
-    InstrumentBody,
+    PAPER_GEOMETRY,
+    InstrumentGeometry,
     Shape,
     jaw_tips,
     link_poses,
@@ -153,9 +152,7 @@ def draw_instrument(
     path: str | Path,
     poses: Sequence[tuple[tuple[float, float, float, float], float]],
     *,
-    body: InstrumentBody = PAPER_BODY,
-    bending: BendingGeometry = PAPER_FLEXURE,
-    gripper: GripperGeometry = TABLE_I,
+    geometry: InstrumentGeometry = PAPER_GEOMETRY,
     rod_shown_mm: float = 25.0,
 ) -> Path:
     """The instrument's distal end at each pose (q1..q4, theta_total), one panel each.
@@ -169,16 +166,16 @@ def draw_instrument(
 
     light = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
     fig = plt.figure(figsize=(5.0 * len(poses), 5.0), constrained_layout=True)
-    cut = (body.rod_length_mm - rod_shown_mm) * 1e-3
+    cut = (geometry.body.rod_length_mm - rod_shown_mm) * 1e-3
     for k, (q, theta) in enumerate(poses, start=1):
         ax = fig.add_subplot(1, len(poses), k, projection="3d")
-        world = world_poses(link_poses(q, theta, body, bending, gripper))
+        world = world_poses(link_poses(q, theta, geometry))
         x0 = cut * 1e3
         ax.set_xlim(x0, x0 + 80)
         ax.set_ylim(-40, 40)
         ax.set_zlim(-25, 55)
         ax.set_box_aspect((80, 80, 80))
-        for whole in shapes(body, bending, gripper):
+        for whole in shapes(geometry):
             s = whole
             if whole.link == "rod":  # only its last rod_shown_mm
                 s = Shape(s.link, s.kind, (cut + rod_shown_mm * 5e-4, 0, 0),
@@ -195,7 +192,7 @@ def draw_instrument(
             ax.add_collection3d(
                 Poly3DCollection([f * 1e3 for f in faces], facecolors=shade, linewidths=0)
             )
-        for tip in jaw_tips(q, theta, body, bending, gripper):
+        for tip in jaw_tips(q, theta, geometry):
             ax.scatter(*(np.asarray(tip) * 1e3), color="crimson", s=14, depthshade=False)
         ax.view_init(elev=18, azim=-68)
         ax.set_xlabel("x [mm]")

@@ -86,6 +86,22 @@ PAPER_BODY = InstrumentBody()
 
 
 @dataclass(frozen=True, slots=True)
+class InstrumentGeometry:
+    """Everything the instrument's poses and solids are built from.
+
+    The body, and the slave's own models of the flexure and the linkage.
+    """
+
+    body: InstrumentBody = PAPER_BODY
+    bending: BendingGeometry = PAPER_FLEXURE
+    gripper: GripperGeometry = TABLE_I
+
+
+PAPER_GEOMETRY = InstrumentGeometry()
+"""The paper's instrument."""
+
+
+@dataclass(frozen=True, slots=True)
 class LinkPose:
     """One link's pose in its parent's frame: the transform parent -> link.
 
@@ -173,9 +189,7 @@ def scissor(theta_total_rad: float, gripper: GripperGeometry = TABLE_I) -> Sciss
 def link_poses(
     q: tuple[float, float, float, float],
     theta_total_rad: float,
-    body: InstrumentBody = PAPER_BODY,
-    bending: BendingGeometry = PAPER_FLEXURE,
-    gripper: GripperGeometry = TABLE_I,
+    geometry: InstrumentGeometry = PAPER_GEOMETRY,
 ) -> list[LinkPose]:
     """Every link's pose in its parent's frame, root first (``base`` has none).
 
@@ -184,6 +198,7 @@ def link_poses(
     and linkage B all follow from the jaw angle, so they agree with each other whatever
     the estimate.
     """
+    body, bending, gripper = geometry.body, geometry.bending, geometry.gripper
     mm = 1e-3
     q1, q2, _q3, q4 = q
     n = bending.notches_per_side
@@ -237,15 +252,14 @@ def world_poses(poses: list[LinkPose]) -> dict[str, tuple[Vec3, Quat]]:
 def jaw_tips(
     q: tuple[float, float, float, float],
     theta_total_rad: float,
-    body: InstrumentBody = PAPER_BODY,
-    bending: BendingGeometry = PAPER_FLEXURE,
-    gripper: GripperGeometry = TABLE_I,
+    geometry: InstrumentGeometry = PAPER_GEOMETRY,
 ) -> tuple[Vec3, Vec3]:
     """The two jaw tips in ``base`` (m), in closed form: the flexure's arc, then the head.
 
     Independent of :func:`link_poses`' chain: the flexure's end from the sum of its ``n``
     equal turns (a geometric series), the head's frame by Rodrigues' formula.
     """
+    body, bending, gripper = geometry.body, geometry.bending, geometry.gripper
     mm = 1e-3
     q1, q2, _q3, q4 = q
     n = bending.notches_per_side
@@ -307,17 +321,14 @@ JAW = (0.86, 0.70, 0.25, 1.0)
 LINKAGE = (0.20, 0.22, 0.26, 1.0)
 
 
-def shapes(
-    body: InstrumentBody = PAPER_BODY,
-    bending: BendingGeometry = PAPER_FLEXURE,
-    gripper: GripperGeometry = TABLE_I,
-) -> list[Shape]:
+def shapes(geometry: InstrumentGeometry = PAPER_GEOMETRY) -> list[Shape]:
     """The solids that draw the instrument, each on its link (the URDF's and the scene's).
 
     The flexure's segments are cylinders between hinges with a gap of one notch's width
     at the surface, ``D tan(beta)``: the notches, which close on the inner side at full
     bend.
     """
+    body, bending, gripper = geometry.body, geometry.bending, geometry.gripper
     mm = 1e-3
     d = body.diameter_mm * mm
     n = bending.notches_per_side

@@ -20,8 +20,8 @@ from flexbridge.bridges.model3d import (
     SCENE,
     SCHEMAS,
     TRANSFORMS,
-    Geometry,
     Model3d,
+    geometry_from_info,
     urdf,
 )
 from flexbridge.common.kinematics.body import PAPER_BODY, InstrumentBody, jaw_tips
@@ -254,7 +254,7 @@ def test_the_slaves_own_geometry_is_drawn_and_a_strange_one_refused() -> None:
     paper = {"gripper": to_dict(TABLE_I), "bending": to_dict(PAPER_FLEXURE)}
     info = Info(instrument="lap1", software={}, config={}, model=paper)
     model = {**paper, "gripper": {**paper["gripper"], "jaw_length_mm": 30.0}}
-    geometry = Geometry.from_info(
+    geometry = geometry_from_info(
         Info(instrument="lap1", software={}, config={}, model=model), PAPER_BODY
     )
     assert geometry.gripper.jaw_length_mm == 30.0
@@ -268,11 +268,11 @@ def test_the_slaves_own_geometry_is_drawn_and_a_strange_one_refused() -> None:
     from flexbridge.common.errors import ProtocolError
 
     with pytest.raises(ProtocolError, match="not a geometry"):
-        Geometry.from_info(Info(instrument="lap1", software={}, config={}, model={"x": 1}))
+        geometry_from_info(Info(instrument="lap1", software={}, config={}, model={"x": 1}))
     short = InstrumentBody(head_length_mm=10.0)
     with pytest.raises(ProtocolError, match="must exceed A \\+ B"):
-        Geometry.from_info(info, short)
+        geometry_from_info(info, short)
     # the slave's own [body] wins over the stand-in
     longer = {**paper, "body": to_dict(InstrumentBody(rod_length_mm=400.0))}
-    drawn = Geometry.from_info(Info(instrument="lap1", software={}, config={}, model=longer))
+    drawn = geometry_from_info(Info(instrument="lap1", software={}, config={}, model=longer))
     assert drawn.body.rod_length_mm == 400.0
