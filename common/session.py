@@ -76,6 +76,8 @@ ROLES: dict[str, Role] = {
     "replay": Role(
         "replay", "peer", listen=(f"tcp/{LOCAL_ENDPOINT}",), listen_when_connecting=False
     ),
+    # the slave's telemetry process: it only publishes, so it listens nowhere, ever
+    "telemetry": Role("telemetry", "peer"),
 }
 """Each role's defaults: they apply only where neither a flag, the TOML nor the user's
 Zenoh file says otherwise. With security on, their tcp/ endpoints become tls/. Only the

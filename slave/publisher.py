@@ -374,15 +374,16 @@ def _child(  # noqa: PLR0917 - the process's whole configuration, pickled
     from flexbridge.common.session import open_session, payload_encoding, state_qos  # noqa: PLC0415
 
     shm = shared_memory.SharedMemory(name=shm_name)
-    # one more peer beside the slave's session: it listens nowhere, and reaches the
-    # subscribers through the router (or the slave's endpoint) the slave connects to
+    # one more peer beside the slave's session: it listens nowhere (its role's rule, in
+    # peer mode too), and reaches the subscribers through the router (or the slave's
+    # endpoint) the slave connects to
     settings = dataclasses.replace(settings, listen=(), connect=settings.connect or settings.listen)
     counters = Counters()
     telemetry = Telemetry(cfg, counters, hardware=hardware, slider_limits_m=slider_limits_m)
     outbox = Outbox(counters, None)
     last = failures = reported = 0
     try:
-        with open_session(settings, "slave", profile) as session:
+        with open_session(settings, "telemetry", profile) as session:
             outbox.open(
                 {
                     key: session.declare_publisher(

@@ -134,6 +134,9 @@ def check_listen(listen: tuple[str, ...]) -> list[Check]:
         host, _, port = rest.split("#", 1)[0].rpartition(":")
         family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
         with socket.socket(family, socket.SOCK_STREAM) as s:
+            # as Zenoh binds its listener: a port left in TIME_WAIT by a slave that just
+            # stopped is free to it, and only a listening socket takes the port
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
                 s.bind((host.strip("[]"), int(port)))
             except OSError as e:

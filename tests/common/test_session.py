@@ -111,6 +111,15 @@ def test_roles_other_than_slave_and_router_open_no_listener_and_gossip_off(role:
     assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7447"]
 
 
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_the_slaves_telemetry_process_listens_nowhere(mode: str) -> None:
+    """Told only where to connect, in peer mode too: it publishes, so it needs no listener
+    (as the slave's role it listened on the slave's own endpoint, 127.0.0.1:7447)."""
+    told = ZenohSettings(mode=mode, connect=("tcp/127.0.0.1:7999",))
+    assert effective_endpoints(told, "telemetry") == ([], ["tcp/127.0.0.1:7999"])
+    assert effective_endpoints(ZenohSettings(), "telemetry") == ([], [])
+
+
 def test_the_slave_caps_what_it_reassembles_and_has_no_shared_memory() -> None:
     conf = build_config(ZenohSettings(), "slave")
     assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == 65_536

@@ -42,7 +42,8 @@ def doctor(*argv: str, user: list[str] | None = None) -> tuple[int, dict[str, di
 
 @pytest.mark.process
 def test_the_simulated_bench_passes() -> None:
-    rc, checks = doctor("--hardware", "sim")
+    # a port of its own: the machine's 127.0.0.1:7447 may be another program's (a slave)
+    rc, checks = doctor("--hardware", "sim", "--listen", f"tcp/127.0.0.1:{free_port()}")
     assert rc == 0, checks
     assert {c["status"] for c in checks.values()} == {"pass"}
     assert {"board 0x10", "board 0x11", "board 0x12", "config"} <= set(checks)
@@ -148,6 +149,24 @@ def test_a_taken_port_is_a_warning() -> None:
     assert rc == 0
     taken = checks[f"listen tcp/127.0.0.1:{port}"]
     assert taken["status"] == "warn" and "ss -ltnp" in taken["fix"]
+
+
+@pytest.mark.process
+def test_a_port_a_stopped_slave_left_in_time_wait_is_free() -> None:
+    """A slave restarted moments ago leaves its port in TIME_WAIT: it binds it again (as
+    Zenoh does, SO_REUSEADDR), so the doctor must not call the port taken."""
+    with socket.socket() as server:
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        with socket.create_connection(("127.0.0.1", port)) as client:
+            accepted, _ = server.accept()
+            accepted.close()  # the server's side closes first: its port goes to TIME_WAIT
+            client.recv(1)
+    rc, checks = doctor("--hardware", "sim", "--listen", f"tcp/127.0.0.1:{port}")
+    assert rc == 0
+    assert checks[f"listen tcp/127.0.0.1:{port}"]["status"] == "pass"
 
 
 def test_a_monitor_reaches_the_slave_or_says_how_to(
