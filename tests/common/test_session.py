@@ -10,7 +10,6 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -33,6 +32,7 @@ from flexbridge.common.session import (
 from flexbridge.common.states import JOINT_NAMES
 from flexbridge.demos.children import free_port
 from tests.conftest import connector, has_subscribers, listener
+from tests.processes import wait_for
 
 KEYS = Keys("test")
 
@@ -41,14 +41,6 @@ def servo(seq: int) -> ServoJv:
     return ServoJv(
         seq=seq, stamp_mono=float(seq), master="m1", velocity=(0.0, 0.0, 0.0, 0.1), deadman=True
     )
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError("condition not met in time")
-        time.sleep(0.01)
 
 
 def test_config_turns_multicast_off_and_sets_endpoints(loopback_endpoint: str) -> None:
@@ -195,7 +187,7 @@ def test_two_peers_pass_a_message(loopback_endpoint: str) -> None:
                 received.append(MeasuredJs.decode(sample.payload.to_bytes()))
             return bool(received)
 
-        wait_for(try_once)
+        wait_for(try_once, 10.0, "the sample received")
         assert received[0] == msg
 
 
@@ -210,13 +202,13 @@ def test_command_subscriber_keeps_only_the_latest(loopback_endpoint: str) -> Non
             KEYS.servo_jv("m1"), lambda s: seen.append(ServoJv.decode(s.payload.to_bytes()).seq)
         )
         pub = a.declare_publisher(KEYS.servo_jv("m1"), **command_qos())
-        wait_for(lambda: has_subscribers(pub))
+        wait_for(lambda: has_subscribers(pub), 10.0, "the subscriber")
         for seq in range(1, 51):
             pub.put(servo(seq).encode())
         # only once the burst has settled at session b is the ring looked at, however
         # slowly a busy machine delivers it (the command QoS may drop some of a burst:
         # the ring must then hold the newest that arrived)
-        wait_for(lambda: bool(seen))
+        wait_for(lambda: bool(seen), 10.0, "the sample")
         settled = -1
         while len(seen) != settled:
             settled = len(seen)
@@ -264,7 +256,7 @@ def test_router_process_forwards_between_clients_and_stops_cleanly(sig: signal.S
         ):
             sub = b.declare_subscriber(KEYS.servo_jv("m1"))
             pub = a.declare_publisher(KEYS.servo_jv("m1"), **command_qos())
-            wait_for(lambda: has_subscribers(pub))
+            wait_for(lambda: has_subscribers(pub), 10.0, "the subscriber")
             pub.put(servo(1).encode())
             sample = sub.recv()
             assert ServoJv.decode(sample.payload.to_bytes()) == servo(1)
