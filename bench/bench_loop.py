@@ -32,6 +32,7 @@ from typing import Any
 
 import msgpack
 
+from bench._procs import flex
 from bench._timing import pct, per_call_s, table
 from flexbridge.common.config import ZenohSettings
 from flexbridge.common.keys import Keys
@@ -451,7 +452,7 @@ def security_table(rate_hz: float = 200.0, commands: int = 300) -> str:
     """put -> slave inbox and put -> frame, plain TCP then mTLS + ACL, interleaved twice."""
     with tempfile.TemporaryDirectory() as tmp:
         certs = Path(tmp)
-        flexbridge = [sys.executable, "-m", "flexbridge.tools", "certs"]
+        flexbridge = flex("certs")
         subprocess.run([*flexbridge, "init", "--dir", tmp], check=True, capture_output=True)
         for role, ident in (("slave", "lap1"), ("master", "m1")):
             subprocess.run(

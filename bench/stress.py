@@ -31,7 +31,6 @@ import collections
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -40,9 +39,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from bench._procs import flex, free_port
 from bench._timing import table
 
-FLEXBRIDGE = [sys.executable, "-m", "flexbridge.tools"]
+FLEXBRIDGE = flex()
 
 
 @contextmanager
@@ -129,9 +129,7 @@ _STALL = re.compile(r"a cycle ran ([\d.]+) ms late")
 
 def run_idle(minutes: float, priority: int, log: Path) -> dict[str, object]:
     """An idle slave for ``minutes``: what its log says happened."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     with log.open("w", encoding="utf-8") as f:
         slave = subprocess.Popen(
             [
@@ -190,9 +188,7 @@ def run_reversals(out: Path, priority: int) -> tuple[list[tuple[str, str]], bool
     """One run of the reversal scenario: the slave's FAULTs (cause, detail), and whether
     it reached TELEOP."""
     out.mkdir(parents=True, exist_ok=True)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     script = reversal_script(out / "reversals.toml")
     config = out / "master.toml"  # full deflection: the rod's speed limit, 3 rad/s, and no
@@ -285,9 +281,7 @@ def growth_mb_per_h(samples: list[tuple[float, int]]) -> float:
 def run_soak(out: Path, minutes: float, priority: int, split: float) -> None:
     """The whole system for ``minutes``: each process's memory over time, as a table."""
     out.mkdir(parents=True, exist_ok=True)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     seconds = minutes * 60
     script = soak_script(out / "soak.toml", seconds + 60)

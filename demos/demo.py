@@ -181,7 +181,7 @@ def run(  # noqa: PLR0915 - the demo's steps, in order
         if any(speeds):
             raise DemoError(f"motors still turning in FAULT: {speeds}")
         ctl = subprocess.run(
-            [sys.executable, "-m", "flexbridge.tools", "ctl", "reset", *connect],
+            flexbridge_command("ctl", "reset", *connect),
             capture_output=True,
             text=True,
             timeout=20,

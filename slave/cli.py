@@ -31,7 +31,7 @@ from flexbridge.slave.config import SlaveConfig
 from flexbridge.slave.hardware import BACKENDS, HardwareError, open_hardware
 from flexbridge.slave.motoron import protocol as p
 from flexbridge.slave.motoron.errors import MotorBusError
-from flexbridge.slave.publisher import PUBLISHERS
+from flexbridge.slave.publisher import PUBLISHERS, InProcess
 
 if TYPE_CHECKING:  # loaded after the argument checks
     from flexbridge.slave.node import Slave
@@ -201,10 +201,8 @@ def _choose_publisher(
     slave: Slave, name: str, cfg: SlaveConfig, profile: Profile | None, hardware: str
 ) -> None:
     """``--publisher``: the loop's own (already in place), or a process of its own."""
-    from flexbridge.slave import publisher  # noqa: PLC0415
-
     if name == "process":
-        child = publisher.InProcess(
+        child = InProcess(
             cfg,
             cfg.zenoh,
             profile,

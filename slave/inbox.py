@@ -17,7 +17,6 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 from flexbridge.common.counters import Counter
 from flexbridge.common.errors import ProtocolError
@@ -29,9 +28,7 @@ from flexbridge.common.messages import (
     StateCommand,
     StateCommandReply,
 )
-
-if TYPE_CHECKING:
-    from flexbridge.slave.counters import Counters
+from flexbridge.slave.counters import Counters
 
 log = logging.getLogger("flexbridge.slave")
 

@@ -321,12 +321,12 @@ class Telemetry:
         )
         return TeleopView(owner, present, present and not m.paused, snap.scale)
 
-    def teleop(self, snap: Snapshot) -> Teleop:
-        """The teleop message."""
+    def teleop(self, snap: Snapshot, view: TeleopView | None = None) -> Teleop:
+        """The teleop message (of ``view``, when :meth:`teleop_view` made it already)."""
         lo, hi = self.scale_bounds
-        view = self.teleop_view(snap)._asdict()
+        told = (view if view is not None else self.teleop_view(snap))._asdict()
         return Teleop(
-            **self._numbered(Teleop, snap.now, snap.epoch), **view, scale_min=lo, scale_max=hi
+            **self._numbered(Teleop, snap.now, snap.epoch), **told, scale_min=lo, scale_max=hi
         )
 
     def setpoint(self, snap: Snapshot) -> SetpointJs:
@@ -526,7 +526,7 @@ class Telemetry:
             self._last_state_pub = now
             self._published_transitions = snap.transitions
         if periodic or view != self._teleop_last:
-            out.append((k.teleop, self.teleop(snap).encode()))
+            out.append((k.teleop, self.teleop(snap, view).encode()))
             self._teleop_last = view
         if now - self._last_telemetry >= 1.0 / rates.telemetry_rate_hz - 1e-4:
             out.extend(self.messages(snap))
